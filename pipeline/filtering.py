@@ -1,0 +1,94 @@
+"""Zero-lag Butterworth smoothing, the biomechanics convention.
+
+"4th order, 6 Hz" in biomechanics (Winter) means a 2nd-order low-pass run
+forward and backward: zero phase lag, 4th order overall, and a -6 dB (not
+-3 dB) point at the cutoff. We follow it: ``butter(order // 2, cutoff, fs=fs)``
+as second-order sections through ``sosfiltfilt`` along axis 0 (time).
+
+Gaps (NaN) are bridged by linear interpolation for filtering and put back
+afterwards (leading and trailing gaps are held at the nearest sample while
+filtering, then restored to NaN).
+"""
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from sportspose.protocols.errors import InputError
+
+
+def butterworth_sos(cutoff_hz, *, fs, order=4):
+    """Second-order sections of the single-pass filter whose forward-backward run has ``order``."""
+    if order % 2 or order < 2:
+        raise ValueError(f"order is the overall order of the zero-lag filter and must be even, got {order}")
+    if not 0 < cutoff_hz < fs / 2:
+        raise InputError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs / 2} Hz (fs={fs})")
+    return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
+
+
+def min_filter_length(*, order=4):
+    """Shortest run of frames ``sosfiltfilt`` accepts for this filter (its default padlen + 1)."""
+    n_sections = order // 2
+    return 3 * (2 * n_sections + 1) + 1
+
+
+def butterworth_filter(x, cutoff_hz, *, fs, order=4, axis=0):
+    """Zero-lag low-pass filter along ``axis``, NaN gaps bridged and restored.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_frames, ...)
+        Any trailing shape; each series is filtered on its own.
+    cutoff_hz : float
+    fs : float
+        Sampling rate, Hz.
+    order : int
+        Overall order of the forward-backward filter (even).
+
+    Returns
+    -------
+    ndarray, same shape as ``x``
+        NaN where ``x`` is NaN. Fewer frames than the filter needs raise
+        InputError.
+    """
+    x = np.asarray(x, dtype=float)
+    sos = butterworth_sos(cutoff_hz, fs=fs, order=order)
+    moved = np.moveaxis(x, axis, 0)
+    n = moved.shape[0]
+    need = min_filter_length(order=order)
+    if n < need:
+        raise InputError(f"a segment of {n} frames is too short to filter (needs at least {need})")
+    flat = moved.reshape(n, -1)
+    finite = np.isfinite(flat)
+    bridged = bridge_gaps(flat)
+    some = finite.any(axis=0)
+    out = np.full_like(flat, np.nan)
+    if some.any():
+        out[:, some] = sosfiltfilt(sos, bridged[:, some], axis=0)
+    out[~finite] = np.nan
+    return np.moveaxis(out.reshape(moved.shape), 0, axis)
+
+
+def bridge_gaps(x):
+    """Fill NaN runs along axis 0: linear between neighbours, constant at the ends.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_frames, n_series)
+
+    Returns
+    -------
+    ndarray, shape (n_frames, n_series)
+        All-NaN series stay NaN.
+    """
+    n = x.shape[0]
+    finite = np.isfinite(x)
+    t = np.arange(n)[:, None]
+    prev = np.maximum.accumulate(np.where(finite, t, -1), axis=0)
+    nxt = np.minimum.accumulate(np.where(finite, t, n)[::-1], axis=0)[::-1]
+    cols = np.broadcast_to(np.arange(x.shape[1]), x.shape)
+    has_prev, has_next = prev >= 0, nxt < n
+    x_prev = np.where(has_prev, x[np.clip(prev, 0, n - 1), cols], np.nan)
+    x_next = np.where(has_next, x[np.clip(nxt, 0, n - 1), cols], np.nan)
+    span = np.where(has_prev & has_next, nxt - prev, 1)
+    frac = np.where(has_prev & has_next, (t - prev) / span, 0.0)
+    out = np.where(has_prev, x_prev + frac * np.where(has_next, x_next - x_prev, 0.0), x_next)
+    return np.where(finite, x, out)

@@ -1,0 +1,30 @@
+"""Errors for bad input: the CLI prints their message and exits non-zero."""
+
+
+class InputError(ValueError):
+    """Input that cannot be used: a file, a key, an array shape, an option.
+
+    The message names the file, the key, the camera or the marker, and what was
+    received against what was expected. The CLI shows it without a traceback.
+    """
+
+
+def check_shape(name, array, expected, *, source=None):
+    """Raise InputError unless ``array.shape`` matches ``expected``.
+
+    Parameters
+    ----------
+    name : str
+        What the array is, as the user knows it ("keypoints").
+    array : ndarray
+    expected : tuple of int or None
+        None matches any length on that axis.
+    source : str or path, optional
+        The file the array came from, named in the message.
+    """
+    shape = tuple(getattr(array, "shape", ()))
+    ok = len(shape) == len(expected) and all(e is None or e == s for s, e in zip(shape, expected))
+    if not ok:
+        want = "(" + ", ".join("n" if e is None else str(e) for e in expected) + ("," if len(expected) == 1 else "") + ")"
+        where = f"{source}: " if source is not None else ""
+        raise InputError(f"{where}{name} has shape {shape} but expected {want}")

@@ -1,0 +1,68 @@
+"""Marker sets (markerset.toml, FORMATS.md): labels used, and fixed triplets per joint."""
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+
+from .errors import InputError
+from .skeleton import JOINT_INDEX
+from .tomlfile import get_key, read_toml
+
+
+@dataclass(frozen=True)
+class MarkerSet:
+    """Marker labels and the joint-to-marker triplets of paper Eq. (2).
+
+    ``markers`` is None when every marker of the C3D file is to be used.
+    ``triplets`` maps a COCO-17 joint name to (M1, M2, M3); joints absent from it
+    get a triplet chosen automatically from the calibration trials.
+    """
+
+    name: str
+    markers: tuple[str, ...] | None = None
+    triplets: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    landmarks: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    source: Path | None = None
+
+
+def load_markerset(path):
+    """Read a markerset.toml; InputError names the file, the joint and the marker."""
+    path = Path(path)
+    data = read_toml(path, "marker set file")
+    return _parse(data, path)
+
+
+def default_markerset():
+    """The lab-default marker set shipped with sportspose (paper Fig. 8)."""
+    ref = resources.files("sportspose.protocols") / "data" / "markerset_default.toml"
+    with resources.as_file(ref) as path:
+        return load_markerset(path)
+
+
+def _parse(data, source):
+    name = get_key(data, "name", str, source=source, default=Path(source).stem)
+    markers = get_key(data, "markers", list, source=source, default=None)
+    if markers is not None:
+        bad = [m for m in markers if not isinstance(m, str)]
+        if bad:
+            raise InputError(f"{source}: 'markers' must be strings, got {bad[:3]}")
+        dup = sorted({m for m in markers if markers.count(m) > 1})
+        if dup:
+            raise InputError(f"{source}: 'markers' lists {', '.join(dup)} more than once")
+        markers = tuple(markers)
+    triplets = {}
+    for joint, triplet in get_key(data, "triplets", dict, source=source, default={}).items():
+        if joint not in JOINT_INDEX:
+            raise InputError(f"{source}: triplets.{joint} is not a COCO-17 joint; expected one of {', '.join(JOINT_INDEX)}")
+        if not (isinstance(triplet, list) and len(triplet) == 3 and all(isinstance(m, str) for m in triplet)):
+            raise InputError(f"{source}: triplets.{joint} is {triplet!r} but expected three marker labels [M1, M2, M3]")
+        if len(set(triplet)) != 3:
+            raise InputError(f"{source}: triplets.{joint} repeats a marker: {triplet}")
+        if markers is not None:
+            unknown = [m for m in triplet if m not in markers]
+            if unknown:
+                raise InputError(f"{source}: triplets.{joint} uses {', '.join(unknown)}, not in 'markers'")
+        triplets[joint] = tuple(triplet)
+    landmarks = get_key(data, "landmarks", dict, source=source, default={})
+    return MarkerSet(name=name, markers=markers, triplets=MappingProxyType(triplets),
+                     landmarks=MappingProxyType(dict(landmarks)), source=Path(source))

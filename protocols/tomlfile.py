@@ -1,0 +1,38 @@
+"""Reading TOML with errors that name the file and the key."""
+import tomllib
+from pathlib import Path
+
+from .errors import InputError
+
+
+def read_toml(path, what):
+    """Parse a TOML file; InputError names the file when it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} not found: {path}")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML: {exc}") from None
+
+
+def get_key(table, key, types, *, source, where="", default=...):
+    """``table[key]`` checked against ``types``; InputError names file and key."""
+    label = f"{where}.{key}" if where else key
+    if key not in table:
+        if default is not ...:
+            return default
+        raise InputError(f"{source}: missing key '{label}'")
+    value = table[key]
+    if isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
+        raise InputError(f"{source}: key '{label}' is {value!r} but expected {_type_names(types)}")
+    if not isinstance(value, types):
+        raise InputError(f"{source}: key '{label}' is {value!r} ({type(value).__name__}) but expected {_type_names(types)}")
+    return value
+
+
+def _type_names(types):
+    types = types if isinstance(types, tuple) else (types,)
+    names = {int: "an integer", float: "a number", str: "a string", list: "an array", dict: "a table", bool: "true or false"}
+    return " or ".join(names.get(t, t.__name__) for t in types)

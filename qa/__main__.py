@@ -1,0 +1,5 @@
+import sys
+
+from sportspose.qa.cli import main
+
+sys.exit(main())
