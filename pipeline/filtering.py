@@ -88,7 +88,7 @@ def bridge_gaps(x):
     has_prev, has_next = prev >= 0, nxt < n
     x_prev = np.where(has_prev, x[np.clip(prev, 0, n - 1), cols], np.nan)
     x_next = np.where(has_next, x[np.clip(nxt, 0, n - 1), cols], np.nan)
-    span = np.where(has_prev & has_next, nxt - prev, 1)
+    span = np.maximum(np.where(has_prev & has_next, nxt - prev, 1), 1)
     frac = np.where(has_prev & has_next, (t - prev) / span, 0.0)
     out = np.where(has_prev, x_prev + frac * np.where(has_next, x_next - x_prev, 0.0), x_next)
     return np.where(finite, x, out)
