@@ -1,0 +1,219 @@
+"""Frame synchronisation of marker and markerless streams.
+
+The two systems share a hardware trigger (paper Sec. 5.1): marker frame
+``i + marker_frame_offset`` belongs to markerless frame ``i``, and the rates
+must match. This module applies the offset, checks or resamples the rate, and
+checks the offset independently by cross-correlating joint speeds.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from sportspose.protocols.errors import InputError
+
+# Rates are equal when they differ by less than this fraction (QTM writes 90.0
+# as 89.99999 in float32).
+_RATE_RTOL = 1e-4
+
+
+def check_rates(marker_rate, fps, *, source=None, resample=False):
+    """Raise InputError unless the marker rate matches the markerless rate.
+
+    Parameters
+    ----------
+    marker_rate, fps : float
+        Hz.
+    source : str or Path, optional
+        The marker file, named in the message.
+    resample : bool, keyword-only
+        When True a mismatch is allowed (the caller resamples); returns False then.
+
+    Returns
+    -------
+    bool
+        True where the rates match.
+    """
+    if abs(marker_rate - fps) <= _RATE_RTOL * fps:
+        return True
+    if resample:
+        return False
+    where = f"{source}: " if source is not None else ""
+    raise InputError(f"{where}marker rate is {marker_rate:g} Hz but the session's markerless fps is "
+                     f"{fps:g} Hz; the streams must be frame-synchronised at one rate "
+                     f"(or ask for resampling: --resample)")
+
+
+def resample(positions, rate, new_rate):
+    """Resample trajectories to another rate by linear interpolation in time.
+
+    A new sample is NaN when either neighbouring old sample is NaN, so gaps
+    stay gaps and are never bridged.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_frames, ...)
+        Time on axis 0.
+    rate, new_rate : float
+        Hz. Sample ``k`` of the input is at time ``k / rate``.
+
+    Returns
+    -------
+    ndarray, shape (n_new, ...)
+        ``n_new = floor((n_frames - 1) * new_rate / rate) + 1``.
+    """
+    positions = np.asarray(positions, dtype=float)
+    n = positions.shape[0]
+    if n == 0:
+        return positions.copy()
+    n_new = int(np.floor((n - 1) * new_rate / rate + 1e-9)) + 1
+    t = np.arange(n_new) * (rate / new_rate)  # in input frames
+    lo = np.clip(np.floor(t).astype(int), 0, n - 1)
+    hi = np.clip(lo + 1, 0, n - 1)
+    frac = (t - lo).reshape((-1,) + (1,) * (positions.ndim - 1))
+    # NaN * 0 is NaN, so a gap on either side makes the sample a gap.
+    return positions[lo] * (1.0 - frac) + positions[hi] * frac
+
+
+def apply_offset(positions, n_frames, offset):
+    """Cut (and NaN-pad) a marker stream onto the markerless frames.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_marker_frames, ...)
+    n_frames : int
+        Number of markerless frames.
+    offset : int
+        Marker frame that matches markerless frame 0 (may be negative).
+
+    Returns
+    -------
+    ndarray, shape (n_frames, ...)
+        Row ``i`` is marker frame ``i + offset``; NaN where that frame does not exist.
+    """
+    positions = np.asarray(positions, dtype=float)
+    out = np.full((n_frames,) + positions.shape[1:], np.nan)
+    src = np.arange(n_frames) + int(offset)
+    ok = (src >= 0) & (src < positions.shape[0])
+    out[ok] = positions[src[ok]]
+    return out
+
+
+@dataclass(frozen=True)
+class SyncCheck:
+    """Result of the cross-correlation check of one trial.
+
+    ``lag`` is in frames: marker frame ``i + offset + lag`` matches markerless
+    frame ``i`` best, so 0 means the stated offset is confirmed. ``ok`` is False
+    when ``|lag|`` exceeds the tolerance; ``lag`` is None when too few frames
+    overlap to tell, with ``reason`` saying why.
+    """
+
+    trial: str
+    offset: int
+    lag: int | None
+    correlation: float
+    tolerance: int
+    n_frames: int
+    reason: str | None = None
+
+    @property
+    def ok(self):
+        return self.lag is not None and abs(self.lag) <= self.tolerance
+
+    def describe(self):
+        if self.lag is None:
+            return f"{self.trial}: sync not checked ({self.reason})"
+        verdict = "confirmed" if self.ok else "DISAGREES"
+        return (f"{self.trial}: marker_frame_offset {self.offset}, speed cross-correlation best at "
+                f"lag {self.lag:+d} frames (r = {self.correlation:.2f}) - {verdict}")
+
+
+def joint_speed(points):
+    """Mean speed over joints between consecutive frames.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n_frames, n_joints, 3)
+
+    Returns
+    -------
+    ndarray, shape (n_frames - 1,)
+        In length units per frame; NaN where no joint is present in both frames.
+    """
+    points = np.asarray(points, dtype=float)
+    step = np.linalg.norm(np.diff(points, axis=0), axis=-1)  # (F-1, J)
+    ok = np.isfinite(step)
+    count = ok.sum(axis=1)
+    total = np.where(ok, step, 0.0).sum(axis=1)
+    return np.divide(total, count, out=np.full(total.shape, np.nan), where=count > 0)
+
+
+def cross_correlate_lag(reference, signal, *, offset=0, max_lag=10, min_overlap=20):
+    """Lag that best aligns two speed signals by normalised cross-correlation.
+
+    Parameters
+    ----------
+    reference : ndarray, shape (n_ref,)
+        Marker-derived signal, indexed by marker frame.
+    signal : ndarray, shape (n,)
+        Markerless signal; sample ``i`` nominally matches ``reference[i + offset]``.
+    offset : int, keyword-only
+    max_lag : int, keyword-only
+        Lags ``-max_lag .. max_lag`` are tried.
+    min_overlap : int, keyword-only
+        Fewest finite sample pairs a lag needs to be scored.
+
+    Returns
+    -------
+    lag : int or None
+        None when no lag had ``min_overlap`` pairs.
+    correlation : float
+        Pearson correlation at that lag (NaN when lag is None).
+    """
+    reference = np.asarray(reference, dtype=float)
+    signal = np.asarray(signal, dtype=float)
+    lags = np.arange(-max_lag, max_lag + 1)
+    idx = np.arange(signal.size)[None, :] + offset + lags[:, None]  # (L, n)
+    inside = (idx >= 0) & (idx < reference.size)
+    ref = np.where(inside, reference[np.clip(idx, 0, max(reference.size - 1, 0))], np.nan)
+    sig = np.broadcast_to(signal, ref.shape)
+    ok = np.isfinite(ref) & np.isfinite(sig)
+    n = ok.sum(axis=1)
+    safe_n = np.maximum(n, 1)
+    r0, s0 = np.where(ok, ref, 0.0), np.where(ok, sig, 0.0)
+    rm, sm = r0.sum(1) / safe_n, s0.sum(1) / safe_n
+    rc, sc = np.where(ok, ref - rm[:, None], 0.0), np.where(ok, sig - sm[:, None], 0.0)
+    denom = np.sqrt((rc ** 2).sum(1) * (sc ** 2).sum(1))
+    corr = np.divide((rc * sc).sum(1), denom, out=np.full(lags.shape, np.nan),
+                     where=(denom > 0) & (n >= min_overlap))
+    if not np.isfinite(corr).any():
+        return None, float("nan")
+    best = int(np.nanargmax(corr))
+    return int(lags[best]), float(corr[best])
+
+
+def check_offset(trial, reference_joints, markerless_joints, *, offset, max_lag=10, tolerance=1,
+                 min_overlap=20):
+    """Check ``marker_frame_offset`` by cross-correlating joint speeds.
+
+    Parameters
+    ----------
+    trial : str
+    reference_joints : ndarray, shape (n_marker_frames, n_joints, 3)
+        Marker-derived joints over the whole marker recording (before the offset is applied).
+    markerless_joints : ndarray, shape (n_frames, n_joints, 3)
+    offset : int, keyword-only
+    max_lag, tolerance, min_overlap : int, keyword-only
+        Search range, accepted ``|lag|`` and fewest overlapping frames, in frames.
+
+    Returns
+    -------
+    SyncCheck
+    """
+    ref_speed = joint_speed(reference_joints)
+    sig_speed = joint_speed(markerless_joints)
+    lag, corr = cross_correlate_lag(ref_speed, sig_speed, offset=offset, max_lag=max_lag,
+                                    min_overlap=min_overlap)
+    n = int(np.isfinite(sig_speed).sum())
+    reason = None if lag is not None else f"fewer than {min_overlap} frames with speeds in both streams"
+    return SyncCheck(trial, int(offset), lag, corr, int(tolerance), n, reason)
