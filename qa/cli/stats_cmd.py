@@ -1,0 +1,72 @@
+"""``sportspose stats INPUT... --out DIR``: dataset statistics of paper Section 4.2."""
+import sys
+import warnings
+
+from sportspose.protocols.errors import InputError
+
+from ..datasets import LAYOUTS, UNITS, load_dataset
+from ..kinematics import DEFAULT_CUTOFF_HZ
+from ..local_movement import DEFAULT_N_SIDES
+from ..stats import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES, compute_stats, write_stats
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "stats", help="speed/acceleration CDFs and local movement of pose datasets (paper Sec. 4.2)",
+        description="Compare pose datasets as Section 4.2 of the SportsPose paper: speed and acceleration "
+                    "of wrists, ankles and hips (CDF plots, Fig. 3-4) and the local movement of wrists "
+                    "and ankles (cover ratio and AUC, Fig. 7). Each INPUT is a dataset: a poses3d.npz, a "
+                    "session folder, a folder of poses3d.npz files, the SportsPose release layout, a CSV "
+                    "of joints (<joint>_x/_y/_z columns) or a .npy array (COCO-17 or Human3.6M). Writes "
+                    "kinematics.csv, local_movement.csv, local_movement_curve.csv, speed_cdf.png, "
+                    "acceleration_cdf.png and local_movement.png into DIR.")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="dataset files or folders")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--name", action="append", metavar="NAME",
+                   help="dataset name in the tables, one per INPUT in order (default: file or folder name "
+                        "without extension)")
+    p.add_argument("--fps", type=float, metavar="HZ",
+                   help="frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
+                        "no default")
+    p.add_argument("--unit", choices=tuple(UNITS), default=None,
+                   help="length unit of CSV and .npy inputs (default: mm for CSV, m for .npy)")
+    p.add_argument("--layout", choices=LAYOUTS, default="auto",
+                   help="joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
+    p.add_argument("--n-poses", type=int, default=DEFAULT_N_POSES, metavar="N",
+                   help=f"poses per dataset drawn for local movement (default {DEFAULT_N_POSES})")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the pose draw (default 0)")
+    p.add_argument("--no-subsample", action="store_true",
+                   help="use every pose for local movement; refused when datasets differ in size by more "
+                        f"than {DEFAULT_MAX_SIZE_RATIO:g}x")
+    p.add_argument("--n-sides", type=int, default=DEFAULT_N_SIDES, metavar="N",
+                   help=f"number of voxel sides, log-spaced from 1 to 1/1000 of the limb length "
+                        f"(default {DEFAULT_N_SIDES})")
+    p.add_argument("--cutoff", type=float, default=DEFAULT_CUTOFF_HZ, metavar="HZ",
+                   help=f"Butterworth cutoff in Hz before differentiation, 4th order zero-lag "
+                        f"(default {DEFAULT_CUTOFF_HZ:g}, as the pipeline); 0 disables smoothing")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    names = args.name or []
+    if names and len(names) != len(args.inputs):
+        raise InputError(f"--name given {len(names)} times but there are {len(args.inputs)} inputs; "
+                         "give one --name per INPUT, in order")
+    if args.n_poses < 1:
+        raise InputError(f"--n-poses must be a positive integer, got {args.n_poses}")
+    if args.n_sides < 2:
+        raise InputError(f"--n-sides must be at least 2, got {args.n_sides}")
+    if args.cutoff < 0:
+        raise InputError(f"--cutoff must be >= 0 Hz, got {args.cutoff}")
+    datasets = [load_dataset(path, name=names[i] if names else None, fps=args.fps, unit=args.unit,
+                             layout=args.layout)
+                for i, path in enumerate(args.inputs)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        result = compute_stats(datasets, n_poses=args.n_poses, seed=args.seed, subsample=not args.no_subsample,
+                               n_sides=args.n_sides, cutoff_hz=args.cutoff or None, progress=True)
+    for w in caught:
+        print(f"sportspose stats: warning: {w.message}", file=sys.stderr)
+    for path in write_stats(result, args.out):
+        print(path)
+    return 0
