@@ -1,0 +1,147 @@
+"""compute_stats / write_stats and ``sportspose stats`` end to end on small data."""
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from sportspose.pipeline.arrays_io import save_poses3d
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.skeleton import FLIP_PERMUTATION, JOINT_INDEX
+from sportspose.qa.cli import main
+from sportspose.qa.datasets import Dataset, Sequence
+from sportspose.qa.stats import (CURVE_COLUMNS, KINEMATICS_COLUMNS, LOCAL_MOVEMENT_COLUMNS, OUTPUT_FILES,
+                                 compute_stats, draw_poses, write_stats)
+
+J = JOINT_INDEX
+FPS = 90.0
+
+
+def swinging_poses(n, *, amplitude=300.0, freq=1.0, seed=0):
+    """A standing body whose wrists and ankles swing on ellipses, mm: (n, 17, 3)."""
+    rng = np.random.default_rng(seed)
+    p = np.zeros((n, 17, 3))
+    for side, sx in (("left", -1), ("right", 1)):
+        p[:, J[f"{side}_shoulder"]] = (200 * sx, 0, 1400)
+        p[:, J[f"{side}_elbow"]] = (220 * sx, 0, 1120)
+        p[:, J[f"{side}_hip"]] = (100 * sx, 0, 900)
+        p[:, J[f"{side}_knee"]] = (100 * sx, 0, 480)
+    t = np.arange(n) / FPS
+    phase = rng.uniform(0, 2 * np.pi)
+    swing = np.stack([0 * t, np.cos(2 * np.pi * freq * t + phase), np.sin(2 * np.pi * freq * t + phase)], -1)
+    for side, sx in (("left", -1), ("right", 1)):
+        p[:, J[f"{side}_wrist"]] = (250 * sx, 0, 850) + amplitude * swing
+        p[:, J[f"{side}_ankle"]] = (100 * sx, 0, 80) + 0.3 * amplitude * swing
+    p[:, :5] = (0, 0, 1650)
+    return p + rng.normal(0, 2.0, p.shape)
+
+
+def dataset(name, n, **kw):
+    return Dataset(name, (Sequence("take", swinging_poses(n, **kw), FPS),))
+
+
+def test_tables_have_the_formats_columns_and_faster_data_is_faster():
+    fast, slow = dataset("fast", 600, freq=2.0), dataset("slow", 600, freq=0.5)
+    r = compute_stats([fast, slow], n_poses=500, n_sides=12)
+    assert tuple(r.kinematics.columns) == KINEMATICS_COLUMNS
+    assert tuple(r.local_movement.columns) == LOCAL_MOVEMENT_COLUMNS
+    assert tuple(r.local_movement_curve.columns) == CURVE_COLUMNS
+    assert r.kinematics[["dataset", "joint"]].values.tolist() == [
+        [d, j] for d in ("fast", "slow") for j in ("wrist", "ankle", "hip")]
+    k = r.kinematics.set_index(["dataset", "joint"])
+    # Wrists swing on a 300 mm circle: r w = 0.3 * 2 pi f m/s (noise adds a little).
+    assert k.loc[("fast", "wrist"), "median_speed_m_s"] == pytest.approx(0.3 * 2 * np.pi * 2.0, rel=0.05)
+    assert k.loc[("slow", "wrist"), "median_speed_m_s"] == pytest.approx(0.3 * 2 * np.pi * 0.5, rel=0.1)
+    assert k.loc[("fast", "wrist"), "n_samples"] == 2 * (600 - 2)
+    assert r.local_movement["n_poses"].tolist() == [500] * 4
+    assert len(r.local_movement_curve) == 2 * 2 * 12
+
+
+def test_subsets_are_seeded_and_the_mirrored_dataset_agrees():
+    a = dataset("a", 900, seed=3)
+    mirrored = Dataset("m", (Sequence("take", a.sequences[0].joints[:, list(FLIP_PERMUTATION)]
+                                      * np.array([-1.0, 1.0, 1.0]), FPS),))
+    r1 = compute_stats([a, mirrored], n_poses=400, seed=7, n_sides=10)
+    r2 = compute_stats([a], n_poses=400, seed=7, n_sides=10)
+    lm = r1.local_movement.set_index("dataset")
+    pd.testing.assert_frame_equal(lm.loc[["a"]].reset_index(drop=True),
+                                  lm.loc[["m"]].reset_index(drop=True), check_exact=False, rtol=1e-12)
+    np.testing.assert_allclose(r1.kinematics.iloc[:3, 2:].to_numpy(float), r1.kinematics.iloc[3:, 2:].to_numpy(float),
+                               rtol=1e-9)
+    # A dataset's numbers do not depend on which others are compared with it.
+    pd.testing.assert_frame_equal(r1.local_movement.iloc[:2], r2.local_movement)
+    poses = a.sequences[0].joints
+    np.testing.assert_array_equal(draw_poses(poses, 100, seed=1), draw_poses(poses, 100, seed=1))
+    assert not np.array_equal(draw_poses(poses, 100, seed=1), draw_poses(poses, 100, seed=2))
+
+
+def test_very_different_sizes_without_subsampling_are_refused():
+    big, small = dataset("big", 900), dataset("small", 200)
+    with pytest.raises(InputError, match=r"'small' \(200 poses\) and 'big' \(900 poses\) differ by more than 2x"):
+        compute_stats([big, small], subsample=False)
+    with pytest.warns(UserWarning, match=r"differ by more than 2x even after subsampling"):
+        r = compute_stats([big, small], n_poses=500, n_sides=5)
+    assert r.notes and r.local_movement["n_poses"].tolist() == [500, 500, 200, 200]
+    ok = compute_stats([big, dataset("similar", 600)], subsample=False, n_sides=5)
+    assert ok.local_movement["n_poses"].tolist() == [900, 900, 600, 600]
+
+
+def test_duplicate_names_are_refused():
+    with pytest.raises(InputError, match=r"dataset name 'x' is given twice"):
+        compute_stats([dataset("x", 100), dataset("x", 100)])
+
+
+def test_write_stats_writes_all_files(tmp_path):
+    r = compute_stats([dataset("a", 300)], n_poses=200, n_sides=8)
+    written = write_stats(r, tmp_path / "out")
+    assert [p.name for p in written] == list(OUTPUT_FILES)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(OUTPUT_FILES)  # no temporaries left
+
+
+def _inputs(tmp_path):
+    save_poses3d(tmp_path / "sports.npz", swinging_poses(400, freq=2.0), fps=FPS)
+    np.save(tmp_path / "lab.npy", swinging_poses(300, freq=0.5, seed=1) / 1000.0)
+    return [str(tmp_path / "sports.npz"), str(tmp_path / "lab.npy")]
+
+
+def test_cli_end_to_end(tmp_path, capsys):
+    out = tmp_path / "stats"
+    rc = main(["stats", *_inputs(tmp_path), "--out", str(out), "--fps", "90", "--name", "SportsPose",
+               "--name", "Lab", "--n-poses", "250", "--n-sides", "10"])
+    assert rc == 0
+    for name in OUTPUT_FILES:
+        assert (out / name).is_file(), name
+    for png in ("speed_cdf.png", "acceleration_cdf.png", "local_movement.png"):
+        img = cv2.imread(str(out / png))
+        assert img is not None and img.shape[0] > 100 and img.shape[1] > 300
+    kin = pd.read_csv(out / "kinematics.csv")
+    assert tuple(kin.columns) == KINEMATICS_COLUMNS and set(kin["dataset"]) == {"SportsPose", "Lab"}
+    lm = pd.read_csv(out / "local_movement.csv")
+    assert lm["n_poses"].tolist() == [250, 250, 250, 250]
+    assert "warning" not in capsys.readouterr().err
+    first = (out / "local_movement_curve.csv").read_bytes()
+    assert main(["stats", *_inputs(tmp_path), "--out", str(out), "--fps", "90", "--name", "SportsPose",
+                 "--name", "Lab", "--n-poses", "250", "--n-sides", "10"]) == 0
+    assert (out / "local_movement_curve.csv").read_bytes() == first  # reruns are identical
+
+
+def test_cli_names_default_to_the_file_stems(tmp_path):
+    out = tmp_path / "o"
+    assert main(["stats", *_inputs(tmp_path), "--out", str(out), "--fps", "90", "--n-sides", "4",
+                 "--n-poses", "300"]) == 0
+    assert pd.read_csv(out / "local_movement.csv")["dataset"].unique().tolist() == ["sports", "lab"]
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    inputs = _inputs(tmp_path)
+    assert main(["stats", *inputs, "--out", str(tmp_path / "o")]) == 2  # the .npy has no rate
+    err = capsys.readouterr().err
+    assert "lab.npy: no frame rate" in err and "--fps" in err and "Traceback" not in err
+    np.save(tmp_path / "wrong.npy", np.zeros((50, 17, 2)))
+    assert main(["stats", str(tmp_path / "wrong.npy"), "--fps", "90", "--out", str(tmp_path / "o")]) == 2
+    assert "wrong.npy: array has shape (50, 17, 2)" in capsys.readouterr().err
+    assert main(["stats", *inputs, "--fps", "90", "--name", "only_one", "--out", str(tmp_path / "o")]) == 2
+    assert "--name given 1 times but there are 2 inputs" in capsys.readouterr().err
+    assert main(["stats", *inputs, "--fps", "90", "--no-subsample", "--out", str(tmp_path / "o")]) == 0
+    # Inputs are all read before anything is written: a bad second input leaves no output.
+    assert main(["stats", inputs[0], str(tmp_path / "wrong.npy"), "--fps", "90", "--out", str(tmp_path / "o2")]) == 2
+    assert not (tmp_path / "o2").exists()
