@@ -69,23 +69,41 @@ class StatsResult:
     notes: tuple = ()
 
 
-def valid_poses(dataset):
-    """All poses of a dataset that local movement can use, pooled over sequences.
+def _valid_mask(joints):
+    return np.isfinite(joints[:, REQUIRED_JOINTS]).all(axis=(1, 2))
+
+
+def valid_poses(dataset, n_poses=None, *, seed=0):
+    """The poses of a dataset that local movement can use, pooled over sequences.
+
+    Valid poses have every joint of ``REQUIRED_JOINTS``. With ``n_poses``, a
+    random subset of ``min(n_poses, n_valid)`` is drawn without replacement by
+    ``numpy.random.default_rng(seed)`` (the same draw as :func:`draw_poses` on
+    the pooled valid poses), gathered per sequence so the whole dataset is
+    never copied.
 
     Returns
     -------
-    ndarray, shape (n_valid, 17, 3)
-        mm; poses with every joint of ``REQUIRED_JOINTS`` finite.
+    ndarray, shape (n, 17, 3)
+        mm, in sequence and frame order.
     """
-    if not dataset.sequences:
-        return np.empty((0, 17, 3))
-    joints = np.concatenate([s.joints for s in dataset.sequences], axis=0)
-    keep = np.isfinite(joints[:, REQUIRED_JOINTS]).all(axis=(1, 2))
-    return joints[keep]
+    masks = [_valid_mask(s.joints) for s in dataset.sequences]
+    counts = np.array([m.sum() for m in masks], dtype=np.int64)
+    total = int(counts.sum())
+    if n_poses is None or total <= n_poses:
+        chosen = [s.joints[m] for s, m in zip(dataset.sequences, masks)]
+    else:
+        picks = np.sort(np.random.default_rng(seed).choice(total, size=int(n_poses), replace=False))
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        chosen = []
+        for k, (seq, mask) in enumerate(zip(dataset.sequences, masks)):
+            local = picks[(picks >= starts[k]) & (picks < starts[k + 1])] - starts[k]
+            chosen.append(seq.joints[np.flatnonzero(mask)[local]])
+    return np.concatenate(chosen, axis=0) if chosen else np.empty((0, 17, 3))
 
 
 def draw_poses(poses, n_poses, *, seed):
-    """``min(n_poses, len(poses))`` poses drawn without replacement, seeded, in drawn order.
+    """``min(n_poses, len(poses))`` poses drawn without replacement, seeded, in their original order.
 
     Parameters
     ----------
@@ -97,10 +115,25 @@ def draw_poses(poses, n_poses, *, seed):
     -------
     ndarray, shape (min(n_poses, n), 17, 3)
     """
-    rng = np.random.default_rng(seed)
     if len(poses) <= n_poses:
         return poses
-    return poses[np.sort(rng.choice(len(poses), size=n_poses, replace=False))]
+    return poses[np.sort(np.random.default_rng(seed).choice(len(poses), size=n_poses, replace=False))]
+
+
+def sequence_movement(dataset, *, n_sides=DEFAULT_N_SIDES):
+    """Local movement of each sequence on its own, every pose (the paper's Fig. 6).
+
+    Returns
+    -------
+    dict
+        ``{sequence name: {part: LocalMovement}}``, for
+        :func:`sportspose.qa.stats_plots.plot_local_movement`.
+    """
+    out = {}
+    for seq in dataset.sequences:
+        poses = seq.joints[_valid_mask(seq.joints)]
+        out[seq.name] = {part: local_movement(poses, part, n_sides=n_sides) for part in PARTS}
+    return out
 
 
 def _check_sizes(sizes, ratio, *, subsample):
@@ -158,9 +191,7 @@ def compute_stats(datasets, *, n_poses=DEFAULT_N_POSES, seed=0, subsample=True, 
     if not max_size_ratio >= 1:
         raise InputError(f"max_size_ratio must be >= 1, got {max_size_ratio}")
 
-    pools = {d.name: valid_poses(d) for d in datasets}
-    if subsample:
-        pools = {name: draw_poses(p, int(n_poses), seed=seed) for name, p in pools.items()}
+    pools = {d.name: valid_poses(d, int(n_poses) if subsample else None, seed=seed) for d in datasets}
     notes = []
     if len(datasets) > 1:
         note = _check_sizes({n: len(p) for n, p in pools.items()}, max_size_ratio, subsample=subsample)

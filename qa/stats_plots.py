@@ -51,7 +51,7 @@ def plot_cdfs(cdfs, means, levels, path, *, quantity, unit):
         ax.set_xlim(left=0.0)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("Cumulative probability")
-    if cdfs:
+    if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(loc="lower right", fontsize="small")
     _save(fig, path)
 
@@ -82,6 +82,7 @@ def plot_local_movement(curves, path):
         ax.set_xlabel(f"Voxel side / {limb.get(part, 'limb')} length")
         ax.set_ylim(0.0, 1.02)
         ax.grid(alpha=0.3, which="both")
-        ax.legend(loc="upper right", fontsize="small")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize="small")
     axes[0].set_ylabel("Cover ratio (unique voxels / joints)")
     _save(fig, path)

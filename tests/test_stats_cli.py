@@ -10,7 +10,8 @@ from sportspose.protocols.skeleton import FLIP_PERMUTATION, JOINT_INDEX
 from sportspose.qa.cli import main
 from sportspose.qa.datasets import Dataset, Sequence
 from sportspose.qa.stats import (CURVE_COLUMNS, KINEMATICS_COLUMNS, LOCAL_MOVEMENT_COLUMNS, OUTPUT_FILES,
-                                 compute_stats, draw_poses, write_stats)
+                                 compute_stats, draw_poses, sequence_movement, valid_poses, write_stats)
+from sportspose.qa.stats_plots import plot_local_movement
 
 J = JOINT_INDEX
 FPS = 90.0
@@ -72,6 +73,25 @@ def test_subsets_are_seeded_and_the_mirrored_dataset_agrees():
     poses = a.sequences[0].joints
     np.testing.assert_array_equal(draw_poses(poses, 100, seed=1), draw_poses(poses, 100, seed=1))
     assert not np.array_equal(draw_poses(poses, 100, seed=1), draw_poses(poses, 100, seed=2))
+
+
+def test_subset_gathered_per_sequence_equals_the_draw_from_pooled_poses():
+    seqs = [swinging_poses(n, seed=n) for n in (120, 80, 200)]
+    seqs[1][10:30, J["left_knee"]] = np.nan  # invalid poses are never drawn
+    d = Dataset("d", tuple(Sequence(f"s{k}", x, FPS) for k, x in enumerate(seqs)))
+    pooled = np.concatenate(seqs)
+    pooled = pooled[np.isfinite(pooled[:, 5:]).all(axis=(1, 2))]
+    assert len(valid_poses(d)) == 380
+    np.testing.assert_array_equal(valid_poses(d, 150, seed=4), draw_poses(pooled, 150, seed=4))
+
+
+def test_sequence_movement_plots_as_figure_6(tmp_path):
+    d = Dataset("d", (Sequence("tennis", swinging_poses(300, amplitude=400), FPS),
+                      Sequence("soccer", swinging_poses(300, amplitude=50), FPS)))
+    curves = sequence_movement(d, n_sides=10)
+    assert curves["tennis"]["wrist"].auc > curves["soccer"]["wrist"].auc
+    plot_local_movement(curves, tmp_path / "fig6.png")
+    assert cv2.imread(str(tmp_path / "fig6.png")) is not None
 
 
 def test_very_different_sizes_without_subsampling_are_refused():
