@@ -1,0 +1,36 @@
+"""``sportspose detect SESSION [--trial NAME] [--model PATH] --out DIR``: videos -> keypoints2d.npz."""
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "detect", help="2D keypoints (COCO-17) from the synchronised videos of a session",
+        description="Run a top-down 2D pose model on every trial of SESSION that has a 'videos' folder "
+                    "(one <camera>.<ext> per camera of calibration.toml, read in lockstep) and write "
+                    "DIR/<trial>/keypoints2d.npz: x, y in image pixels and confidence in [0, 1], NaN where "
+                    "no person was found, cameras in calibration order. The session folder is not "
+                    "modified. Default model: BlazePose (full) from the mediapipe 0.10.21 wheel, "
+                    "converted to ONNX at first use; no network is used.")
+    p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside SESSION)")
+    p.add_argument("--trial", metavar="NAME", help="only this trial (default: every trial with videos)")
+    p.add_argument("--model", metavar="PATH",
+                   help="ONNX COCO-17 top-down model: input (N, 3, H, W) RGB with ImageNet normalisation, "
+                        "output heatmaps (N, 17, h, w) (HRNet) or SimCC (N, 17, W*k), (N, 17, H*k) "
+                        "(RTMPose). Default: BlazePose (pip install --no-deps mediapipe==0.10.21)")
+    p.add_argument("--max-frames", type=int, metavar="N", help="only the first N frames of each trial")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args):
+    import sys
+
+    from sportspose.pipeline.detect import detect_session
+    from sportspose.protocols.errors import InputError
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames is {args.max_frames} but expected a positive number of frames")
+    written = detect_session(args.session, args.out, trial=args.trial, model=args.model,
+                             max_frames=args.max_frames, progress=True)
+    for path in written:
+        print(path, file=sys.stdout)
+    return 0
