@@ -18,8 +18,8 @@ def rodrigues_to_matrix(rvec):
     theta = np.linalg.norm(rvec, axis=-1)[..., None, None]
     small = theta < 1e-12
     safe = np.where(small, 1.0, theta)
-    k = rvec[..., None, :] / safe[..., 0]
-    kx, ky, kz = k[..., 0, 0], k[..., 0, 1], k[..., 0, 2]
+    k = rvec / safe[..., 0]  # unit axes, shape (..., 3)
+    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
     zero = np.zeros_like(kx)
     K = np.stack([np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1), np.stack([-ky, kx, zero], -1)], -2)
     eye = np.broadcast_to(np.eye(3), K.shape)
