@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sportspose.pipeline.filtering import butterworth_filter, min_filter_length
 from sportspose.protocols.errors import InputError
 
 # Rates are equal when they differ by less than this fraction (QTM writes 90.0
@@ -129,7 +130,7 @@ class SyncCheck:
 
 
 def joint_speed(points):
-    """Mean speed over joints between consecutive frames.
+    """Speed of every joint between consecutive frames.
 
     Parameters
     ----------
@@ -137,64 +138,71 @@ def joint_speed(points):
 
     Returns
     -------
-    ndarray, shape (n_frames - 1,)
-        In length units per frame; NaN where no joint is present in both frames.
+    ndarray, shape (n_frames - 1, n_joints)
+        In length units per frame; NaN where the joint is missing in either frame.
     """
     points = np.asarray(points, dtype=float)
-    step = np.linalg.norm(np.diff(points, axis=0), axis=-1)  # (F-1, J)
-    ok = np.isfinite(step)
-    count = ok.sum(axis=1)
-    total = np.where(ok, step, 0.0).sum(axis=1)
-    return np.divide(total, count, out=np.full(total.shape, np.nan), where=count > 0)
+    return np.linalg.norm(np.diff(points, axis=0), axis=-1)
 
 
 def cross_correlate_lag(reference, signal, *, offset=0, max_lag=10, min_overlap=20):
-    """Lag that best aligns two speed signals by normalised cross-correlation.
+    """Lag that best aligns two multichannel signals by normalised cross-correlation.
+
+    Each channel (joint) is centred on its own mean over the overlapping
+    samples, then products are pooled over samples and channels; so joints that
+    drop in and out (marker gaps) do not make steps in the signal.
 
     Parameters
     ----------
-    reference : ndarray, shape (n_ref,)
+    reference : ndarray, shape (n_ref, n_channels)
         Marker-derived signal, indexed by marker frame.
-    signal : ndarray, shape (n,)
+    signal : ndarray, shape (n, n_channels)
         Markerless signal; sample ``i`` nominally matches ``reference[i + offset]``.
     offset : int, keyword-only
     max_lag : int, keyword-only
         Lags ``-max_lag .. max_lag`` are tried.
     min_overlap : int, keyword-only
-        Fewest finite sample pairs a lag needs to be scored.
+        Fewest samples (frames with at least one channel in both) a lag needs.
 
     Returns
     -------
     lag : int or None
-        None when no lag had ``min_overlap`` pairs.
+        None when no lag had ``min_overlap`` samples.
     correlation : float
-        Pearson correlation at that lag (NaN when lag is None).
+        Pooled correlation at that lag (NaN when lag is None).
     """
-    reference = np.asarray(reference, dtype=float)
-    signal = np.asarray(signal, dtype=float)
+    reference = np.asarray(reference, dtype=float).reshape(len(reference), -1)
+    signal = np.asarray(signal, dtype=float).reshape(len(signal), -1)
     lags = np.arange(-max_lag, max_lag + 1)
-    idx = np.arange(signal.size)[None, :] + offset + lags[:, None]  # (L, n)
-    inside = (idx >= 0) & (idx < reference.size)
-    ref = np.where(inside, reference[np.clip(idx, 0, max(reference.size - 1, 0))], np.nan)
+    idx = np.arange(signal.shape[0])[None, :] + offset + lags[:, None]  # (L, n)
+    inside = (idx >= 0) & (idx < reference.shape[0])
+    ref = reference[np.clip(idx, 0, max(reference.shape[0] - 1, 0))]  # (L, n, C)
+    ref = np.where(inside[..., None], ref, np.nan)
     sig = np.broadcast_to(signal, ref.shape)
     ok = np.isfinite(ref) & np.isfinite(sig)
-    n = ok.sum(axis=1)
+    n = ok.sum(axis=1)  # (L, C)
     safe_n = np.maximum(n, 1)
-    r0, s0 = np.where(ok, ref, 0.0), np.where(ok, sig, 0.0)
-    rm, sm = r0.sum(1) / safe_n, s0.sum(1) / safe_n
-    rc, sc = np.where(ok, ref - rm[:, None], 0.0), np.where(ok, sig - sm[:, None], 0.0)
-    denom = np.sqrt((rc ** 2).sum(1) * (sc ** 2).sum(1))
-    corr = np.divide((rc * sc).sum(1), denom, out=np.full(lags.shape, np.nan),
-                     where=(denom > 0) & (n >= min_overlap))
+    rm = np.where(ok, ref, 0.0).sum(1) / safe_n
+    sm = np.where(ok, sig, 0.0).sum(1) / safe_n
+    rc = np.where(ok, ref - rm[:, None], 0.0)
+    sc = np.where(ok, sig - sm[:, None], 0.0)
+    denom = np.sqrt((rc ** 2).sum((1, 2)) * (sc ** 2).sum((1, 2)))
+    frames = ok.any(axis=2).sum(axis=1)
+    corr = np.divide((rc * sc).sum((1, 2)), denom, out=np.full(lags.shape, np.nan),
+                     where=(denom > 0) & (frames >= min_overlap))
     if not np.isfinite(corr).any():
         return None, float("nan")
     best = int(np.nanargmax(corr))
     return int(lags[best]), float(corr[best])
 
 
-def check_offset(trial, reference_joints, markerless_joints, *, offset, max_lag=10, tolerance=1,
-                 min_overlap=20):
+def check_offset(trial, reference_joints, markerless_joints, *, offset, fps, max_lag=10, tolerance=1,
+                 min_overlap=20, cutoff_hz=6.0):
     """Check ``marker_frame_offset`` by cross-correlating joint speeds.
+
+    Both streams are low-pass filtered first (zero-lag Butterworth, ``cutoff_hz``)
+    so that frame-to-frame jitter of the markerless joints does not swamp the
+    speed; the filter has no lag, so it cannot shift the result.
 
     Parameters
     ----------
@@ -203,17 +211,30 @@ def check_offset(trial, reference_joints, markerless_joints, *, offset, max_lag=
         Marker-derived joints over the whole marker recording (before the offset is applied).
     markerless_joints : ndarray, shape (n_frames, n_joints, 3)
     offset : int, keyword-only
+    fps : float, keyword-only
+        Common rate, Hz.
     max_lag, tolerance, min_overlap : int, keyword-only
         Search range, accepted ``|lag|`` and fewest overlapping frames, in frames.
+    cutoff_hz : float, keyword-only
 
     Returns
     -------
     SyncCheck
     """
-    ref_speed = joint_speed(reference_joints)
-    sig_speed = joint_speed(markerless_joints)
+    ref_speed = joint_speed(_smooth(reference_joints, cutoff_hz, fps))
+    sig_speed = joint_speed(_smooth(markerless_joints, cutoff_hz, fps))
     lag, corr = cross_correlate_lag(ref_speed, sig_speed, offset=offset, max_lag=max_lag,
                                     min_overlap=min_overlap)
-    n = int(np.isfinite(sig_speed).sum())
+    n = int(np.isfinite(sig_speed).any(axis=-1).sum())
     reason = None if lag is not None else f"fewer than {min_overlap} frames with speeds in both streams"
     return SyncCheck(trial, int(offset), lag, corr, int(tolerance), n, reason)
+
+
+def _smooth(points, cutoff_hz, fps):
+    points = np.asarray(points, dtype=float)
+    if points.shape[0] < min_filter_length() or cutoff_hz >= fps / 2:
+        return points
+    try:
+        return butterworth_filter(points, cutoff_hz, fs=fps)
+    except InputError:  # a gap-free stretch too short to filter: compare unfiltered
+        return points
