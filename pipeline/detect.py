@@ -49,7 +49,7 @@ def onnx_session(path, *, threads=None):
 
 
 def _shape(value_info):
-    return tuple(d if isinstance(d, int) else str(d) for d in value_info.shape)
+    return tuple(d if isinstance(d, int) else "?" if d is None else str(d) for d in value_info.shape)
 
 
 class TopDownModel:

@@ -1,0 +1,201 @@
+"""Top-down runner on tiny ONNX models whose outputs peak at known places.
+
+The models ignore their input's values (they add zero times its mean to a
+constant), so the keypoints they give in crop pixels are known exactly, and
+the test checks the whole path: box, affine crop, inference, decoding, and the
+map back to image pixels (computed here independently from the box).
+"""
+import numpy as np
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from sportspose.pipeline.arrays_io import load_keypoints2d
+from sportspose.pipeline.detect import TopDownDetector, TopDownModel, detect_session, detect_videos
+from sportspose.pipeline.video import write_video
+from sportspose.protocols.errors import InputError
+from sportspose.qa.cli import main
+from sportspose.qa.synth import make_rig
+
+IN_W, IN_H = 48, 64
+HM_W, HM_H = 12, 16
+RNG = np.random.default_rng(0)
+# Known peaks: heatmap cells (sub-cell x, y) and SimCC bins (split ratio 2).
+HM_PEAKS = np.column_stack([RNG.uniform(1.2, HM_W - 2.2, 17), RNG.uniform(1.2, HM_H - 2.2, 17)])
+SIMCC_BINS = np.column_stack([RNG.integers(0, 2 * IN_W, 17), RNG.integers(0, 2 * IN_H, 17)])
+
+
+def _save(tmp_path, name, nodes, outputs, inits):
+    inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, IN_H, IN_W])
+    zero = [helper.make_node("ReduceMean", ["image"], ["mean"], axes=[1, 2, 3], keepdims=1),
+            helper.make_node("Mul", ["mean", "zero"], ["nothing"])]
+    inits = inits + [numpy_helper.from_array(np.zeros((1, 1, 1, 1), np.float32), "zero")]
+    graph = helper.make_graph(zero + nodes, name, [inp], outputs, inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / f"{name}.onnx"
+    path.write_bytes(model.SerializeToString())
+    return path
+
+
+def heatmap_model(tmp_path, peaks=HM_PEAKS, sigma=1.5, scale=1.0):
+    yy, xx = np.mgrid[0:HM_H, 0:HM_W]
+    hm = np.stack([np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma ** 2)) for x, y in peaks])
+    const = numpy_helper.from_array((scale * hm[None]).astype(np.float32), "maps")
+    out = helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, ["N", 17, HM_H, HM_W])
+    return _save(tmp_path, "heatmap", [helper.make_node("Add", ["nothing", "maps"], ["heatmaps"])], [out], [const])
+
+
+def simcc_model(tmp_path):
+    sx, sy = np.zeros((1, 17, 2 * IN_W), np.float32), np.zeros((1, 17, 2 * IN_H), np.float32)
+    sx[0, np.arange(17), SIMCC_BINS[:, 0]] = 0.9
+    sy[0, np.arange(17), SIMCC_BINS[:, 1]] = 0.8
+    nodes = [helper.make_node("Squeeze", ["nothing", "axis3"], ["n3"]),
+             helper.make_node("Add", ["n3", "sx"], ["simcc_x"]), helper.make_node("Add", ["n3", "sy"], ["simcc_y"])]
+    outs = [helper.make_tensor_value_info("simcc_x", TensorProto.FLOAT, ["N", 17, 2 * IN_W]),
+            helper.make_tensor_value_info("simcc_y", TensorProto.FLOAT, ["N", 17, 2 * IN_H])]
+    inits = [numpy_helper.from_array(sx, "sx"), numpy_helper.from_array(sy, "sy"),
+             numpy_helper.from_array(np.array([3], np.int64), "axis3")]
+    return _save(tmp_path, "simcc", nodes, outs, inits)
+
+
+def expected_image_points(crop_xy, centre, size):
+    """Crop pixels -> image pixels for an unrotated box (centre at (W/2, H/2))."""
+    return centre + (crop_xy - [IN_W / 2, IN_H / 2]) * (np.asarray(size) / [IN_W, IN_H])
+
+
+def full_frame_box(width, height):
+    aspect = IN_W / IN_H
+    size = (width, width / aspect) if width > aspect * height else (height * aspect, height)
+    return np.array([width / 2 - 0.5, height / 2 - 0.5]), np.array(size)
+
+
+class SpySession:
+    """Wraps an onnxruntime session and records the batch size of each call."""
+
+    def __init__(self, session):
+        self.session, self.batches = session, []
+
+    def run(self, names, feed):
+        self.batches.append(len(next(iter(feed.values()))))
+        return self.session.run(names, feed)
+
+
+@pytest.fixture
+def frames():
+    return [RNG.integers(0, 255, (200, 300, 3), dtype=np.uint8), RNG.integers(0, 255, (240, 180, 3), dtype=np.uint8)]
+
+
+def test_heatmap_model_through_full_frame_crop(tmp_path, frames):
+    det = TopDownDetector(heatmap_model(tmp_path))
+    assert det.model.layout == "heatmap" and det.model.input_size == (IN_W, IN_H)
+    det.model.session = spy = SpySession(det.model.session)
+    kp = det.detect(frames, ["a", "b"])
+    assert spy.batches == [2]                              # both cameras in one call
+    for i, f in enumerate(frames):
+        centre, size = full_frame_box(f.shape[1], f.shape[0])
+        want = expected_image_points(HM_PEAKS * (IN_W / HM_W), centre, size)
+        np.testing.assert_allclose(kp[i, :, :2], want, atol=1e-4)   # log-parabola is exact for Gaussians
+    assert np.all(kp[..., 2] > 0.8) and np.all(kp[..., 2] <= 1)
+
+
+def test_next_box_follows_the_previous_keypoints(tmp_path, frames):
+    det = TopDownDetector(heatmap_model(tmp_path), box_margin=1.25)
+    first = det.detect(frames, ["a", "b"])
+    second = det.detect(frames, ["a", "b"])
+    for i in range(2):
+        lo, hi = first[i, :, :2].min(0), first[i, :, :2].max(0)
+        size = (hi - lo) * 1.25
+        aspect = IN_W / IN_H
+        size = (size[0], size[0] / aspect) if size[0] > aspect * size[1] else (size[1] * aspect, size[1])
+        want = expected_image_points(HM_PEAKS * (IN_W / HM_W), (lo + hi) / 2, size)
+        np.testing.assert_allclose(second[i, :, :2], want, atol=1e-4)
+    det.reset()
+    np.testing.assert_allclose(det.detect(frames, ["a", "b"]), first)
+
+
+def test_simcc_model_decodes_bins(tmp_path, frames):
+    det = TopDownDetector(simcc_model(tmp_path))
+    assert det.model.layout == "simcc"
+    kp = det.detect(frames[:1])
+    centre, size = full_frame_box(300, 200)
+    np.testing.assert_allclose(kp[0, :, :2], expected_image_points(SIMCC_BINS / 2.0, centre, size), atol=1e-9)
+    np.testing.assert_allclose(kp[0, :, 2], 0.8)
+
+
+def test_lost_person_is_nan_and_searched_again(tmp_path, frames):
+    det = TopDownDetector(heatmap_model(tmp_path, scale=0.05), lost_threshold=0.2)
+    kp = det.detect(frames, ["a", "b"])
+    assert np.isnan(kp[..., :2]).all() and np.all(kp[..., 2] < 0.2)
+    assert det._previous == {}
+
+
+def test_models_of_neither_layout_are_refused_with_their_shapes(tmp_path):
+    inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, IN_H, IN_W])
+    out = helper.make_tensor_value_info("mean", TensorProto.FLOAT, ["N", 1, 1, 1])
+    node = helper.make_node("ReduceMean", ["image"], ["mean"], axes=[1, 2, 3], keepdims=1)
+    graph = helper.make_graph([node], "bad", [inp], [out])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / "bad.onnx"
+    path.write_bytes(model.SerializeToString())
+    with pytest.raises(InputError, match=r"outputs match neither.*inputs \[\('N', 3, 64, 48\)\], outputs \[\('N', 1, 1, 1\)\]"):
+        TopDownModel(path)
+    (tmp_path / "junk.onnx").write_bytes(b"junk")
+    with pytest.raises(InputError, match="junk.onnx: not a loadable ONNX model"):
+        TopDownModel(tmp_path / "junk.onnx")
+
+
+def make_session(tmp_path, n_frames=(3, 3)):
+    root = tmp_path / "session"
+    rig = make_rig().subset(["cam_03", "cam_01"])
+    rig.to_toml(root / "calibration.toml")
+    for cam, n in zip(rig.names, n_frames):
+        write_video(root / "trials" / "t1" / "videos" / f"{cam}.avi",
+                    RNG.integers(0, 255, (n, 60, 80, 3), dtype=np.uint8), fps=30)
+    (root / "session.toml").write_text(
+        'subject = "S01"\nfps = 30.0\ncalibration = "calibration.toml"\n'
+        '[[trial]]\nname = "t1"\nkind = "capture"\nvideos = "trials/t1/videos"\n'
+        '[[trial]]\nname = "t2"\nkind = "capture"\nkeypoints2d = "trials/t2/keypoints2d.npz"\n')
+    return root
+
+
+def _tree(root):
+    return sorted((str(p.relative_to(root)), p.stat().st_mtime_ns) for p in root.rglob("*"))
+
+
+def test_detect_session_writes_keypoints_in_calibration_order(tmp_path):
+    root = make_session(tmp_path)
+    before = _tree(root)
+    assert main(["detect", str(root), "--model", str(heatmap_model(tmp_path)), "--out", str(tmp_path / "out")]) == 0
+    kp = load_keypoints2d(tmp_path / "out" / "t1" / "keypoints2d.npz")
+    assert kp.cameras == ("cam_03", "cam_01") and kp.keypoints.shape == (3, 2, 17, 3) and kp.fps == 30.0
+    centre, size = full_frame_box(80, 60)
+    np.testing.assert_allclose(kp.keypoints[0, 0, :, :2],
+                               expected_image_points(HM_PEAKS * (IN_W / HM_W), centre, size), atol=1e-4)
+    assert not (tmp_path / "out" / "t2").exists()
+    assert _tree(root) == before                             # session folder untouched
+
+
+def test_detect_videos_returns_fps(tmp_path):
+    root = make_session(tmp_path)
+    videos = {c: root / "trials" / "t1" / "videos" / f"{c}.avi" for c in ("cam_01", "cam_03")}
+    kp, fps = detect_videos(videos, TopDownDetector(simcc_model(tmp_path)), max_frames=2)
+    assert kp.shape == (2, 2, 17, 3) and fps == 30.0
+
+
+def test_bad_sessions_exit_2_with_the_reason(tmp_path, capsys):
+    root = make_session(tmp_path, n_frames=(3, 2))
+    model = str(heatmap_model(tmp_path))
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "o")]) == 2
+    assert "different frame counts" in capsys.readouterr().err
+    with pytest.raises(InputError, match="cam_03 .*: 3, cam_01 .*: 2"):
+        detect_session(root, tmp_path / "o", model=model)
+    assert main(["detect", str(root), "--model", model, "--out", str(root / "out")]) == 2
+    assert "inside the session folder" in capsys.readouterr().err
+    assert main(["detect", str(root), "--trial", "t2", "--model", model, "--out", str(tmp_path / "o")]) == 2
+    assert "trial 't2' has no 'videos' folder" in capsys.readouterr().err
+    (root / "trials" / "t1" / "videos" / "cam_01.avi").write_bytes(b"broken")
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "o")]) == 2
+    assert "cam_01.avi: video could not be opened" in capsys.readouterr().err
+    assert main(["detect", str(root), "--model", str(tmp_path / "none.onnx"), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
