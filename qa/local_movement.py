@@ -141,8 +141,10 @@ def count_voxels(points, side):
     idx -= idx.min(axis=0)
     span = idx.max(axis=0) + 1
     if float(span[0]) * float(span[1]) * float(span[2]) < 2.0 ** 62:
-        # One int64 key per voxel is much faster to make unique than rows.
-        return int(np.unique((idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]).size)
+        # One int64 key per voxel; counting distinct keys after a sort is the
+        # size of np.unique, and far faster than np.unique's hashing (numpy 2.x).
+        key = np.sort((idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2])
+        return 1 + int(np.count_nonzero(key[1:] != key[:-1]))
     return int(np.unique(idx, axis=0).shape[0])
 
 
