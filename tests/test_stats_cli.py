@@ -165,3 +165,25 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     # Inputs are all read before anything is written: a bad second input leaves no output.
     assert main(["stats", inputs[0], str(tmp_path / "wrong.npy"), "--fps", "90", "--out", str(tmp_path / "o2")]) == 2
     assert not (tmp_path / "o2").exists()
+
+
+def _synth_trial():
+    try:
+        from sportspose.qa.synth import synth_trial
+    except ImportError:
+        try:
+            from sportspose.qa.synth.trial import synth_trial
+        except ImportError:
+            pytest.skip("the synthetic lab (sportspose.qa.synth.synth_trial) is not in this checkout")
+    return synth_trial
+
+
+def test_synthetic_tennis_has_fast_wrists():
+    trial = _synth_trial()("tennis", seed=0)
+    r = compute_stats([Dataset("tennis", (Sequence("tennis", trial.keypoints3d, trial.fps),))], n_sides=20)
+    k = r.kinematics.set_index("joint")
+    # A serve: wrists reach several m/s, well above the hips.
+    assert 2.0 < k.loc["wrist", "p95_speed_m_s"] < 20.0
+    assert k.loc["wrist", "mean_speed_m_s"] > 2 * k.loc["hip", "mean_speed_m_s"]
+    n = len(trial.keypoints3d)
+    assert all(1 / (2 * n) < auc < 1 for auc in r.local_movement["auc"])
