@@ -1,0 +1,55 @@
+"""``sportspose synth OUT``: write a synthetic session folder with its ground truth."""
+from pathlib import Path
+
+from tqdm import tqdm
+
+from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "synth", help="write a synthetic session (rig, subject, markers, 2D detections) with ground truth",
+        description="Simulate the paper's lab: 7 cameras (1920x1200, lens distortion) around a 2 x 2 m volume, "
+                    "a subject doing calibration trials (static, range of motion) and the sports at 90 Hz, "
+                    "markers (C3D, soft-tissue noise, gaps) and 2D detections with realistic errors "
+                    "(noise, occlusion, left/right swaps, outliers, misses). Writes OUT/session.toml, "
+                    "calibration.toml, markerset.toml, trials/<trial>/{keypoints2d.npz,markers.c3d} and "
+                    "ground_truth.npz.")
+    p.add_argument("out", metavar="OUT", type=Path, help="session folder to create (must be empty or absent)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same session "
+                                                       "(default: 0)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="markerless frames per trial at 90 Hz (default: each activity's natural length, "
+                        "about 2-3 s; range of motion 10 s)")
+    p.add_argument("--reps", type=int, default=1, metavar="N", help="repetitions of each activity (default: 1)")
+    p.add_argument("--activities", nargs="+", default=list(ACTIVITIES), metavar="ACTIVITY",
+                   choices=list(ACTIVITIES + CALIBRATION_ACTIVITIES),
+                   help=f"evaluation activities (default: all of {', '.join(ACTIVITIES)})")
+    p.add_argument("--no-errors", action="store_true",
+                   help="detections with pixel noise only: no swaps, outliers, occlusion errors or misses")
+    p.add_argument("--pixel-sigma", type=float, default=2.0, metavar="PX",
+                   help="SD of the 2D pixel noise, px (default: 2.0)")
+    p.add_argument("--subject-prefix", default=None, metavar="S",
+                   help="prefix C3D marker labels as S:LABEL, as Qualisys and Vicon do (default: none)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty OUT")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from sportspose.qa.synth import DetectorErrors, write_session
+
+    errors = DetectorErrors.off(pixel_sigma=args.pixel_sigma) if args.no_errors \
+        else DetectorErrors(pixel_sigma=args.pixel_sigma)
+    if args.frames is not None and args.frames < 10:
+        from sportspose.protocols.errors import InputError
+        raise InputError(f"--frames is {args.frames} but the synthetic lab needs at least 10")
+    path = write_session(args.out, seed=args.seed, activities=tuple(args.activities), reps=args.reps,
+                         n_frames=args.frames, errors=errors, subject_prefix=args.subject_prefix,
+                         overwrite=args.overwrite,
+                         progress=lambda items: tqdm(items, desc="synth trials", unit="trial", disable=None))
+    files = sorted(p for p in path.rglob("*") if p.is_file())
+    size = sum(p.stat().st_size for p in files)
+    print(f"wrote {path}: {len(files)} files, {size / 1e6:.2f} MB "
+          f"(session.toml, calibration.toml, markerset.toml, trials/*/keypoints2d.npz, trials/*/markers.c3d, "
+          f"ground_truth.npz)")
+    return 0

@@ -1,0 +1,175 @@
+"""Write a complete synthetic session folder (FORMATS.md) and its ground truth.
+
+Layout: session.toml, calibration.toml, markerset.toml, trials/<trial>/
+keypoints2d.npz and markers.c3d (written with ezc3d, as Qualisys exports
+them), and ground_truth.npz with the truth the QA is checked against.
+"""
+import io
+import zipfile
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+
+from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.files import atomic_path, write_text_atomic
+from sportspose.protocols.markerset import default_markerset
+from sportspose.protocols.skeleton import JOINT_NAMES
+from sportspose.pipeline.arrays_io import save_keypoints2d
+
+from .body import make_subject
+from .detector import ERROR_KINDS, DetectorErrors
+from .rig import make_rig
+from .trial import synth_trial, true_protocol_weights
+
+CALIBRATION_TRIALS = (("static_01", "static"), ("rom_01", "range_of_motion"))
+_ZIP_DATE = (2020, 1, 1, 0, 0, 0)   # fixed member dates: a rerun writes identical bytes
+
+
+def write_c3d(path, markers, labels, *, fps, subject_prefix=None, n_cameras=7):
+    """Write markers to a C3D file the way a marker system exports them.
+
+    Parameters
+    ----------
+    path : path
+    markers : ndarray, shape (n_frames, n_markers, 3)
+        mm; NaN rows are gaps, written with residual -1 (C3D's "invalid").
+    labels : sequence of str
+    fps : float
+        ``POINT:RATE``.
+    subject_prefix : str, optional
+        Labels become ``PREFIX:LABEL`` (as Qualisys and Vicon write them).
+    n_cameras : int
+        Bits of the per-sample camera mask (all cameras saw a valid sample).
+    """
+    markers = np.asarray(markers, float)
+    labels = [f"{subject_prefix}:{m}" if subject_prefix else str(m) for m in labels]
+    if markers.ndim != 3 or markers.shape[1:] != (len(labels), 3):
+        raise InputError(f"markers has shape {markers.shape} but expected (n_frames, {len(labels)}, 3)")
+    n_frames, n_markers = markers.shape[:2]
+    valid = np.isfinite(markers).all(axis=-1)                      # (F, M)
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = labels
+    c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [""] * n_markers
+    points = np.ones((4, n_markers, n_frames))
+    points[:3] = np.where(valid[..., None], markers, np.nan).transpose(2, 1, 0)
+    # A plausible QTM residual (mm) for valid samples, -1 for gaps.
+    residuals = np.where(valid, 0.8, -1.0).T[None]
+    masks = np.repeat(valid.T[None], n_cameras, axis=0)
+    c3d["data"]["points"] = points
+    c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": masks}
+    with atomic_path(path) as tmp:
+        c3d.write(str(tmp))
+
+
+def save_npz_deterministic(path, arrays):
+    """Write an .npz (uncompressed members, fixed dates) atomically; same arrays, same bytes."""
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for key, value in arrays.items():
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+                info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, buf.getvalue())
+
+
+def _toml_str(s):
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _trial_plan(activities, reps):
+    plan = [(name, "calibration", act) for name, act in CALIBRATION_TRIALS]
+    for act in activities:
+        for rep in range(1, reps + 1):
+            plan.append((f"{act}_{rep:02d}", "evaluation", act))
+    return plan
+
+
+def _check_out_dir(out_dir, overwrite):
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"{out} is not empty; choose an empty folder or pass overwrite=True (--overwrite)")
+    return out
+
+
+def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
+                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None):
+    """Write a synthetic session folder and ground_truth.npz.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if needed; must be empty unless ``overwrite``.
+    seed : int
+        Seeds rig, subject and every trial (trial seeds derive from it).
+    activities : sequence of str
+        Evaluation activities, each recorded ``reps`` times ("tennis_01", ...).
+        The calibration trials "static_01" and "rom_01" always come first.
+    n_frames : int, optional
+        Markerless frames per trial; default each activity's natural length.
+    errors : DetectorErrors
+    subject_prefix : str, optional
+        C3D labels carry ``PREFIX:`` as Qualisys / Vicon exports do.
+    marker_lead : int
+        Marker frames before the first markerless frame (``marker_frame_offset``).
+    progress : callable, optional
+        Wraps the iterable of trials (e.g. ``tqdm``).
+
+    Returns
+    -------
+    Path
+        The session folder.
+    """
+    out = _check_out_dir(out_dir, overwrite)
+    unknown = [a for a in activities if a not in ACTIVITIES + CALIBRATION_ACTIVITIES]
+    if unknown:
+        raise InputError(f"unknown activities {', '.join(map(repr, unknown))}; expected some of {', '.join(ACTIVITIES)}")
+    if int(reps) < 1:
+        raise InputError(f"reps is {reps} but expected at least 1")
+    out.mkdir(parents=True, exist_ok=True)
+    rig = make_rig(seed=seed)
+    subject = make_subject(seed=seed, name=subject_name)
+    ms = default_markerset()
+    rig.to_toml(out / "calibration.toml")
+    with ms.source.open("rb") as f:
+        markerset_bytes = f.read()
+    with atomic_path(out / "markerset.toml") as tmp:
+        tmp.write_bytes(markerset_bytes)
+
+    truth = {"joint_names": np.array(JOINT_NAMES), "protocol_weights": true_protocol_weights(subject, ms),
+             "error_kinds": np.array(ERROR_KINDS), "marker_labels": np.array(subject.marker_labels)}
+    lines = ["# Synthetic session written by `sportspose synth` (sportspose.qa.synth).",
+             f"# seed = {int(seed)}; truth in ground_truth.npz.",
+             f"subject = {_toml_str(subject.name)}",
+             "fps = 90.0                         # Hz, both systems (hardware-synchronised)",
+             'calibration = "calibration.toml"',
+             'markerset = "markerset.toml"', ""]
+    plan = _trial_plan(activities, int(reps))
+    items = progress(plan) if progress else plan
+    for i, (name, kind, activity) in enumerate(items):
+        trial_seed = int(np.random.SeedSequence([int(seed), i]).generate_state(1)[0])
+        t = synth_trial(activity, seed=trial_seed, n_frames=n_frames, fps=90.0, rig=rig, subject=subject,
+                        errors=errors, marker_lead=marker_lead)
+        folder = out / "trials" / name
+        save_keypoints2d(folder / "keypoints2d.npz", t.keypoints2d, rig.names, fps=t.fps)
+        write_c3d(folder / "markers.c3d", t.markers, t.marker_labels, fps=t.fps, subject_prefix=subject_prefix,
+                  n_cameras=len(rig))
+        truth[f"{name}/keypoints3d"] = t.keypoints3d
+        truth[f"{name}/joint_centres"] = t.joint_centres
+        truth[f"{name}/error_kind"] = t.error_kind
+        truth[f"{name}/markers_clean"] = t.markers_clean.astype(np.float32)
+        lines += ["[[trial]]", f"name = {_toml_str(name)}", f"kind = {_toml_str(kind)}",
+                  f"activity = {_toml_str(activity)}",
+                  f'keypoints2d = "trials/{name}/keypoints2d.npz"',
+                  f'markers = "trials/{name}/markers.c3d"',
+                  f"marker_frame_offset = {t.marker_frame_offset}   # marker frame i + offset = markerless frame i",
+                  f"# synthetic trial seed {trial_seed}", ""]
+    save_npz_deterministic(out / "ground_truth.npz", truth)
+    write_text_atomic(out / "session.toml", "\n".join(lines))
+    return out
