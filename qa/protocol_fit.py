@@ -135,7 +135,7 @@ def local_frames(m1, m2, m3, *, min_sine=MIN_SINE):
         Columns ``v1/|v1|``, ``v2/|v2|``, ``v3/|v3|``; NaN where a marker is
         missing or the triplet is degenerate.
     """
-    m1, m2, m3 = (np.asarray(m, dtype=float) for m in (m1, m2, m3))
+    m1, m2, m3 = np.broadcast_arrays(*(np.asarray(m, dtype=float) for m in (m1, m2, m3)))
     v1, v2 = m2 - m1, m3 - m1
     v3 = np.cross(v1, v2)
     n1, n2, n3 = (np.linalg.norm(v, axis=-1, keepdims=True) for v in (v1, v2, v3))

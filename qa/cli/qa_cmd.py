@@ -1,0 +1,86 @@
+"""``sportspose qa SESSION --out DIR``: validate markerless results against markers (paper Sec. 5)."""
+import sys
+import warnings
+
+from sportspose.protocols.errors import InputError
+
+
+def add_parser(subparsers):
+    from sportspose.qa.report import Thresholds
+
+    d = Thresholds()
+    p = subparsers.add_parser(
+        "qa", help="validate markerless 3D joints against a marker-based system (Table 2, report.html)",
+        description="Section 5 of the SportsPose paper for one session: read the C3D markers of every "
+                    "calibration and evaluation trial (mm, gaps as NaN), synchronise them with the "
+                    "markerless joints (marker_frame_offset, same rate), fit the joint-protocol weights "
+                    "w of Eq. (5) over all calibration trials, map the evaluation markers to reference "
+                    "joints (Eq. 6) and score them (Eq. 7: mean error, hip-aligned MPJPE, PA-MPJPE). "
+                    "Trials without poses3d are reconstructed from keypoints2d first (into DIR/poses3d). "
+                    "Writes per_activity.csv, per_joint.csv, protocol_fit.csv and report.html into DIR "
+                    "and prints the Table-2 layout. The session folder is never modified.")
+    p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--trial", action="append", metavar="NAME",
+                   help="score only this evaluation trial (repeatable; default: all). "
+                        "Calibration trials are always all used for the fit")
+    p.add_argument("--resample", action="store_true",
+                   help="resample markers to the session fps (linear) when the C3D rate differs; "
+                        "default: a rate mismatch is an error")
+    p.add_argument("--keep-prefix", action="store_true",
+                   help="keep subject prefixes of C3D labels ('Derrick:LASI'); default: strip them")
+    p.add_argument("--poses3d-dir", metavar="DIR",
+                   help="where reconstructions of trials without poses3d go (default: OUT/poses3d)")
+    p.add_argument("--max-lag", type=int, default=10, metavar="FRAMES",
+                   help="search range of the sync cross-correlation check, frames (default: 10)")
+    p.add_argument("--max-mean-error-mm", type=float, default=d.max_mean_error_mm, metavar="MM",
+                   help=f"pass/fail: largest Total mean error, mm (default: {d.max_mean_error_mm:g})")
+    p.add_argument("--max-mpjpe-mm", type=float, default=d.max_mpjpe_mm, metavar="MM",
+                   help=f"pass/fail: largest Total MPJPE, mm (default: {d.max_mpjpe_mm:g})")
+    p.add_argument("--max-pa-mpjpe-mm", type=float, default=d.max_pa_mpjpe_mm, metavar="MM",
+                   help=f"pass/fail: largest Total PA-MPJPE, mm (default: {d.max_pa_mpjpe_mm:g})")
+    p.add_argument("--max-fit-rms-mm", type=float, default=d.max_fit_rms_mm, metavar="MM",
+                   help=f"pass/fail: largest joint-protocol fit RMS, mm (default: {d.max_fit_rms_mm:g})")
+    p.add_argument("--max-sync-lag", type=int, default=d.max_sync_lag_frames, metavar="FRAMES",
+                   help=f"pass/fail and warning: largest |lag| of the sync check, frames "
+                        f"(default: {d.max_sync_lag_frames})")
+    p.add_argument("--fail-exit-code", action="store_true",
+                   help="exit with status 1 when the verdict is FAIL (default: 0 whenever QA ran)")
+    p.set_defaults(func=run)
+    return p
+
+
+def thresholds_from_args(args):
+    from sportspose.qa.report import Thresholds
+
+    try:
+        return Thresholds(max_mean_error_mm=args.max_mean_error_mm, max_mpjpe_mm=args.max_mpjpe_mm,
+                          max_pa_mpjpe_mm=args.max_pa_mpjpe_mm, max_fit_rms_mm=args.max_fit_rms_mm,
+                          max_sync_lag_frames=args.max_sync_lag)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def print_result(result, *, stream=None):
+    """Table 2, the verdict, findings and where the files are."""
+    stream = stream or sys.stdout
+    print(result.table2, file=stream)
+    print(f"\n{result.verdict.line()}", file=stream)
+    for note in result.warnings:
+        print(f"note: {note}", file=stream)
+    print(f"report: {result.files['report']}", file=stream)
+
+
+def run(args):
+    from sportspose.qa.workbench import SyncWarning, run_qa
+
+    if args.max_lag < 1:
+        raise InputError(f"--max-lag is {args.max_lag} but expected a positive number of frames")
+    thresholds = thresholds_from_args(args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SyncWarning)  # printed below as notes
+        result = run_qa(args.session, args.out, thresholds=thresholds, progress=True, trials=args.trial,
+                        resample_markers=args.resample, strip_prefix=not args.keep_prefix,
+                        poses3d_dir=args.poses3d_dir, max_lag=args.max_lag)
+    print_result(result)
+    return 1 if (args.fail_exit_code and not result.verdict.passed) else 0
