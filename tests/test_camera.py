@@ -134,3 +134,16 @@ def test_bad_calibration_messages(tmp_path):
         CameraGroup.from_toml(path)
     with pytest.raises(InputError, match="calibration file not found"):
         CameraGroup.from_toml(tmp_path / "nope.toml")
+
+
+def test_batched_rodrigues_agrees_with_opencv():
+    from sportspose.pipeline.geometry import matrix_to_rodrigues, rodrigues_to_matrix
+
+    rng = np.random.default_rng(5)
+    rvecs = rng.normal(0, 1.2, (4, 6, 3))
+    rvecs[0, 0] = 0.0
+    R = rodrigues_to_matrix(rvecs)
+    assert R.shape == (4, 6, 3, 3)
+    for idx in np.ndindex(4, 6):
+        np.testing.assert_allclose(R[idx], cv2.Rodrigues(rvecs[idx])[0], atol=1e-12)
+    np.testing.assert_allclose(rodrigues_to_matrix(matrix_to_rodrigues(R)), R, atol=1e-12)
