@@ -29,12 +29,32 @@ SEGMENT_INDEX = {name: i for i, name in enumerate(SEGMENTS)}
 PARENTS = (None, "pelvis", "thorax", "thorax", "l_upper_arm", "thorax", "r_upper_arm",
            "pelvis", "l_thigh", "l_shank", "pelvis", "r_thigh", "r_shank")
 
+# Segments a keypoint belongs to (its own and the one distal to the joint): they
+# hide it only when the line of sight runs through their core (see detector).
+_OWN = {"nose": ("head",), "eye": ("head",), "ear": ("head",), "shoulder": ("upper_arm",),
+        "elbow": ("upper_arm", "forearm"), "wrist": ("forearm",), "hip": ("pelvis", "thigh"),
+        "knee": ("thigh", "shank"), "ankle": ("shank", "foot")}
+
+
+def _own_segments():
+    own = np.zeros((N_JOINTS, len(SEGMENTS)), dtype=bool)
+    for j, name in enumerate(JOINT_NAMES):
+        side, _, part = name.rpartition("_")
+        for seg in _OWN[part]:
+            full = seg if seg in SEGMENT_INDEX else f"{side[0]}_{seg}"
+            own[j, SEGMENT_INDEX[full]] = True
+    own.setflags(write=False)
+    return own
+
+
 # Stature ratios (Winter, after Drillis & Contini).
 _RATIOS = {
     "hip_height": 0.530, "knee_height": 0.285, "ankle_height": 0.039, "shoulder_height": 0.818,
     "upper_arm": 0.186, "forearm": 0.146, "hand": 0.108, "foot_length": 0.152,
     "shoulder_width": 0.259, "hip_width": 0.191, "head_height": 0.130,
 }
+
+KEYPOINT_OWN_SEGMENTS = _own_segments()   # (17, n_segments) bool
 
 # Soft-tissue artefact: markers over muscle mass move most (Leardini et al. 2005).
 _SOFT_TISSUE_SCALE = {"LTHI": 2.0, "RTHI": 2.0, "LUPA": 1.8, "RUPA": 1.8, "LFRA": 1.3, "RFRA": 1.3,

@@ -138,13 +138,15 @@ def _segment_distance(p1, q1, p2, q2):
     return np.sqrt(np.sum(diff * diff, -1))
 
 
-def occlusion_mask(centers, points, capsules, radii, face_normals, *, clearance_mm=40.0):
+def occlusion_mask(centers, points, capsules, radii, face_normals, own, *, clearance_mm=40.0):
     """Which keypoints each camera cannot see.
 
     A keypoint is hidden from a camera when the line of sight, stopped
-    ``clearance_mm`` short of the point, passes through a body capsule that
-    does not itself contain the point, or when it is a facial point whose
-    outward normal faces away from the camera.
+    ``clearance_mm`` short of the point, passes through the capsule of
+    another segment; or when it passes through the core (half the radius) of
+    one of the keypoint's own segments, stopped one radius short (the far hip
+    behind the pelvis, a face seen from behind); or when it is a facial point
+    whose outward normal faces away from the camera.
 
     Parameters
     ----------
@@ -154,6 +156,8 @@ def occlusion_mask(centers, points, capsules, radii, face_normals, *, clearance_
     radii : ndarray, shape (n_segments,)
     face_normals : ndarray, shape (n_frames, 17, 3)
         Zero for body joints.
+    own : ndarray of bool, shape (17, n_segments)
+        The keypoint's own segments.
 
     Returns
     -------
@@ -163,15 +167,13 @@ def occlusion_mask(centers, points, capsules, radii, face_normals, *, clearance_
     C = centers[None, :, None, None, :]                          # (1, C, 1, 1, 3)
     ray = P - C
     length = np.linalg.norm(ray, axis=-1, keepdims=True)
-    end = P - clearance_mm * ray / np.maximum(length, 1e-9)
+    unit = ray / np.maximum(length, 1e-9)
+    stop = np.where(own, radii, clearance_mm)[None, None, :, :, None]   # (1, 1, J, S, 1)
     a0 = capsules[:, None, None, :, 0, :]                        # (F, 1, 1, S, 3)
     a1 = capsules[:, None, None, :, 1, :]
-    hit = _segment_distance(C, end, a0, a1) < radii              # (F, C, J, S)
-    inside = _segment_distance(points[:, :, None, :], points[:, :, None, :],
-                               capsules[:, None, :, 0, :], capsules[:, None, :, 1, :]) < radii   # (F, J, S)
-    hidden = (hit & ~inside[:, None]).any(axis=-1)
-    view = (points[:, None] - centers[None, :, None]) / np.maximum(length[..., 0, 0][..., None], 1e-9)
-    facing_away = np.einsum("fjd,fcjd->fcj", face_normals, view) > 0.2
+    dist = _segment_distance(C, P - stop * unit, a0, a1)         # (F, C, J, S)
+    hidden = (dist < np.where(own, 0.5 * radii, radii)[None, None]).any(axis=-1)
+    facing_away = np.einsum("fjd,fcjd->fcj", face_normals, unit[:, :, :, 0, :]) > 0.2
     return hidden | facing_away
 
 
@@ -188,7 +190,7 @@ def _swap_start_rate(coverage, max_len):
     return 0.5 * (lo + hi)
 
 
-def simulate_detections(rig, keypoints, *, capsules, radii, face_normals, lateral_axes, errors, rng):
+def simulate_detections(rig, keypoints, *, capsules, radii, face_normals, own_segments, lateral_axes, errors, rng):
     """2D detections of true keypoints with realistic errors.
 
     Parameters
@@ -200,6 +202,7 @@ def simulate_detections(rig, keypoints, *, capsules, radii, face_normals, latera
         Body capsules in the world, mm.
     radii : ndarray, shape (n_segments,)
     face_normals : ndarray, shape (n_frames, 17, 3)
+    own_segments : ndarray of bool, shape (17, n_segments)
     lateral_axes : ndarray, shape (n_frames, 3)
         Pelvis left-right axis in the world (for the side-view swap bias).
     errors : DetectorErrors
@@ -236,7 +239,7 @@ def simulate_detections(rig, keypoints, *, capsules, radii, face_normals, latera
 
     codes = np.full(shape, OK, dtype=np.int8)
     if errors.occlusion:
-        hidden = occlusion_mask(rig.centers, keypoints, capsules, radii, face_normals)
+        hidden = occlusion_mask(rig.centers, keypoints, capsules, radii, face_normals, own_segments)
         codes[hidden] = OCCLUDED
 
     if errors.swap_rate > 0:

@@ -14,7 +14,7 @@ from sportspose.protocols.markerset import default_markerset
 from sportspose.protocols.skeleton import JOINT_NAMES, LEFT_HIP, RIGHT_HIP
 
 from .activities import SCRIPTS
-from .body import SEGMENT_INDEX, make_subject
+from .body import KEYPOINT_OWN_SEGMENTS, SEGMENT_INDEX, make_subject
 from .detector import DetectorErrors, simulate_detections
 from .kinematics import to_world
 from .motion import _smooth_noise, build_motion
@@ -184,7 +184,7 @@ def synth_trial(activity, *, seed=0, n_frames=None, fps=90.0, rig=None, subject=
     normals[:, np.linalg.norm(subject.face_normals_local, axis=1) == 0] = 0.0
     lateral = Rm[:, SEGMENT_INDEX["pelvis"], :, 1]
     kp2d, codes = simulate_detections(rig, kp_all[sl], capsules=caps, radii=subject.capsule_radii,
-                                      face_normals=normals, lateral_axes=lateral, errors=errors, rng=rng)
+                                      face_normals=normals, own_segments=KEYPOINT_OWN_SEGMENTS, lateral_axes=lateral, errors=errors, rng=rng)
     for a in (kp_all, jc_all, kp2d, codes, markers, clean, R, O):
         a.setflags(write=False)
     return SynthTrial(activity=activity, fps=float(fps), rig=rig, subject=subject, errors=errors, seed=int(seed),
