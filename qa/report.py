@@ -80,7 +80,7 @@ def evaluate_thresholds(per_activity, fit, syncs, thresholds):
     lags = [s.lag for s in syncs if s is not None]
     bad = [s.trial for s in syncs if s is not None and not s.ok]
     worst_lag = max((abs(x) for x in lags if x is not None), default=0)
-    checks.append(Check("sync offset (speed cross-correlation)",
+    checks.append(Check("sync offset (velocity cross-correlation)",
                         f"worst |lag| {worst_lag} frames" + (f"; unchecked or off: {', '.join(bad)}" if bad else ""),
                         f"<= {thresholds.max_sync_lag_frames} frames", not bad))
     return Verdict(tuple(checks))
@@ -174,7 +174,7 @@ def build_html(result):
                         sync_rows, classes=["bad" if (t.sync is not None and not t.sync.ok) else "" for t in all_trials]))
     parts.append('<p class="note">Gaps (NaN) are left out of every metric: a joint-frame is scored only where the '
                  "markers of its triplet and the markerless joint are both present. The lag is the shift (in frames) "
-                 "that best aligns marker-derived and markerless joint speeds beyond marker_frame_offset; 0 confirms "
+                 "that best aligns marker-derived and markerless joint velocities beyond marker_frame_offset; 0 confirms "
                  "the offset.</p>")
     labels = list(dict.fromkeys(lab for t in all_trials for lab in t.marker_gaps))
     gaps = np.array([[t.marker_gaps.get(lab, np.nan) for lab in labels] for t in all_trials])

@@ -3,7 +3,7 @@
 The two systems share a hardware trigger (paper Sec. 5.1): marker frame
 ``i + marker_frame_offset`` belongs to markerless frame ``i``, and the rates
 must match. This module applies the offset, checks or resamples the rate, and
-checks the offset independently by cross-correlating joint speeds.
+checks the offset independently by cross-correlating joint velocities.
 """
 from dataclasses import dataclass
 
@@ -125,12 +125,16 @@ class SyncCheck:
         if self.lag is None:
             return f"{self.trial}: sync not checked ({self.reason})"
         verdict = "confirmed" if self.ok else "DISAGREES"
-        return (f"{self.trial}: marker_frame_offset {self.offset}, speed cross-correlation best at "
+        return (f"{self.trial}: marker_frame_offset {self.offset}, velocity cross-correlation best at "
                 f"lag {self.lag:+d} frames (r = {self.correlation:.2f}) - {verdict}")
 
 
-def joint_speed(points):
-    """Speed of every joint between consecutive frames.
+def joint_velocity(points):
+    """Velocity of every joint between consecutive frames, one channel per joint and axis.
+
+    Signed velocity components rather than speed magnitudes: they change sign
+    with the direction of motion, which sharpens the correlation peak for slow,
+    smooth movements whose speed profile alone is flat.
 
     Parameters
     ----------
@@ -138,11 +142,11 @@ def joint_speed(points):
 
     Returns
     -------
-    ndarray, shape (n_frames - 1, n_joints)
-        In length units per frame; NaN where the joint is missing in either frame.
+    ndarray, shape (n_frames - 1, n_joints * 3)
+        Length units per frame; NaN where the joint is missing in either frame.
     """
     points = np.asarray(points, dtype=float)
-    return np.linalg.norm(np.diff(points, axis=0), axis=-1)
+    return np.diff(points, axis=0).reshape(max(points.shape[0] - 1, 0), -1)
 
 
 def cross_correlate_lag(reference, signal, *, offset=0, max_lag=10, min_overlap=20):
@@ -198,11 +202,11 @@ def cross_correlate_lag(reference, signal, *, offset=0, max_lag=10, min_overlap=
 
 def check_offset(trial, reference_joints, markerless_joints, *, offset, fps, max_lag=10, tolerance=1,
                  min_overlap=20, cutoff_hz=6.0):
-    """Check ``marker_frame_offset`` by cross-correlating joint speeds.
+    """Check ``marker_frame_offset`` by cross-correlating joint velocities.
 
     Both streams are low-pass filtered first (zero-lag Butterworth, ``cutoff_hz``)
     so that frame-to-frame jitter of the markerless joints does not swamp the
-    speed; the filter has no lag, so it cannot shift the result.
+    velocity; the filter has no lag, so it cannot shift the result.
 
     Parameters
     ----------
@@ -221,12 +225,12 @@ def check_offset(trial, reference_joints, markerless_joints, *, offset, fps, max
     -------
     SyncCheck
     """
-    ref_speed = joint_speed(_smooth(reference_joints, cutoff_hz, fps))
-    sig_speed = joint_speed(_smooth(markerless_joints, cutoff_hz, fps))
-    lag, corr = cross_correlate_lag(ref_speed, sig_speed, offset=offset, max_lag=max_lag,
+    ref_vel = joint_velocity(_smooth(reference_joints, cutoff_hz, fps))
+    sig_vel = joint_velocity(_smooth(markerless_joints, cutoff_hz, fps))
+    lag, corr = cross_correlate_lag(ref_vel, sig_vel, offset=offset, max_lag=max_lag,
                                     min_overlap=min_overlap)
-    n = int(np.isfinite(sig_speed).any(axis=-1).sum())
-    reason = None if lag is not None else f"fewer than {min_overlap} frames with speeds in both streams"
+    n = int(np.isfinite(sig_vel).any(axis=-1).sum())
+    reason = None if lag is not None else f"fewer than {min_overlap} frames with velocities in both streams"
     return SyncCheck(trial, int(offset), lag, corr, int(tolerance), n, reason)
 
 

@@ -143,3 +143,236 @@ def make_scene_session(root, *, activities=("jump", "tennis"), reps=1, n_frames=
     return root, truth
 
 
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _hashes(root):
+    import hashlib
+    return {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def synth_session_with_poses(root, *, noise=3.0, n_frames=120, seed=0):
+    """The synthetic lab's session plus poses3d = true COCO keypoints + known noise."""
+    from sportspose.qa.synth import write_session
+
+    write_session(root, seed=seed, activities=("jump", "tennis"), n_frames=n_frames)
+    truth = np.load(root / "ground_truth.npz")
+    rng = np.random.default_rng(seed + 7)
+    text = (root / "session.toml").read_text()
+    for name in ("static_01", "rom_01", "jump_01", "tennis_01"):
+        k = truth[f"{name}/keypoints3d"]
+        save_poses3d(root / "trials" / name / "poses3d.npz", k + rng.normal(0, noise, k.shape), fps=FPS)
+        key = f'keypoints2d = "trials/{name}/keypoints2d.npz"'
+        assert key in text
+        text = text.replace(key, f'poses3d = "trials/{name}/poses3d.npz"\n{key}')
+    (root / "session.toml").write_text(text)
+    return root, truth
+
+
+def independent_table(session_root, fit_csv):
+    """Table 2 recomputed from the raw C3D with plain loops: Eq. (6), then Eq. (7)."""
+    import ezc3d
+    import tomllib
+
+    from sportspose.pipeline.arrays_io import load_poses3d
+
+    cfg = tomllib.loads((session_root / "session.toml").read_text())
+    fit = {r["joint"]: r for r in _read_csv(fit_csv)}
+    per_activity = {}
+    for t in cfg["trial"]:
+        if t["kind"] != "evaluation":
+            continue
+        c3d = ezc3d.c3d(str(session_root / t["markers"]))
+        labels = [lab.split(":")[-1] for lab in c3d["parameters"]["POINT"]["LABELS"]["value"]]
+        raw = c3d["data"]["points"][:3]  # (3, M, F), mm
+        pred = load_poses3d(session_root / t["poses3d"]).joints
+        off = t.get("marker_frame_offset", 0)
+        frames = {"none": [], "hip": [], "procrustes": []}
+        for f in range(pred.shape[0]):
+            ref = np.full((17, 3), np.nan)
+            for j, name in enumerate(JOINT_NAMES):
+                r = fit[name]
+                m1, m2, m3 = (raw[:, labels.index(r[k]), f + off] for k in ("m1", "m2", "m3"))
+                v1, v2 = m2 - m1, m3 - m1
+                v3 = np.cross(v1, v2)
+                A = np.column_stack([v1 / np.linalg.norm(v1), v2 / np.linalg.norm(v2), v3 / np.linalg.norm(v3)])
+                ref[j] = A @ np.array([float(r["w1"]), float(r["w2"]), float(r["w3"])]) + m1
+            ok = np.isfinite(ref).all(1) & np.isfinite(pred[f]).all(1)
+            if not ok.any():
+                continue
+            p, q = pred[f], ref
+            frames["none"].append(np.linalg.norm(p[ok] - q[ok], axis=1).mean())
+            hip = (q[11] + q[12]) / 2 - (p[11] + p[12]) / 2
+            hip_ok = ok & np.isfinite(hip).all()
+            if hip_ok.any():
+                frames["hip"].append(np.linalg.norm(p[hip_ok] + hip - q[hip_ok], axis=1).mean())
+            aligned = procrustes_align(p[None], q[None])[0][0]  # checked against an SVD in test_metrics
+            frames["procrustes"].append(np.linalg.norm(aligned[ok] - q[ok], axis=1).mean())
+        acc = per_activity.setdefault(t["activity"], {"none": [], "hip": [], "procrustes": []})
+        for a in acc:
+            acc[a].extend(frames[a])
+    return {act: {a: float(np.mean(v)) for a, v in d.items()} for act, d in per_activity.items()}
+
+
+# ----------------------------------------------------------------------------- tests
+
+@pytest.fixture(scope="module")
+def synth_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth") / "session"
+    root, truth = synth_session_with_poses(root)
+    before = _hashes(root)
+    out = tmp_path_factory.mktemp("qa_out")
+    result = run_qa(root, out, progress=False)
+    return root, truth, result, out, before
+
+
+def test_synth_lab_fitted_weights_reproduce_generator(synth_run):
+    _, truth, result, _, _ = synth_run
+    assert not result.fit.failures
+    assert all(j.choice == "fixed" for j in result.fit.joints)
+    # 3 mm markerless noise and ~2 mm marker noise over 240 calibration frames.
+    np.testing.assert_allclose(result.fit.weights, truth["protocol_weights"], atol=2.0)
+    for jf in result.fit.joints:
+        assert jf.fit_rms_mm < 8.0 and jf.loto_rms_mm >= jf.fit_rms_mm * 0.95
+
+
+def test_synth_lab_table_matches_independent_computation(synth_run):
+    root, truth, result, out, _ = synth_run
+    rows = _read_csv(out / "per_activity.csv")
+    assert list(rows[0]) == ["activity", "n_trials", "n_frames", "mean_error_mm", "mpjpe_mm", "pa_mpjpe_mm"]
+    assert [r["activity"] for r in rows] == ["jump", "tennis", "Total"]
+    expect = independent_table(root, out / "protocol_fit.csv")
+    for r in rows[:2]:
+        for col, a in (("mean_error_mm", "none"), ("mpjpe_mm", "hip"), ("pa_mpjpe_mm", "procrustes")):
+            assert float(r[col]) == pytest.approx(expect[r["activity"]][a], abs=0.1)
+    for col in ("mean_error_mm", "mpjpe_mm", "pa_mpjpe_mm"):
+        assert float(rows[2][col]) == pytest.approx((float(rows[0][col]) + float(rows[1][col])) / 2, abs=1e-3)
+    assert int(rows[2]["n_trials"]) == 2 and int(rows[2]["n_frames"]) == sum(int(r["n_frames"]) for r in rows[:2])
+    # And against the truth: the markerless noise is 3 mm per axis, so about 4.7 mm in 3D.
+    pred = np.concatenate([t.prediction for t in result.evaluation])
+    true = np.concatenate([truth[f"{t.name}/keypoints3d"] for t in result.evaluation])
+    truth_error = np.nanmean(np.linalg.norm(pred - true, axis=-1))
+    assert float(rows[2]["mean_error_mm"]) == pytest.approx(truth_error, abs=1.5)
+
+
+def test_outputs_written_and_inputs_untouched(synth_run):
+    root, _, result, out, before = synth_run
+    assert _hashes(root) == before
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["per_activity.csv", "per_joint.csv", "protocol_fit.csv", "report.html"]
+    per_joint = _read_csv(out / "per_joint.csv")
+    assert list(per_joint[0]) == ["trial", "activity", "joint", "n_frames", "mean_error_mm", "mpjpe_mm", "pa_mpjpe_mm"]
+    assert len(per_joint) == 2 * 17 and per_joint[0]["joint"] == "nose"
+    fit = _read_csv(out / "protocol_fit.csv")
+    assert list(fit[0])[:9] == ["joint", "m1", "m2", "m3", "w1", "w2", "w3", "fit_rms_mm", "n_frames"]
+    assert "loto_rms_mm" in fit[0]
+    assert result.table2.splitlines()[0].split() == ["Sequence", "Mean", "error", "MPJPE", "PA-MPJPE"]
+
+
+def test_rerun_is_identical(synth_run, tmp_path):
+    root, _, _, out, _ = synth_run
+    run_qa(root, tmp_path, progress=False)
+    for name in ("per_activity.csv", "per_joint.csv", "protocol_fit.csv"):
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes()
+
+
+def test_scene_with_gaps_and_offset(tmp_path):
+    root, truth = make_scene_session(tmp_path / "s", offset=4, gap_fraction=0.1)
+    result = run_qa(root, tmp_path / "out", progress=False)
+    np.testing.assert_allclose(result.fit.weights, truth["weights"], atol=0.5)
+    for t in result.evaluation:
+        assert t.sync.ok and t.sync.lag == 0
+        assert t.missing_reference > 0 and t.scored + t.missing_reference >= 17 * t.n_frames - t.missing_prediction
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert "no reference" in html and "xcorr lag" in html
+
+
+def test_wrong_offset_is_reported(tmp_path):
+    root, _ = make_scene_session(tmp_path / "s", offset=4)
+    text = (root / "session.toml").read_text()
+    for name in ("jump_01",):
+        text = text.replace(f'markers = "trials/{name}/markers.c3d"\nmarker_frame_offset = 4',
+                            f'markers = "trials/{name}/markers.c3d"\nmarker_frame_offset = 1')
+    (root / "session.toml").write_text(text)
+    from sportspose.qa.workbench import SyncWarning
+    with pytest.warns(SyncWarning, match=r"jump_01: marker_frame_offset 1, .* lag \+3 frames"):
+        result = run_qa(root, tmp_path / "out", progress=False)
+    assert not result.verdict.passed and "sync offset" in result.verdict.line()
+
+
+def test_rate_mismatch_error_and_resampling(tmp_path):
+    root, truth = make_scene_session(tmp_path / "s", marker_rate=100.0, offset=0)
+    with pytest.raises(InputError, match=r"markers\.c3d: marker rate is 100 Hz but the session's markerless fps is 90 Hz"):
+        run_qa(root, tmp_path / "out", progress=False)
+    assert main(["qa", str(root), "--out", str(tmp_path / "out")]) == 2
+    result = run_qa(root, tmp_path / "out", progress=False, resample_markers=True)
+    assert all(t.resampled for t in result.evaluation)
+    np.testing.assert_allclose(result.fit.weights, truth["weights"], atol=2.0)
+
+
+def test_no_calibration_trials(tmp_path):
+    root, _ = make_scene_session(tmp_path / "s")
+    text = (root / "session.toml").read_text().replace('kind = "calibration"', 'kind = "capture"')
+    (root / "session.toml").write_text(text)
+    with pytest.raises(InputError, match="no calibration trials with markers"):
+        run_qa(root, tmp_path / "out", progress=False)
+
+
+def test_missing_triplet_marker_names_marker_and_joint(tmp_path):
+    root, _ = make_scene_session(tmp_path / "s")
+    # Rewrite static_01 without LTHI: the left_knee triplet cannot be formed.
+    path = root / "trials" / "static_01" / "markers.c3d"
+    from sportspose.qa.markers import Markers
+    m = Markers.from_c3d(path)
+    keep = [lab for lab in m.labels if lab != "LTHI"]
+    write_c3d(path, m.get(keep), keep)
+    with pytest.raises(InputError, match=r"static_01/markers\.c3d: marker 'LTHI' of the left_knee triplet"):
+        run_qa(root, tmp_path / "out", progress=False)
+
+
+def test_unreadable_c3d_names_the_file(tmp_path, capsys):
+    root, _ = make_scene_session(tmp_path / "s")
+    (root / "trials" / "tennis_01" / "markers.c3d").write_bytes(b"\x02Pnot a c3d" * 10)
+    assert main(["qa", str(root), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "tennis_01/markers.c3d" in err and "Traceback" not in err
+
+
+def test_failed_run_leaves_previous_outputs(tmp_path):
+    root, _ = make_scene_session(tmp_path / "s")
+    out = tmp_path / "out"
+    run_qa(root, out, progress=False)
+    before = (out / "per_activity.csv").read_bytes()
+    (root / "trials" / "tennis_01" / "markers.c3d").write_bytes(b"junk")
+    with pytest.raises(InputError):
+        run_qa(root, out, progress=False)
+    assert (out / "per_activity.csv").read_bytes() == before
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_cli_qa_prints_table2_and_thresholds(tmp_path, capsys):
+    root, _ = make_scene_session(tmp_path / "s")
+    assert main(["qa", str(root), "--out", str(tmp_path / "out"), "--trial", "jump_01"]) == 0
+    out = capsys.readouterr().out
+    assert "Sequence" in out and "Jump" in out and "Tennis" not in out and "PASS" in out
+    assert main(["qa", str(root), "--out", str(tmp_path / "o2"), "--max-pa-mpjpe-mm", "1",
+                 "--fail-exit-code"]) == 1
+    assert "FAIL: Total pa_mpjpe_mm" in capsys.readouterr().out
+    assert main(["qa", str(root), "--out", str(tmp_path / "o3"), "--max-mean-error-mm", "-1"]) == 2
+
+
+def test_demo_runs_the_chain_with_reconstruction(tmp_path, capsys):
+    from sportspose.qa.synth import write_session
+
+    session = write_session(tmp_path / "sample", seed=1, activities=("jump", "soccer"), n_frames=90)
+    assert main(["demo", "--session", str(session), "--out", str(tmp_path / "demo")]) == 0
+    out = capsys.readouterr().out
+    assert "Jump" in out and "Soccer" in out and "Total" in out
+    assert sorted(p.name for p in (tmp_path / "demo" / "poses3d").iterdir()) == ["jump_01", "rom_01", "soccer_01", "static_01"]
+    assert (tmp_path / "demo" / "qa" / "report.html").is_file()
