@@ -1,0 +1,163 @@
+"""The temporal shortest path through point candidates (paper Sec. 3.1, Eq. 1, Fig. 2).
+
+Per joint, the candidates of each frame are the vertices of one layer of a
+directed acyclic graph; every vertex is joined to every vertex of the next
+frame with weight ``||v_i - v_j||`` (Eq. 1), and a vertex may carry a cost of
+its own (for example its reprojection error). The path of least total cost
+through all layers is found by dynamic programming (Viterbi): one sweep forward
+over frames keeping the best cost to reach each vertex and its predecessor, one
+sweep back. The sweeps are loops over time, inherent to the recursion; each
+step is vectorised over joints and candidates (an (n_joints, S, S) array).
+
+A frame where a joint has no valid candidate ends that joint's path; the next
+frame with candidates starts a new, independent segment.
+"""
+import numpy as np
+
+from sportspose.protocols.errors import InputError
+
+
+
+_CHUNK = 64  # frames prepared together before their sequential steps
+
+
+def _augment(points, valid, order, last_pts, last_ok, aug_prev, aug_now):
+    """Fill the augmented float32 rows of a chunk of frames (see :func:`shortest_path`)."""
+    ok = np.take_along_axis(valid, order, axis=2)
+    pts = np.take_along_axis(points, order[..., None], axis=2)              # (f, J, k, 3)
+    centre = np.where(ok[..., None], pts, 0.0).sum(axis=2) / np.maximum(ok.sum(axis=2), 1)[..., None]
+    now = np.where(ok[..., None], pts - centre[:, :, None], 0.0)
+    if last_pts is None:
+        last_pts, last_ok = np.zeros_like(pts[0]), np.zeros_like(ok[0])
+    prev_pts = np.concatenate([last_pts[None], pts[:-1]])
+    prev_ok = np.concatenate([last_ok[None], ok[:-1]])
+    prev = np.where(prev_ok[..., None], prev_pts - centre[:, :, None], 0.0)
+    aug_prev[..., :3] = prev
+    aug_prev[..., 3] = np.einsum("...k,...k->...", prev, prev)
+    aug_prev[..., 4] = 1.0
+    aug_now[:, :, :3, :] = -2.0 * np.swapaxes(now, 2, 3)
+    aug_now[:, :, 3, :] = 1.0
+    aug_now[:, :, 4, :] = np.einsum("...k,...k->...", now, now)
+
+
+def shortest_path(points, valid, *, node_cost=None):
+    """Choose one candidate per frame and joint: the least-cost path of each segment.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n_frames, n_joints, n_candidates, 3)
+        Candidate positions, mm.
+    valid : ndarray of bool, shape (n_frames, n_joints, n_candidates)
+        Vertices that exist; invalid ones are never chosen (their points may be NaN).
+    node_cost : ndarray, shape (n_frames, n_joints, n_candidates), optional
+        Cost of visiting each vertex, in the units of the edge weights (mm).
+        None: edges only (the paper's Eq. 1).
+
+    Returns
+    -------
+    choice : ndarray of int, shape (n_frames, n_joints)
+        Index of the chosen candidate; -1 where a frame has no valid candidate.
+    """
+    points = np.asarray(points, dtype=float)
+    valid = np.asarray(valid, dtype=bool)
+    if points.ndim != 4 or points.shape[-1] != 3 or valid.shape != points.shape[:-1]:
+        raise InputError(f"points has shape {points.shape} and valid {valid.shape} but expected "
+                         "(n_frames, n_joints, n_candidates, 3) and (n_frames, n_joints, n_candidates)")
+    n_frames, n_joints, n_cand, _ = points.shape
+    if node_cost is not None:
+        node_cost = np.asarray(node_cost, dtype=float)
+        if node_cost.shape != valid.shape:
+            raise InputError(f"node_cost has shape {node_cost.shape} but expected {valid.shape}")
+    choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
+    if n_frames == 0 or n_cand == 0:
+        return choice
+
+    # Compact to the valid candidates (the same slot count for every frame and
+    # joint: the most any has), so that a step costs what exists, not S^2.
+    n_valid = valid.sum(axis=2)                              # (F, J)
+    any_valid = n_valid > 0
+    width = max(int(n_valid.max()), 1)
+    order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]   # valid first, in index order
+    if node_cost is None:
+        node = np.zeros((n_frames, n_joints, width), dtype=np.float32)
+    else:
+        node = np.take_along_axis(node_cost, order, axis=2).astype(np.float32)
+    node[~np.take_along_axis(valid, order, axis=2)] = np.inf
+
+    # Distances by one small product per step: [a, |a|^2, 1] . [-2b, 1, |b|^2]
+    # = |a - b|^2 (a: slot of frame t-1, b: slot of frame t), in float32 on
+    # coordinates centred on frame t's candidates (so no digits are lost).
+    aug_prev = np.empty((n_frames, n_joints, width, 5), dtype=np.float32)
+    aug_now = np.empty((n_frames, n_joints, 5, width), dtype=np.float32)
+    acc = np.empty((n_frames, n_joints, width), dtype=np.float32)
+    d = np.empty((n_joints, width, width), dtype=np.float32)    # (J, k_prev, k_now)
+    last_pts = last_ok = None
+    for c0 in range(0, n_frames, _CHUNK):
+        c1 = min(c0 + _CHUNK, n_frames)
+        _augment(points[c0:c1], valid[c0:c1], order[c0:c1], last_pts, last_ok,
+                 aug_prev[c0:c1], aug_now[c0:c1])
+        last_pts = np.take_along_axis(points[c1 - 1], order[c1 - 1][..., None], axis=1)
+        last_ok = np.take_along_axis(valid[c1 - 1], order[c1 - 1], axis=1)
+        for t in range(c0, c1):
+            if t == 0:
+                acc[0] = node[0]
+                continue
+            np.matmul(aug_prev[t], aug_now[t], out=d)
+            np.abs(d, out=d)            # rounding can make a zero distance slightly negative
+            np.sqrt(d, out=d)
+            d += acc[t - 1][:, :, None]
+            reach = np.minimum.reduce(d, axis=1)
+            # Costs are kept relative to the layer's best: only differences matter.
+            cont = any_valid[t - 1]
+            reach -= np.where(cont, reach.min(axis=1), 0.0)[:, None]
+            acc[t] = np.where(cont[:, None], node[t] + reach, node[t])
+
+    # Back: a segment ends where the next frame has no candidate; the
+    # predecessor of the chosen slot is recomputed there (a (J, k) step).
+    joints = np.arange(n_joints)
+    cur = np.zeros(n_joints, dtype=np.int64)
+    slot = np.full((n_frames, n_joints), -1, dtype=np.int64)
+    for t in range(n_frames - 1, -1, -1):
+        here = any_valid[t]
+        if t + 1 < n_frames:
+            nxt = aug_now[t + 1][joints, :, cur]                               # (J, 5)
+            d_back = np.abs(aug_prev[t + 1] @ nxt[..., None])[..., 0]          # (J, k)
+            follow = (np.sqrt(d_back) + acc[t]).argmin(axis=1)
+            end = here & ~any_valid[t + 1]
+        else:
+            follow = cur
+            end = here
+        cur = np.where(end, acc[t].argmin(axis=1), follow)
+        slot[t] = np.where(here, cur, -1)
+        cur = np.where(here, cur, 0)
+    has = slot >= 0
+    choice[has] = np.take_along_axis(order, np.where(has, slot, 0)[..., None], axis=2)[..., 0][has]
+    return choice
+
+
+def path_cost(points, choice, *, node_cost=None):
+    """Total cost of given choices per joint (Eq. 1 edges within segments plus node costs).
+
+    Parameters
+    ----------
+    points : ndarray, shape (n_frames, n_joints, n_candidates, 3)
+    choice : ndarray of int, shape (n_frames, n_joints)
+        -1 where nothing is chosen (a segment break).
+    node_cost : ndarray, shape (n_frames, n_joints, n_candidates), optional
+
+    Returns
+    -------
+    ndarray, shape (n_joints,)
+    """
+    points = np.asarray(points, dtype=float)
+    choice = np.asarray(choice)
+    has = choice >= 0
+    idx = np.where(has, choice, 0)
+    chosen = np.take_along_axis(points, idx[..., None, None], axis=2)[:, :, 0]
+    step = np.linalg.norm(np.diff(chosen, axis=0), axis=-1)
+    both = has[1:] & has[:-1]
+    total = np.where(both, step, 0.0).sum(axis=0)
+    if node_cost is not None:
+        nc = np.take_along_axis(np.asarray(node_cost, dtype=float), idx[..., None], axis=2)[..., 0]
+        total = total + np.where(has, nc, 0.0).sum(axis=0)
+    return total
