@@ -118,11 +118,18 @@ def build_motion(subject, activity, times, *, fps, rng, time_scale=1.0, heading=
         # Each repetition differs a little in amplitude, as a real athlete's do.
         kv = kv[0] + (kv - kv[0]) * (1.0 + rng.normal(0.0, 0.05))
         angles[dof] = minimum_jerk(kt, kv, t)
+    for side in "lr":
+        # A scripted foot pitch sets the ankle: the sole's pitch is the sum of the
+        # sagittal angles down the leg (pelvis tilt - hip + knee - ankle = -pitch).
+        keys = script.keys.get(f"{side}_foot_pitch", ((0.0, 0.0),))
+        pitch = minimum_jerk(np.array([k[0] for k in keys]) * time_scale, np.array([k[1] for k in keys]), t)
+        angles[f"{side}_ankle_flex"] = (angles["pelvis_tilt"] - angles[f"{side}_hip_flex"]
+                                        + angles[f"{side}_knee_flex"] + pitch)
     sway = np.zeros((n, 3))
     if script.sway_mm > 0:
-        sway[:, :2] = script.sway_mm / np.sqrt(2) * _smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.6)
+        sway[:, :2] = script.sway_mm / np.sqrt(2) * _smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.5)
         for dof in ("trunk_flex", "trunk_bend", "neck_rot"):
-            angles[dof] = angles[dof] + 0.3 * _smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
+            angles[dof] = angles[dof] + 0.15 * _smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
 
     R, O = forward_kinematics(subject, angles, np.zeros((n, 3)))
     contact = to_world(R, O, subject.contact_segments, subject.contact_local)    # (n, 4, 3)

@@ -56,8 +56,8 @@ def write_c3d(path, markers, labels, *, fps, subject_prefix=None, n_cameras=7):
     c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [""] * n_markers
     points = np.ones((4, n_markers, n_frames))
     points[:3] = np.where(valid[..., None], markers, np.nan).transpose(2, 1, 0)
-    # A plausible QTM residual (mm) for valid samples, -1 for gaps.
-    residuals = np.where(valid, 0.8, -1.0).T[None]
+    # Residual 1 (C3D stores it in units of |POINT:SCALE|) for valid samples, -1 for gaps.
+    residuals = np.where(valid, 1.0, -1.0).T[None]
     masks = np.repeat(valid.T[None], n_cameras, axis=0)
     c3d["data"]["points"] = points
     c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": masks}

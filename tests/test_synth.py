@@ -1,0 +1,247 @@
+"""The synthetic lab: rigid markers, exact protocol weights, detector statistics, C3D, session."""
+import subprocess
+import sys
+from pathlib import Path
+
+import ezc3d
+import numpy as np
+import pytest
+
+from sportspose.pipeline.arrays_io import load_keypoints2d
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.session import load_session
+from sportspose.protocols.skeleton import FLIP_PERMUTATION
+from sportspose.qa.cli import main
+from sportspose.qa.synth import (ACTIVITIES, MISSED, OCCLUDED, OK, OUTLIER, OUTSIDE, SEGMENTS, SWAPPED,
+                                 DetectorErrors, make_rig, make_subject, protocol_joints, synth_trial,
+                                 true_protocol_weights, write_c3d, write_session)
+
+VALIDATOR = Path(__file__).resolve().parents[1].parent / "shared" / "tools" / "validate_session.py"
+
+
+@pytest.fixture(scope="module")
+def tennis():
+    return synth_trial("tennis", seed=3)
+
+
+def _speeds(points, fps):
+    return np.linalg.norm(np.gradient(points, 1.0 / fps, axis=0), axis=-1) / 1000.0
+
+
+def test_markers_rigid_on_their_segments(tennis):
+    s = tennis.subject
+    for seg in range(len(SEGMENTS)):
+        idx = np.flatnonzero(s.marker_segments == seg)
+        if idx.size < 2:
+            continue
+        i, j = np.triu_indices(idx.size, 1)
+        clean = np.linalg.norm(tennis.markers_clean[:, idx[i]] - tennis.markers_clean[:, idx[j]], axis=-1)
+        assert np.ptp(clean, axis=0).max() < 1e-9
+        noisy = np.linalg.norm(tennis.markers[:, idx[i]] - tennis.markers[:, idx[j]], axis=-1)
+        dev = np.abs(noisy - clean[0])
+        bound = 5 * (s.soft_tissue_mm[idx[i]] + s.soft_tissue_mm[idx[j]])
+        assert np.nanmax(dev - bound) < 0, SEGMENTS[seg]
+        assert np.nanmax(dev) > 0.1           # the noise is there
+    # RMS displacement as configured (3D), per marker
+    d = tennis.markers - tennis.markers_clean
+    rms = np.sqrt(np.nanmean(np.sum(d * d, axis=-1), axis=0))
+    np.testing.assert_allclose(rms, s.soft_tissue_mm, rtol=0.25)
+    assert np.isnan(tennis.markers).any() and not np.isnan(tennis.markers_clean).any()
+
+
+def test_protocol_weights_reproduce_keypoints(tennis):
+    w = true_protocol_weights(tennis.subject)
+    assert w.shape == (17, 3) and np.isfinite(w).all()
+    off = tennis.marker_frame_offset
+    joints = protocol_joints(tennis.markers_clean, tennis.marker_labels, w)[off:off + tennis.n_frames]
+    assert np.abs(joints - tennis.keypoints3d).max() < 1e-6
+    # Independent check: paper Eq. 5 by least squares over the frames gives the same w.
+    lab = {m: i for i, m in enumerate(tennis.marker_labels)}
+    m1, m2, m3 = (tennis.markers_clean[off:off + tennis.n_frames, lab[m]] for m in ("RWRA", "RWRB", "RFRA"))
+    v1, v2 = m2 - m1, m3 - m1
+    v3 = np.cross(v1, v2)
+    A = np.stack([v / np.linalg.norm(v, axis=-1, keepdims=True) for v in (v1, v2, v3)], axis=-1)
+    wl = np.linalg.lstsq(A.reshape(-1, 3), (tennis.keypoints3d[:, 10] - m1).ravel(), rcond=None)[0]
+    np.testing.assert_allclose(wl, w[10], atol=1e-6)
+    # keypoints are offset from the joint centres (paper Fig. 8), by a few cm
+    gap = np.linalg.norm(tennis.keypoints3d - tennis.joint_centres, axis=-1)
+    assert 20 < gap[:, 11].mean() < 80 and np.ptp(gap, axis=0).max() < 1e-9
+
+
+def test_marker_frame_offset_alignment(tennis):
+    off = tennis.marker_frame_offset
+    assert off == 5
+    assert tennis.markers.shape[0] == tennis.n_frames + off + 3
+    lab = {m: i for i, m in enumerate(tennis.marker_labels)}
+    # the left knee keypoint is a fixed point of the thigh frame of its markers
+    knee = tennis.keypoints3d[:, 13]
+    mk = tennis.markers_clean[off:off + tennis.n_frames, lab["LKNE"]]
+    d = np.linalg.norm(knee - mk, axis=-1)
+    assert np.ptp(d) < 1e-9
+    wrong = np.linalg.norm(knee - tennis.markers_clean[off + 1:off + 1 + tennis.n_frames, lab["LKNE"]], axis=-1)
+    assert np.ptp(wrong) > 1.0
+
+
+def test_detector_error_rates_as_configured():
+    errors = DetectorErrors(swap_rate=0.03, outlier_rate=0.02, miss_rate=0.04, pixel_sigma=1.5)
+    t = synth_trial("range_of_motion", seed=1, errors=errors)        # 900 frames x 7 cams x 17
+    codes = t.error_kind
+    seen = codes != OUTSIDE
+    n = seen.sum()
+    rate = {k: (codes == k).sum() / n for k in (SWAPPED, OUTLIER, MISSED, OCCLUDED)}
+    assert abs(rate[MISSED] - 0.04) < 0.006
+    assert abs(rate[OUTLIER] - 0.02) < 0.005
+    assert abs(rate[SWAPPED] - 0.03) < 0.012        # runs over frames: fewer independent draws
+    assert 0.05 < rate[OCCLUDED] < 0.45
+    kp = t.keypoints2d
+    conf = kp[..., 2]
+    assert np.isnan(kp[..., 0][codes == MISSED]).all() and (conf[codes == MISSED] == 0).all()
+    assert np.isnan(kp[..., 0][codes == OUTSIDE]).all()
+    assert conf[codes == SWAPPED].min() >= 0.75           # swaps are confident
+    assert conf[codes == OCCLUDED].max() <= 0.4            # occlusions are not
+    assert conf[codes == OK].min() >= 0.8
+    uv = np.moveaxis(t.rig.project(t.keypoints3d), 0, 1)
+    res = kp[..., :2] - uv
+    ok = codes == OK
+    np.testing.assert_allclose(res[ok].std(axis=0), 1.5, rtol=0.05)
+    occ = np.linalg.norm(res[codes == OCCLUDED], axis=-1)
+    assert np.median(occ) > 10 and occ.max() < 40 + 8 * 1.5
+    # swapped points sit at the twin's projection
+    sw = codes == SWAPPED
+    twin = uv[:, :, list(FLIP_PERMUTATION)]
+    assert np.abs(kp[..., :2][sw] - twin[sw]).max() < 8 * 1.5
+    # side views swap more often than front/back views (documented bias)
+    assert errors.swap_side_view_bias > 1
+
+
+def test_detector_off_is_only_pixel_noise():
+    t = synth_trial("jump", seed=2, errors=DetectorErrors.off(pixel_sigma=2.0))
+    codes = t.error_kind
+    assert set(np.unique(codes)) <= {OK, OUTSIDE}
+    uv = np.moveaxis(t.rig.project(t.keypoints3d), 0, 1)
+    res = (t.keypoints2d[..., :2] - uv)[codes == OK]
+    np.testing.assert_allclose(res.std(axis=0), 2.0, rtol=0.05)
+    assert np.abs(res.mean(axis=0)).max() < 0.1
+    assert t.keypoints2d[..., 2][codes == OK].min() >= 0.8
+
+
+@pytest.mark.parametrize("activity,joints,low,high", [
+    ("tennis", [9, 10], 5.0, 20.0), ("baseball_pitch", [9, 10], 5.0, 20.0), ("soccer", [15, 16], 5.0, 20.0),
+    ("volleyball", [9, 10], 5.0, 20.0), ("jump", [11, 12], 1.5, 5.0), ("static", list(range(17)), 0.0, 0.1),
+    ("range_of_motion", list(range(17)), 0.2, 1.5)])
+def test_speed_ranges(activity, joints, low, high):
+    t = synth_trial(activity, seed=0, errors=DetectorErrors.off())
+    peak = _speeds(t.keypoints3d, t.fps)[:, joints].max()
+    assert low < peak < high
+    kp = t.keypoints3d
+    assert np.abs(kp[..., :2]).max() < 1300                       # inside the volume (arms may reach out)
+    pelvis = kp[:, 11:13, :2].mean(axis=1)
+    assert np.abs(pelvis).max() < 1000
+    if activity not in ("jump", "volleyball", "tennis"):
+        assert abs(kp[:, [15, 16], 2].min() - t.subject.lengths["ankle_height"]) < 25   # feet on the floor
+
+
+def test_jump_rises_and_accelerations_are_sporty():
+    t = synth_trial("jump", seed=0)
+    hip = t.keypoints3d[:, 11:13, 2].mean(axis=1)
+    assert 300 < hip.max() - hip[0] < 500
+    s = synth_trial("tennis", seed=0)
+    acc = np.linalg.norm(np.gradient(np.gradient(s.keypoints3d, 1 / 90, axis=0), 1 / 90, axis=0), axis=-1) / 1000
+    assert 100 < acc[:, 10].max() < 1500
+
+
+def test_determinism_and_windows():
+    a = synth_trial("soccer", seed=7, n_frames=60)
+    b = synth_trial("soccer", seed=7, n_frames=60)
+    for name in ("keypoints3d", "keypoints2d", "error_kind", "markers", "markers_clean"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    c = synth_trial("soccer", seed=8, n_frames=60)
+    assert not np.allclose(a.keypoints3d, c.keypoints3d)
+    assert a.keypoints3d.shape == (60, 17, 3) and a.keypoints2d.shape == (60, 7, 17, 3)
+    assert a.markers.shape == (68, 40, 3)
+    with pytest.raises(InputError, match="unknown activity 'curling'"):
+        synth_trial("curling")
+    with pytest.raises(InputError, match="n_frames is 3"):
+        synth_trial("jump", n_frames=3)
+    with pytest.raises(InputError, match="swap_rate"):
+        DetectorErrors(swap_rate=1.5)
+
+
+def test_c3d_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    markers = rng.normal(500, 300, (20, 3, 3))
+    markers[4:7, 1] = np.nan
+    path = tmp_path / "m.c3d"
+    write_c3d(path, markers, ["LASI", "RASI", "C7"], fps=90.0, subject_prefix="S01")
+    c = ezc3d.c3d(str(path))
+    assert list(c["parameters"]["POINT"]["LABELS"]["value"]) == ["S01:LASI", "S01:RASI", "S01:C7"]
+    assert c["parameters"]["POINT"]["RATE"]["value"][0] == 90.0
+    assert c["parameters"]["POINT"]["UNITS"]["value"][0] == "mm"
+    pts = c["data"]["points"][:3].transpose(2, 1, 0)
+    res = c["data"]["meta_points"]["residuals"][0].T
+    gap = np.isnan(markers).any(-1)
+    assert (res[gap] < 0).all() and (res[~gap] > 0).all()
+    assert np.isnan(pts[gap]).all()
+    np.testing.assert_allclose(pts[~gap], markers[~gap], atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth") / "session"
+    write_session(out, seed=1, activities=("tennis", "jump"), n_frames=40, subject_prefix="S01")
+    return out
+
+
+def test_session_is_complete_and_valid(session):
+    s = load_session(session)
+    names = [t.name for t in s.trials]
+    assert names == ["static_01", "rom_01", "tennis_01", "jump_01"]
+    assert [t.kind for t in s.trials] == ["calibration", "calibration", "evaluation", "evaluation"]
+    assert s.fps == 90.0 and all(t.marker_frame_offset == 5 for t in s.trials)
+    kp = load_keypoints2d(s.trial("tennis_01").keypoints2d)
+    assert kp.keypoints.shape == (40, 7, 17, 3) and kp.cameras == make_rig(seed=1).names
+    c = ezc3d.c3d(str(s.trial("tennis_01").markers))
+    assert c["data"]["points"].shape == (4, 40, 48)
+    assert c["parameters"]["POINT"]["LABELS"]["value"][0].startswith("S01:")
+    gt = np.load(session / "ground_truth.npz")
+    assert gt["tennis_01/keypoints3d"].shape == (40, 17, 3)
+    assert gt["tennis_01/error_kind"].shape == (40, 7, 17)
+    np.testing.assert_allclose(gt["protocol_weights"], true_protocol_weights(make_subject(seed=1)))
+    # the C3D markers agree with the truth where valid (within soft tissue)
+    pts = c["data"]["points"][:3].transpose(2, 1, 0)
+    clean = gt["tennis_01/markers_clean"]
+    d = np.linalg.norm(pts - clean, axis=-1)
+    assert np.nanmax(d) < 30
+    if VALIDATOR.is_file():
+        r = subprocess.run([sys.executable, str(VALIDATOR), str(session)], capture_output=True, text=True)
+        assert r.returncode == 0 and "valid" in r.stdout, r.stdout + r.stderr
+
+
+def test_session_rerun_is_identical(session, tmp_path):
+    out = tmp_path / "again"
+    write_session(out, seed=1, activities=("tennis", "jump"), n_frames=40, subject_prefix="S01")
+    for name in ("ground_truth.npz", "session.toml", "calibration.toml", "trials/jump_01/markers.c3d"):
+        assert (out / name).read_bytes() == (session / name).read_bytes(), name
+    a = np.load(out / "trials/jump_01/keypoints2d.npz")["keypoints"]
+    np.testing.assert_array_equal(a, np.load(session / "trials/jump_01/keypoints2d.npz")["keypoints"])
+
+
+def test_refuses_non_empty_folder(session, capsys):
+    with pytest.raises(InputError, match="not empty"):
+        write_session(session)
+    assert main(["synth", str(session), "--frames", "20"]) == 2
+    assert "not empty" in capsys.readouterr().err
+
+
+def test_cli_writes_session(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(["synth", str(out), "--seed", "2", "--frames", "20", "--activities", "soccer",
+                 "--no-errors"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    gt = np.load(out / "ground_truth.npz")
+    assert set(np.unique(gt["soccer_01/error_kind"])) <= {OK, OUTSIDE}
+    assert main(["synth", str(tmp_path / "x"), "--frames", "3"]) == 2
+
+
+def test_activities_cover_the_paper():
+    assert set(ACTIVITIES) == {"baseball_pitch", "jump", "tennis", "volleyball", "soccer"}
