@@ -145,7 +145,8 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
     truth = {"joint_names": np.array(JOINT_NAMES), "protocol_weights": true_protocol_weights(subject, ms),
              "error_kinds": np.array(ERROR_KINDS), "marker_labels": np.array(subject.marker_labels)}
     lines = ["# Synthetic session written by `sportspose synth` (sportspose.qa.synth).",
-             f"# seed = {int(seed)}; truth in ground_truth.npz.",
+             f"# seed = {int(seed)}, frames per trial = {n_frames or 'natural'}, reps = {int(reps)}; "
+             "truth in ground_truth.npz.",
              f"subject = {_toml_str(subject.name)}",
              "fps = 90.0                         # Hz, both systems (hardware-synchronised)",
              'calibration = "calibration.toml"',

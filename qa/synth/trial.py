@@ -11,7 +11,7 @@ import numpy as np
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.markerset import default_markerset
-from sportspose.protocols.skeleton import JOINT_NAMES, LEFT_HIP, RIGHT_HIP
+from sportspose.protocols.skeleton import JOINT_NAMES
 
 from .activities import SCRIPTS
 from .body import KEYPOINT_OWN_SEGMENTS, SEGMENT_INDEX, make_subject
@@ -261,8 +261,3 @@ def protocol_joints(markers, marker_labels, weights, markerset=None):
         m1, m2, m3 = (markers[:, index[m]] for m in triplet)
         out[:, j] = np.einsum("fij,j->fi", _basis(m1, m2, m3), weights[j]) + m1
     return out
-
-
-def pelvis_height(trial):
-    """Mid-hip height of the true keypoints over time, mm, shape (n_frames,)."""
-    return 0.5 * (trial.keypoints3d[:, LEFT_HIP, 2] + trial.keypoints3d[:, RIGHT_HIP, 2])
