@@ -47,3 +47,17 @@ def test_poses_round_trip_and_names(tmp_path):
     np.savez(tmp_path / "q.npz", joints=joints, joint_names=np.array(JOINT_NAMES[::-1]))
     with pytest.raises(InputError, match="not COCO-17 in order"):
         load_poses3d(tmp_path / "q.npz")
+
+
+def test_atomic_outputs_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from sportspose.protocols.files import write_text_atomic
+
+    mask = os.umask(0o022)
+    try:
+        write_text_atomic(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o644
