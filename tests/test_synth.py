@@ -198,6 +198,7 @@ def test_session_is_complete_and_valid(session):
     assert names == ["static_01", "rom_01", "tennis_01", "jump_01"]
     assert [t.kind for t in s.trials] == ["calibration", "calibration", "evaluation", "evaluation"]
     assert s.fps == 90.0 and all(t.marker_frame_offset == 5 for t in s.trials)
+    assert s.subject == "S01"
     kp = load_keypoints2d(s.trial("tennis_01").keypoints2d)
     assert kp.keypoints.shape == (40, 7, 17, 3) and kp.cameras == make_rig(seed=1).names
     c = ezc3d.c3d(str(s.trial("tennis_01").markers))

@@ -215,11 +215,11 @@ def make_subject(*, seed=0, stature=None, name="S01", soft_tissue_mm=3.0, marker
     kp_seg = np.zeros(N_JOINTS, dtype=int)
     jc = np.zeros((N_JOINTS, 3))
     ko = np.zeros((N_JOINTS, 3))
-    for j, name in enumerate(JOINT_NAMES):
-        left = name.replace("right_", "left_")
+    for j, joint in enumerate(JOINT_NAMES):
+        left = joint.replace("right_", "left_")
         seg, pos = centre[left]
         pos, off = np.array(pos, float), np.array(offset[left], float) + jitter[j]
-        if name.startswith("right_"):
+        if joint.startswith("right_"):
             seg = "r_" + seg[2:] if seg.startswith("l_") else seg
             pos, off = _mirror(pos), _mirror(off)
         kp_seg[j] = S[seg]
