@@ -259,6 +259,28 @@ class CameraGroup:
             raise InputError(f"pixels has {pixels.shape[0]} cameras on axis 0 but the group has {len(self)}")
         return np.stack([c.undistort(p) for c, p in zip(self.cameras, pixels)])
 
+    def triangulate(self, pixels, *, confidence=None):
+        """Confidence-weighted linear DLT over all cameras (:mod:`.triangulation`).
+
+        Parameters
+        ----------
+        pixels : ndarray, shape (n_cams, ..., 2)
+            Distorted pixels per camera; NaN where unseen.
+        confidence : ndarray, shape (n_cams, ...), optional
+            Row weights; default 1 for every seen point.
+
+        Returns
+        -------
+        ndarray, shape (..., 3)
+            mm; NaN where fewer than two cameras saw the point.
+        """
+        from .triangulation import triangulate_weighted  # imported here: triangulation builds on cameras
+        xy = self.undistort(pixels)
+        weights = np.ones(xy.shape[:-1]) if confidence is None else np.asarray(confidence, dtype=float)
+        if weights.shape != xy.shape[:-1]:
+            raise InputError(f"confidence has shape {weights.shape} but pixels need {xy.shape[:-1]}")
+        return triangulate_weighted(np.moveaxis(xy, 0, -2), np.moveaxis(weights, 0, -1), self.projection_matrices)
+
     def replace_cameras(self, cameras):
         return CameraGroup(tuple(cameras), self.metadata)
 

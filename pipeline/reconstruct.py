@@ -100,7 +100,7 @@ class ReconstructionParams:
     refine_iterations: int = 3
     max_gap_frames: int = 10
     reprojection_weight: float = 2.0
-    missing_view_cost: float = 2.0
+    missing_view_cost: float = 5.0
     chunk_frames: int = 32
 
     def __post_init__(self):

@@ -1,0 +1,100 @@
+"""Exports of 3D joints: C3D (ezc3d), TRC (OpenSim) and CSV. All writes are atomic.
+
+Joints are COCO-17 in mm, world frame Z up. C3D and CSV keep the world frame;
+TRC is for OpenSim, whose frame is Y up, so by default it is rotated about X
+(world (x, y, z) -> OpenSim (x, z, -y)); ``axes="world"`` keeps the world frame.
+Missing samples: C3D marks them invalid (residual -1), TRC and CSV leave the
+fields empty.
+"""
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from sportspose.protocols.errors import check_shape
+from sportspose.protocols.files import atomic_path
+from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
+
+# World Z-up -> OpenSim Y-up, a proper rotation (det +1): x' = x, y' = z, z' = -y.
+_TO_OPENSIM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+TRC_AXES = ("opensim", "world")
+
+
+def _check(joints, fps):
+    joints = np.asarray(joints, dtype=float)
+    check_shape("joints", joints, (None, N_JOINTS, 3))
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    return joints
+
+
+def export_c3d(path, joints, *, fps, labels=JOINT_NAMES):
+    """Write joints (n_frames, 17, 3) mm to a C3D file: POINT:LABELS, UNITS mm, RATE fps."""
+    import ezc3d
+    joints = _check(joints, fps)
+    n_frames = joints.shape[0]
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    points = np.ones((4, N_JOINTS, n_frames))
+    points[:3] = np.transpose(joints, (2, 1, 0))
+    missing = ~np.isfinite(joints).all(axis=-1).T                   # (17, n_frames)
+    points[:3][:, missing] = 0.0
+    residuals = np.where(missing, -1.0, 0.0)[None]
+    c3d["data"]["points"] = points
+    c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": np.zeros((7, N_JOINTS, n_frames), dtype=bool)}
+    with atomic_path(path) as tmp:
+        c3d.write(str(tmp))
+
+
+def _fmt(v):
+    return "" if not np.isfinite(v) else f"{v:.4f}"
+
+
+def export_trc(path, joints, *, fps, axes="opensim", labels=JOINT_NAMES):
+    """Write joints (n_frames, 17, 3) mm to an OpenSim TRC file (tab separated, Units mm).
+
+    Header: ``PathFileType 4 (X/Y/Z) <name>``; ``DataRate CameraRate NumFrames
+    NumMarkers Units OrigDataRate OrigDataStartFrame OrigNumFrames``; then
+    ``Frame# Time <marker>...`` and ``X1 Y1 Z1 ...``; frames count from 1.
+    """
+    joints = _check(joints, fps)
+    if axes not in TRC_AXES:
+        raise ValueError(f"axes is {axes!r} but expected one of {', '.join(TRC_AXES)}")
+    data = joints @ _TO_OPENSIM.T if axes == "opensim" else joints
+    n_frames = joints.shape[0]
+    lines = [f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             f"{fps:.2f}\t{fps:.2f}\t{n_frames}\t{N_JOINTS}\tmm\t{fps:.2f}\t1\t{n_frames}",
+             "Frame#\tTime\t" + "\t".join(f"{name}\t\t" for name in labels).rstrip("\t"),
+             "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, N_JOINTS + 1)),
+             ""]
+    for f in range(n_frames):
+        values = "\t".join(_fmt(v) for v in data[f].ravel())
+        lines.append(f"{f + 1}\t{f / fps:.5f}\t{values}")
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def export_csv(path, joints, *, fps, labels=JOINT_NAMES):
+    """Write joints (n_frames, 17, 3) mm to CSV: ``frame, time_s, <joint>_x_mm, <joint>_y_mm, <joint>_z_mm, ...``."""
+    joints = _check(joints, fps)
+    header = ["frame", "time_s"] + [f"{name}_{axis}_mm" for name in labels for axis in "xyz"]
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            for f in range(joints.shape[0]):
+                writer.writerow([f, f"{f / fps:.6f}"] + [_fmt(v) for v in joints[f].ravel()])
+
+
+EXPORTERS = {"c3d": export_c3d, "trc": export_trc, "csv": export_csv}
+
+
+def export_poses(path, joints, *, fps, format=None):
+    """Write joints in the format given (or named by the suffix): c3d, trc or csv."""
+    fmt = (format or Path(path).suffix.lstrip(".")).lower()
+    if fmt not in EXPORTERS:
+        raise ValueError(f"export format {fmt!r} is not one of {', '.join(EXPORTERS)}")
+    EXPORTERS[fmt](path, joints, fps=fps)

@@ -1,0 +1,78 @@
+"""``sportspose reconstruct SESSION --out DIR``: 2D keypoints -> poses3d.npz per trial (paper Sec. 3.1)."""
+import sys
+from dataclasses import fields
+from pathlib import Path
+
+from sportspose.pipeline.exports import EXPORTERS, export_poses
+from sportspose.pipeline.reconstruct import METHODS, PATH_COSTS, ReconstructionParams, reconstruct_session
+
+_D = ReconstructionParams()
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "reconstruct", help="triangulate 3D joints (mm) from the 2D keypoints of a session",
+        description="For every trial with keypoints2d (or those named by --trial), write "
+                    "DIR/<trial>/poses3d.npz: COCO-17 joints in mm, with provenance (chosen camera subset "
+                    "bitmask, reprojection error in px, views used, the parameters as JSON). "
+                    "Method 'subsets' is the SportsPose paper's: every camera subset of >= 2 cameras "
+                    "triangulated, least confident cameras dropped, a temporal shortest path, non-linear "
+                    "refinement and a zero-lag Butterworth filter.")
+    p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder; DIR/<trial>/poses3d.npz is written")
+    p.add_argument("--trial", action="append", metavar="NAME", default=None,
+                   help="reconstruct only this trial (repeatable); default: every trial with keypoints2d")
+    p.add_argument("--method", choices=METHODS, default=_D.method,
+                   help="'subsets' (paper), 'all' (weighted DLT of every camera that saw the joint), "
+                        f"'best-subset' (per point the subset of least reprojection error); default {_D.method}")
+    p.add_argument("--path-cost", choices=PATH_COSTS, default=_D.path_cost,
+                   help="'distance': the paper's Eq. 1 (3D movement between frames, mm) alone; "
+                        "'distance+reprojection': plus a node cost per candidate (mm per px of reprojection "
+                        f"error and mm per camera left out); default {_D.path_cost}")
+    p.add_argument("--confidence-threshold", type=float, default=_D.confidence_threshold, metavar="C",
+                   help=f"detector confidence (0..1) below which a camera may be dropped; default {_D.confidence_threshold}")
+    p.add_argument("--max-dropped-cameras", type=int, default=_D.max_dropped_cameras, metavar="N",
+                   help=f"most cameras dropped per frame and joint (count); default {_D.max_dropped_cameras}")
+    p.add_argument("--min-cameras", type=int, default=_D.min_cameras, metavar="N",
+                   help=f"fewest cameras in a subset (count); default {_D.min_cameras}")
+    p.add_argument("--cutoff-hz", type=float, default=_D.cutoff_hz, metavar="HZ",
+                   help=f"Butterworth low-pass cutoff in Hz; default {_D.cutoff_hz}")
+    p.add_argument("--filter-order", type=int, default=_D.filter_order, metavar="N",
+                   help=f"overall order of the zero-lag (forward-backward) filter, even; default {_D.filter_order}")
+    p.add_argument("--no-smooth", action="store_true", help="skip the Butterworth filter")
+    p.add_argument("--no-refine", action="store_true", help="skip the non-linear refinement of the chosen points")
+    p.add_argument("--max-gap-frames", type=int, default=_D.max_gap_frames, metavar="N",
+                   help="interior gaps of at most N frames are interpolated and smoothed over; longer gaps "
+                        f"stay NaN (frames); default {_D.max_gap_frames}")
+    p.add_argument("--reprojection-weight", type=float, default=_D.reprojection_weight, metavar="MM_PER_PX",
+                   help=f"path cost in mm per px of reprojection error (distance+reprojection); default {_D.reprojection_weight}")
+    p.add_argument("--missing-view-cost", type=float, default=_D.missing_view_cost, metavar="MM",
+                   help=f"path cost in mm per kept camera a subset leaves out (distance+reprojection); default {_D.missing_view_cost}")
+    p.add_argument("--export", action="append", choices=sorted(EXPORTERS), default=[],
+                   help="also write DIR/<trial>/poses3d.<fmt> (C3D and CSV in the world frame, mm; TRC for "
+                        "OpenSim, Y up, mm); repeatable")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def params_from_args(args):
+    """ReconstructionParams from parsed options (InputError on bad values)."""
+    known = {f.name for f in fields(ReconstructionParams)}
+    values = {k: v for k, v in vars(args).items() if k in known}
+    values["smooth"] = not args.no_smooth
+    values["refine"] = not args.no_refine
+    return ReconstructionParams(**values)
+
+
+def run(args):
+    params = params_from_args(args)
+    written = reconstruct_session(args.session, args.out, trials=args.trial, params=params,
+                                  progress=not args.no_progress,
+                                  log=lambda line: print(f"sportspose reconstruct: {line}", file=sys.stderr))
+    from sportspose.pipeline.arrays_io import load_poses3d
+    for name, path in written.items():
+        for fmt in args.export:
+            poses = load_poses3d(path)
+            export_poses(Path(path).with_suffix(f".{fmt}"), poses.joints, fps=poses.fps, format=fmt)
+        print(path)
+    return 0
