@@ -68,6 +68,8 @@ def board_print_image(board, *, dpi=300, label=True):
                 f"sheet {board.size_mm[0]:g} x {board.size_mm[1]:g} mm  print at 100 % ({dpi:g} dpi)")
         scale = 0.35 * margin_mm * ppm / 30.0
         thick = max(1, int(round(scale * 1.5)))
+        width = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)[0][0]
+        scale *= min(1.0, 0.9 * img.shape[1] / width)
         y = int(round((board.size_mm[1] - 0.3 * margin_mm) * ppm))
         cv2.putText(img, text, (int(round(0.5 * margin_mm * ppm)), y), cv2.FONT_HERSHEY_SIMPLEX,
                     scale, 96, thick, cv2.LINE_AA)

@@ -1,0 +1,56 @@
+"""``sportspose calibration convert IN OUT``: other calibration files into calibration.toml."""
+from pathlib import Path
+
+from sportspose.protocols.errors import InputError
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "calibration", help="calibration file tools (convert Qualisys .qca.txt, calib.pkl, OpenCV YAML)",
+        description="Calibration file tools.")
+    sub = p.add_subparsers(dest="action", metavar="ACTION")
+    c = sub.add_parser(
+        "convert", help="convert a calibration into calibration.toml",
+        description="Read IN (Qualisys QTM .qca.txt, SportsPose calib.pkl, OpenCV YAML/XML or calibration.toml) "
+                    "and write OUT as calibration.toml (translations in metres). Conventions are in "
+                    "sportspose.pipeline.calibration_import.")
+    c.add_argument("input", type=Path, metavar="IN", help="calibration file to read")
+    c.add_argument("output", type=Path, metavar="OUT", help="calibration.toml to write")
+    c.add_argument("--from", dest="format", choices=("auto", "toml", "qca", "pkl", "yaml"), default="auto",
+                   help="input format (default: from the file name)")
+    c.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
+                   help="translation unit of calib.pkl / YAML (default auto: metres when every |T| < 100)")
+    c.add_argument("--optical-axis", choices=("+z", "-z"), default="+z",
+                   help="QTM camera frame: looks along +z with y down (OpenCV, default) or along -z with y up")
+    c.add_argument("--subpixel", type=float, default=64.0, help="QTM sub-pixel units per pixel (default 64)")
+    c.add_argument("--image-size", type=float, nargs=2, default=(1920.0, 1200.0), metavar=("W", "H"),
+                   help="image size for calib.pkl files without one, px (default 1920 1200)")
+    c.set_defaults(func=run)
+    p.set_defaults(func=_no_action, parser=p)
+
+
+def _no_action(args):
+    args.parser.print_help()
+    return 2
+
+
+def run(args):
+    from sportspose.pipeline.calibration_import import load_calibration
+
+    if not args.output.name.endswith(".toml"):
+        raise InputError(f"OUT is {args.output} but calibration files are written as .toml")
+    fmt = args.format
+    if fmt == "auto" and args.input.name.lower().endswith(".toml"):
+        fmt = "toml"
+    options = {}
+    name = args.input.name.lower()
+    if fmt == "qca" or (fmt == "auto" and (name.endswith((".qca.txt", ".qca", ".xml")))):
+        options = {"optical_axis": args.optical_axis, "subpixel": args.subpixel}
+    elif fmt == "pkl" or (fmt == "auto" and name.endswith((".pkl", ".pickle"))):
+        options = {"units": args.units, "image_size": tuple(args.image_size)}
+    elif fmt == "yaml" or (fmt == "auto" and name.endswith((".yml", ".yaml"))):
+        options = {"units": args.units}
+    group = load_calibration(args.input, format=fmt, **options)
+    group.to_toml(args.output)
+    print(f"wrote {args.output}: {len(group)} cameras ({', '.join(group.names)})")
+    return 0
