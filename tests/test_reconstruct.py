@@ -1,0 +1,193 @@
+"""Reconstruction of trials and sessions: accuracy on the synthetic lab, provenance, bad input, CLI."""
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sportspose.pipeline.arrays_io import load_poses3d, save_keypoints2d
+from sportspose.pipeline.filtering import butterworth_filter
+from sportspose.pipeline.reconstruct import ReconstructionParams, reconstruct_session, reconstruct_trial
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.skeleton import JOINT_INDEX
+from sportspose.qa.cli import main
+from sportspose.qa.synth import make_rig, synth_trial
+from sportspose.qa.synth.detector import DetectorErrors
+
+ACCURACY_ACTIVITIES = ("tennis", "jump", "soccer")
+
+
+def _mean_error(rec, truth):
+    e = np.linalg.norm(rec.joints - truth, axis=-1)
+    assert np.isfinite(e).mean() > 0.95
+    return float(np.nanmean(e))
+
+
+@pytest.fixture(scope="module")
+def accuracy():
+    """Mean 3D error (mm) per activity and method, with detector errors on and off."""
+    methods = {"full": {}, "paper": {"path_cost": "distance"}, "all": {"method": "all"},
+               "best": {"method": "best-subset"}, "floor": {"method": "all", "refine": False}}
+    out = {}
+    for errors_name, errors in (("on", DetectorErrors()), ("off", DetectorErrors.off())):
+        for act in ACCURACY_ACTIVITIES:
+            tr = synth_trial(act, seed=3, errors=errors)
+            for name, kw in methods.items():
+                rec = reconstruct_trial(tr.keypoints2d, tr.rig, fps=tr.fps, params=ReconstructionParams(**kw))
+                out[errors_name, act, name] = _mean_error(rec, tr.keypoints3d)
+    return out
+
+
+@pytest.mark.parametrize("activity", ACCURACY_ACTIVITIES)
+def test_full_method_beats_baselines_with_detector_errors(accuracy, activity):
+    full, all_, best = (accuracy["on", activity, k] for k in ("full", "all", "best"))
+    assert full <= 0.7 * all_, (full, all_)
+    assert full < best, (full, best)
+    # The paper's Eq. 1 alone is selectable and also far better than "all".
+    assert accuracy["on", activity, "paper"] <= 0.7 * all_
+
+
+@pytest.mark.parametrize("activity", ACCURACY_ACTIVITIES)
+def test_full_method_reaches_noise_floor_without_errors(accuracy, activity):
+    # Noise floor: weighted DLT on all cameras of the noise-only detections + the same smoothing.
+    full, floor = accuracy["off", activity, "full"], accuracy["off", activity, "floor"]
+    assert abs(full - floor) <= 1.0, (full, floor)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return synth_trial("jump", seed=5, n_frames=60, errors=DetectorErrors())
+
+
+def test_provenance_fields(small):
+    rec = reconstruct_trial(small.keypoints2d, small.rig, fps=small.fps)
+    F = small.keypoints2d.shape[0]
+    assert rec.joints.shape == (F, 17, 3) and rec.subsets.shape == rec.n_views.shape == (F, 17)
+    has = rec.subsets > 0
+    # n_views is the popcount of the subset bitmask; every used camera saw the joint.
+    popcount = np.array([[bin(int(b)).count("1") for b in row] for row in rec.subsets])
+    np.testing.assert_array_equal(popcount, rec.n_views)
+    assert (rec.n_views[has] >= 2).all() and (rec.n_views <= rec.n_seen).all()
+    seen = np.isfinite(small.keypoints2d[..., 0]) & (small.keypoints2d[..., 2] > 0)   # (F, C, J)
+    bits = (rec.subsets[:, None, :] >> np.arange(7)[None, :, None]) & 1               # (F, C, J)
+    assert not (bits.astype(bool) & ~seen).any()
+    assert np.isfinite(rec.reprojection_error[has]).all() and np.isnan(rec.reprojection_error[~has]).all()
+    assert np.nanmedian(rec.reprojection_error) < 5.0
+    assert rec.params == ReconstructionParams()
+
+
+def test_smoothing_is_the_filtering_modules_butterworth(small):
+    params = ReconstructionParams(max_gap_frames=0)
+    rec = reconstruct_trial(small.keypoints2d, small.rig, fps=small.fps, params=params)
+    expected = butterworth_filter(rec.unsmoothed, 6.0, fs=small.fps, order=4)
+    np.testing.assert_allclose(rec.joints, expected, equal_nan=True)
+    raw = reconstruct_trial(small.keypoints2d, small.rig, fps=small.fps, params=ReconstructionParams(smooth=False))
+    np.testing.assert_allclose(raw.joints, raw.unsmoothed, equal_nan=True)
+
+
+def test_joint_never_seen_by_two_cameras_is_nan_and_logged(small):
+    kp = small.keypoints2d.copy()
+    ankle = JOINT_INDEX["left_ankle"]
+    kp[:, 1:, ankle, :2] = np.nan           # only camera 0 sees it
+    kp[:, 1:, ankle, 2] = 0.0
+    kp[10:22, :, JOINT_INDEX["nose"], :2] = np.nan    # a 12-frame gap for the nose
+    rec = reconstruct_trial(kp, small.rig, fps=small.fps)
+    assert np.isnan(rec.joints[:, ankle]).all() and (rec.subsets[:, ankle] == 0).all()
+    assert f"left_ankle: {kp.shape[0]} frames seen by fewer than 2 cameras" in rec.log
+    assert "nose: 12 frames seen by fewer than 2 cameras" in rec.log
+    assert any(line.startswith("nose: 1 gaps (12 frames) longer than max_gap_frames=10") for line in rec.log)
+    assert np.isnan(rec.joints[10:22, JOINT_INDEX["nose"]]).all()
+    # A short gap is bridged: with max_gap_frames=12 the nose is filled there.
+    filled = reconstruct_trial(kp, small.rig, fps=small.fps, params=ReconstructionParams(max_gap_frames=12))
+    assert np.isfinite(filled.joints[10:22, JOINT_INDEX["nose"]]).all()
+    assert (filled.subsets[10:22, JOINT_INDEX["nose"]] == 0).all()
+
+
+def test_bad_input_messages(small):
+    kp, rig = small.keypoints2d, small.rig
+    with pytest.raises(InputError, match=r"keypoints has shape \(60, 6, 17, 3\).*7 cameras \(cam_01"):
+        reconstruct_trial(kp[:, :6], rig, fps=90.0)
+    with pytest.raises(InputError, match=r"keypoints has shape \(60, 7, 12, 3\) but expected \(n, n, 17, 3\)"):
+        reconstruct_trial(kp[:, :, :12], rig, fps=90.0)
+    bad = kp.copy()
+    bad[0, 0, 0, 2] = 1.7
+    with pytest.raises(InputError, match=r"confidence must lie in \[0, 1\]"):
+        reconstruct_trial(bad, rig, fps=90.0)
+    with pytest.raises(InputError, match="method is 'fancy'"):
+        ReconstructionParams(method="fancy")
+    with pytest.raises(InputError, match="path_cost is 'time'"):
+        ReconstructionParams(path_cost="time")
+    with pytest.raises(InputError, match="fps is 0"):
+        reconstruct_trial(kp, rig, fps=0)
+
+
+def _write_session(root, trial, *, cameras=None):
+    rig = trial.rig
+    rig.to_toml(root / "calibration.toml")
+    names = cameras or rig.names
+    save_keypoints2d(root / "trials" / "t1" / "keypoints2d.npz", trial.keypoints2d, names, fps=trial.fps)
+    (root / "session.toml").write_text(
+        'subject = "S01"\nfps = 90.0\ncalibration = "calibration.toml"\n\n'
+        '[[trial]]\nname = "t1"\nkind = "capture"\nactivity = "jump"\n'
+        'keypoints2d = "trials/t1/keypoints2d.npz"\n\n'
+        '[[trial]]\nname = "t2"\nkind = "capture"\nactivity = "jump"\nposes3d = "trials/t2/poses3d.npz"\n')
+
+
+def test_session_writes_poses3d_with_provenance(tmp_path, small):
+    _write_session(tmp_path, small)
+    before = (tmp_path / "trials" / "t1" / "keypoints2d.npz").read_bytes()
+    paths = reconstruct_session(tmp_path, tmp_path / "out", progress=False)
+    assert list(paths) == ["t1"] and paths["t1"] == tmp_path / "out" / "t1" / "poses3d.npz"
+    poses = load_poses3d(paths["t1"])
+    assert poses.joints.shape == (60, 17, 3) and poses.fps == 90.0
+    for key in ("subsets", "reprojection_error", "n_views", "params", "cameras"):
+        assert key in poses.extras
+    params = json.loads(str(poses.extras["params"]))
+    assert params["method"] == "subsets" and params["cutoff_hz"] == 6.0
+    assert tuple(poses.extras["cameras"]) == small.rig.names
+    direct = reconstruct_trial(small.keypoints2d, small.rig.subset(small.rig.names), fps=90.0)
+    np.testing.assert_allclose(poses.joints, direct.joints, equal_nan=True, atol=1e-9)
+    assert (tmp_path / "trials" / "t1" / "keypoints2d.npz").read_bytes() == before
+    with pytest.raises(InputError, match="t2 have no keypoints2d"):
+        reconstruct_session(tmp_path, tmp_path / "out", trials=["t2"], progress=False)
+
+
+def test_session_matches_cameras_by_name(tmp_path, small):
+    # Keypoints in another camera order than the calibration file.
+    order = [6, 0, 3, 1, 5, 2, 4]
+    names = [small.rig.names[i] for i in order]
+    shuffled = SimpleNamespace(rig=small.rig, fps=small.fps, keypoints2d=small.keypoints2d[:, order])
+    _write_session(tmp_path, shuffled, cameras=names)
+    poses = load_poses3d(reconstruct_session(tmp_path, tmp_path / "out", progress=False)["t1"])
+    direct = reconstruct_trial(small.keypoints2d, small.rig, fps=90.0)
+    np.testing.assert_allclose(poses.joints, direct.joints, equal_nan=True, atol=1e-6)
+
+
+def test_cli_reconstruct(tmp_path, small, capsys):
+    _write_session(tmp_path, small)
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(tmp_path), "--out", str(out), "--no-progress", "--export", "csv",
+                 "--export", "trc"]) == 0
+    assert (out / "t1" / "poses3d.npz").is_file() and (out / "t1" / "poses3d.csv").is_file()
+    assert (out / "t1" / "poses3d.trc").is_file()
+    assert main(["reconstruct", str(tmp_path), "--out", str(out), "--trial", "nope", "--no-progress"]) == 2
+    assert "no trial named 'nope'" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path), "--out", str(out), "--confidence-threshold", "3"]) == 2
+
+
+def test_cli_names_cameras_missing_from_calibration(tmp_path, small, capsys):
+    _write_session(tmp_path, small, cameras=["cam_01", "cam_02", "cam_03", "cam_04", "cam_05", "cam_06", "cam_99"])
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "cam_99" in err and "not in the calibration" in err and "Traceback" not in err
+
+
+def test_camera_group_triangulate():
+    rig = make_rig(seed=2)
+    X = np.array([[0.0, 0.0, 1000.0], [300.0, -200.0, 1500.0]])
+    np.testing.assert_allclose(rig.triangulate(rig.project(X)), X, atol=1e-6)
+    pix = rig.project(X)
+    pix[0, 0] += 40.0
+    conf = np.ones(pix.shape[:-1])
+    conf[0, 0] = 0.0
+    np.testing.assert_allclose(rig.triangulate(pix, confidence=conf)[0], X[0], atol=1e-6)

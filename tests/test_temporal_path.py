@@ -1,0 +1,90 @@
+"""The temporal shortest path (paper Eq. 1) against brute force, segments and node costs."""
+import itertools
+
+import numpy as np
+import pytest
+
+from sportspose.pipeline.temporal_path import path_cost, shortest_path
+
+
+def _brute(points, valid, node_cost=None):
+    """Least total cost per joint by enumerating every path (one segment)."""
+    n_frames, n_joints, n_cand, _ = points.shape
+    best = np.full(n_joints, np.inf)
+    for j in range(n_joints):
+        options = [np.flatnonzero(valid[t, j]) for t in range(n_frames)]
+        for combo in itertools.product(*options):
+            p = points[np.arange(n_frames), j, combo]
+            cost = np.linalg.norm(np.diff(p, axis=0), axis=1).sum()
+            if node_cost is not None:
+                cost += node_cost[np.arange(n_frames), j, combo].sum()
+            best[j] = min(best[j], cost)
+    return best
+
+
+def test_hand_made_graph():
+    # Joint 0: the still candidate 0 is best; a jump to candidate 1 costs more.
+    pts = np.zeros((3, 1, 2, 3))
+    pts[:, 0, 0] = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]
+    pts[:, 0, 1] = [[0, 50, 0], [100, 0, 0], [2, 40, 0]]
+    valid = np.ones((3, 1, 2), bool)
+    np.testing.assert_array_equal(shortest_path(pts, valid)[:, 0], [0, 0, 0])
+    # Make candidate 0 of frame 1 invalid: the path must go through candidate 1 and
+    # then return to the nearer candidate of frame 2.
+    valid[1, 0, 0] = False
+    np.testing.assert_array_equal(shortest_path(pts, valid)[:, 0], [0, 1, 0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n_frames, n_joints, n_cand = 5, 3, 4
+    pts = rng.normal(0, 100, (n_frames, n_joints, n_cand, 3)) + rng.normal(0, 1000, (1, n_joints, 1, 3))
+    valid = rng.random((n_frames, n_joints, n_cand)) > 0.3
+    valid[:, :, 0] = True
+    node = rng.uniform(0, 50, valid.shape) if seed % 2 else None
+    choice = shortest_path(pts, valid, node_cost=node)
+    assert (choice >= 0).all()
+    assert valid[np.arange(n_frames)[:, None], np.arange(n_joints), choice].all()
+    np.testing.assert_allclose(path_cost(pts, choice, node_cost=node), _brute(pts, valid, node), rtol=1e-5)
+
+
+def test_far_from_origin_keeps_precision():
+    # float32 distances are taken about each frame's centre: 1 mm steps at 5 m still resolve.
+    pts = np.zeros((4, 1, 2, 3)) + 5000.0
+    pts[:, 0, 0, 0] += [0, 1.0, 2.0, 3.0]          # steady 1 mm steps
+    pts[:, 0, 1, 0] += [0, 1.5, 1.4, 3.0]          # 1.5 + 0.1 + 1.6 = 3.2 > 3.0
+    choice = shortest_path(pts, np.ones((4, 1, 2), bool))
+    np.testing.assert_array_equal(choice[:, 0], [0, 0, 0, 0])
+
+
+def test_frames_without_candidates_split_the_path():
+    rng = np.random.default_rng(9)
+    pts = rng.normal(0, 100, (7, 2, 3, 3))
+    valid = np.ones((7, 2, 3), bool)
+    valid[3, 0] = False                    # joint 0: segments 0-2 and 4-6
+    choice = shortest_path(pts, valid)
+    assert choice[3, 0] == -1 and (choice[:, 1] >= 0).all() and (np.delete(choice[:, 0], 3) >= 0).all()
+    # Each segment is the optimum of that segment alone.
+    for seg in (slice(0, 3), slice(4, 7)):
+        alone = shortest_path(pts[seg, :1], valid[seg, :1])
+        np.testing.assert_allclose(path_cost(pts[seg, :1], choice[seg, :1]), path_cost(pts[seg, :1], alone))
+    assert (shortest_path(pts, np.zeros_like(valid)) == -1).all()
+
+
+def test_node_cost_pulls_the_path():
+    pts = np.zeros((3, 1, 2, 3))
+    pts[:, 0, 1] = [[0, 0, 10], [0, 0, 10], [0, 0, 10]]    # equally still, 10 mm away
+    valid = np.ones((3, 1, 2), bool)
+    node = np.zeros((3, 1, 2))
+    node[:, 0, 0] = 20.0                                   # but candidate 0 costs 20 mm per frame
+    np.testing.assert_array_equal(shortest_path(pts, valid, node_cost=node)[:, 0], [1, 1, 1])
+    np.testing.assert_array_equal(shortest_path(pts, valid)[:, 0] >= 0, [True, True, True])
+
+
+def test_shape_errors_are_named():
+    from sportspose.protocols.errors import InputError
+    with pytest.raises(InputError, match=r"points has shape \(3, 2, 3\)"):
+        shortest_path(np.zeros((3, 2, 3)), np.zeros((3, 2), bool))
+    with pytest.raises(InputError, match="node_cost has shape"):
+        shortest_path(np.zeros((3, 1, 2, 3)), np.ones((3, 1, 2), bool), node_cost=np.zeros((3, 2)))
