@@ -1,0 +1,71 @@
+"""C3D (read back with ezc3d), TRC (OpenSim header) and CSV exports of poses3d."""
+import csv
+
+import ezc3d
+import numpy as np
+import pytest
+
+from sportspose.pipeline.exports import export_c3d, export_csv, export_poses, export_trc
+from sportspose.protocols.skeleton import JOINT_NAMES
+
+
+@pytest.fixture
+def joints():
+    j = np.random.default_rng(0).normal(0, 500, (12, 17, 3)) + [0, 0, 1000]
+    j[4, 9] = np.nan
+    return j
+
+
+def test_c3d_round_trip(tmp_path, joints):
+    export_c3d(tmp_path / "p.c3d", joints, fps=90.0)
+    c = ezc3d.c3d(str(tmp_path / "p.c3d"))
+    point = c["parameters"]["POINT"]
+    assert tuple(point["LABELS"]["value"]) == JOINT_NAMES
+    assert point["UNITS"]["value"] == ["mm"] and point["RATE"]["value"][0] == 90.0
+    back = np.transpose(c["data"]["points"][:3], (2, 1, 0))
+    assert back.shape == joints.shape
+    ok = np.isfinite(joints)
+    np.testing.assert_allclose(back[ok], joints[ok], atol=1e-3)     # C3D stores float32
+    assert np.isnan(back[4, 9]).all()
+
+
+def _read_trc(path):
+    return [line.split("\t") for line in path.read_text().splitlines()]
+
+
+def test_trc_header_and_values(tmp_path, joints):
+    export_trc(tmp_path / "p.trc", joints, fps=90.0)
+    rows = _read_trc(tmp_path / "p.trc")
+    assert rows[0][:3] == ["PathFileType", "4", "(X/Y/Z)"] and rows[0][3] == "p.trc"
+    header = dict(zip(rows[1], rows[2]))
+    assert float(header["DataRate"]) == 90.0 and float(header["CameraRate"]) == 90.0
+    assert int(header["NumFrames"]) == 12 and int(header["NumMarkers"]) == 17 and header["Units"] == "mm"
+    assert rows[3][:3] == ["Frame#", "Time", "nose"] and rows[3][2::3] == list(JOINT_NAMES)
+    assert rows[4][2:5] == ["X1", "Y1", "Z1"] and rows[4][-1] == "Z17"
+    data = rows[6:]
+    assert len(data) == 12 and data[0][0] == "1" and float(data[1][1]) == pytest.approx(1 / 90, abs=1e-5)
+    values = np.array([[float(v) if v else np.nan for v in r[2:]] for r in data]).reshape(12, 17, 3)
+    # OpenSim frame: Y up. World (x, y, z) -> (x, z, -y).
+    expected = np.stack([joints[..., 0], joints[..., 2], -joints[..., 1]], axis=-1)
+    np.testing.assert_allclose(values, expected, atol=1e-4, equal_nan=True)
+    export_trc(tmp_path / "w.trc", joints, fps=90.0, axes="world")
+    w = np.array([[float(v) if v else np.nan for v in r[2:]] for r in _read_trc(tmp_path / "w.trc")[6:]])
+    np.testing.assert_allclose(w.reshape(12, 17, 3), joints, atol=1e-4, equal_nan=True)
+
+
+def test_csv_round_trip(tmp_path, joints):
+    export_csv(tmp_path / "p.csv", joints, fps=90.0)
+    with open(tmp_path / "p.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:5] == ["frame", "time_s", "nose_x_mm", "nose_y_mm", "nose_z_mm"] and len(rows[0]) == 53
+    values = np.array([[float(v) if v else np.nan for v in r[2:]] for r in rows[1:]]).reshape(12, 17, 3)
+    np.testing.assert_allclose(values, joints, atol=1e-4, equal_nan=True)
+
+
+def test_export_by_suffix_and_bad_input(tmp_path, joints):
+    export_poses(tmp_path / "p.csv", joints, fps=50.0)
+    assert (tmp_path / "p.csv").is_file()
+    with pytest.raises(ValueError, match="'xlsx' is not one of"):
+        export_poses(tmp_path / "p.xlsx", joints, fps=50.0)
+    with pytest.raises(ValueError, match=r"joints has shape \(12, 16, 3\)"):
+        export_csv(tmp_path / "q.csv", joints[:, :16], fps=50.0)

@@ -1,0 +1,100 @@
+"""OpenPose JSON folders and COCO results JSON -> COCO-17 keypoints."""
+import json
+
+import numpy as np
+import pytest
+
+from sportspose.pipeline.keypoint_import import LAYOUTS, load_coco_results, load_openpose
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.skeleton import JOINT_INDEX
+
+# Names of the OpenPose BODY_25 points, to build files independently of the mapping table.
+BODY_25_NAMES = ["nose", "neck", "right_shoulder", "right_elbow", "right_wrist", "left_shoulder", "left_elbow",
+                 "left_wrist", "mid_hip", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee",
+                 "left_ankle", "right_eye", "left_eye", "right_ear", "left_ear", "l_big_toe", "l_small_toe",
+                 "l_heel", "r_big_toe", "r_small_toe", "r_heel"]
+COCO18_NAMES = [n for n in BODY_25_NAMES[:19] if n != "mid_hip"]
+
+
+def _person(names, offset, conf=0.9):
+    """Flat x, y, c list where point `name` sits at (10 * index_in_coco17 + offset, 2 * that)."""
+    flat = []
+    for name in names:
+        j = JOINT_INDEX.get(name)
+        if j is None:
+            flat += [999.0, 999.0, 0.5]
+        else:
+            flat += [10.0 * j + offset, 2.0 * j, conf]
+    return flat
+
+
+def _write_openpose(folder, frames):
+    folder.mkdir(parents=True)
+    for i, people in enumerate(frames):
+        (folder / f"clip_{i:012d}_keypoints.json").write_text(json.dumps(
+            {"version": 1.3, "people": [{"person_id": [-1], "pose_keypoints_2d": p} for p in people]}))
+
+
+def test_openpose_body25_maps_to_coco17(tmp_path):
+    weak = _person(BODY_25_NAMES, 500.0, conf=0.2)
+    strong = _person(BODY_25_NAMES, 0.0)
+    strong[3 * BODY_25_NAMES.index("left_knee") + 2] = 0.0     # not detected -> NaN
+    _write_openpose(tmp_path / "cam_a", [[weak, strong], [strong]])
+    _write_openpose(tmp_path / "cam_b", [[strong], []])
+    kp, cams = load_openpose({"cam_a": tmp_path / "cam_a", "cam_b": tmp_path / "cam_b"}, layout="BODY_25")
+    assert cams == ("cam_a", "cam_b") and kp.shape == (2, 2, 17, 3)
+    j = np.arange(17.0)
+    lk = JOINT_INDEX["left_knee"]
+    ok = np.arange(17) != lk
+    np.testing.assert_allclose(kp[0, 0, ok, 0], 10 * j[ok])      # the stronger person, every joint in place
+    np.testing.assert_allclose(kp[0, 0, ok, 1], 2 * j[ok])
+    assert np.isnan(kp[0, 0, lk, :2]).all() and kp[0, 0, lk, 2] == 0.0
+    assert np.isnan(kp[1, 1, :, :2]).all() and (kp[1, 1, :, 2] == 0).all()   # nobody in that frame
+
+
+def test_openpose_coco18_and_body25b(tmp_path):
+    _write_openpose(tmp_path / "c1", [[_person(COCO18_NAMES, 0.0)]])
+    kp, cams = load_openpose([tmp_path / "c1"])          # 18 points: COCO inferred
+    assert cams == ("c1",)
+    np.testing.assert_allclose(kp[0, 0, :, 0], 10 * np.arange(17.0))
+    body25b = _person([*JOINT_INDEX] + ["neck", "head"] + ["toe"] * 6, 0.0)
+    _write_openpose(tmp_path / "c2", [[body25b]])
+    kp, _ = load_openpose([tmp_path / "c2"], layout="BODY_25B")
+    np.testing.assert_allclose(kp[0, 0, :, 0], 10 * np.arange(17.0))
+    assert LAYOUTS["BODY_25"][JOINT_INDEX["left_eye"]] == 16
+
+
+def test_openpose_errors(tmp_path):
+    _write_openpose(tmp_path / "c1", [[_person(BODY_25_NAMES, 0.0)]])
+    with pytest.raises(InputError, match="25 keypoints per person; name the layout"):
+        load_openpose([tmp_path / "c1"])
+    _write_openpose(tmp_path / "c2", [[_person(BODY_25_NAMES, 0.0)], [_person(BODY_25_NAMES, 0.0)]])
+    with pytest.raises(InputError, match="different numbers of frames: c1 1, c2 2"):
+        load_openpose([tmp_path / "c1", tmp_path / "c2"], layout="BODY_25")
+    with pytest.raises(InputError, match="OpenPose folder for camera 'x' not found"):
+        load_openpose({"x": tmp_path / "missing"})
+    bad = _person(BODY_25_NAMES, 0.0, conf=1.5)
+    _write_openpose(tmp_path / "c3", [[bad]])
+    with pytest.raises(InputError, match=r"confidence must lie in \[0, 1\]"):
+        load_openpose([tmp_path / "c3"], layout="BODY_25")
+
+
+def test_coco_results(tmp_path):
+    person = _person(list(JOINT_INDEX), 0.0)
+    other = _person(list(JOINT_INDEX), 300.0)
+    (tmp_path / "a.json").write_text(json.dumps([
+        {"image_id": 100, "category_id": 1, "keypoints": person, "score": 0.9},
+        {"image_id": 100, "category_id": 1, "keypoints": other, "score": 0.3},
+        {"image_id": 102, "category_id": 1, "keypoints": other, "score": 0.8}]))
+    (tmp_path / "b.json").write_text(json.dumps([{"image_id": 101, "keypoints": person, "score": 0.7}]))
+    kp, cams = load_coco_results({"a": tmp_path / "a.json", "b": tmp_path / "b.json"}, first_image_id=100)
+    assert cams == ("a", "b") and kp.shape == (3, 2, 17, 3)
+    np.testing.assert_allclose(kp[0, 0, :, 0], 10 * np.arange(17.0))        # the higher score wins
+    np.testing.assert_allclose(kp[2, 0, :, 0], 10 * np.arange(17.0) + 300)
+    assert np.isnan(kp[0, 1, :, :2]).all() and np.isfinite(kp[1, 1]).all()
+    with pytest.raises(InputError, match="lacks 'image_id' or 'keypoints'"):
+        (tmp_path / "c.json").write_text(json.dumps([{"keypoints": person}]))
+        load_coco_results({"c": tmp_path / "c.json"})
+    with pytest.raises(InputError, match="not valid JSON"):
+        (tmp_path / "d.json").write_text("[{")
+        load_coco_results({"d": tmp_path / "d.json"})
