@@ -14,17 +14,21 @@ import numpy as np
 from sportspose.protocols.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp")
-REFINEMENTS = {"subpix": "CORNER_REFINE_SUBPIX", "contour": "CORNER_REFINE_CONTOUR",
+REFINEMENTS = {"edges": "CORNER_REFINE_NONE", "subpix": "CORNER_REFINE_SUBPIX", "contour": "CORNER_REFINE_CONTOUR",
                "apriltag": "CORNER_REFINE_APRILTAG", "none": "CORNER_REFINE_NONE"}
 
 
-def make_detector(board, *, refine="subpix", window_px=5):
+def make_detector(board, *, refine="edges", window_px=5):
     """A ``cv2.aruco.ArucoDetector`` for the board's dictionary.
 
     Parameters
     ----------
-    refine : {"subpix", "contour", "apriltag", "none"}
-        Corner refinement; "subpix" runs ``cornerSubPix`` on each corner.
+    refine : {"edges", "subpix", "contour", "apriltag", "none"}
+        Corner refinement. "edges" (default, see :func:`refine_corners_by_edges`)
+        intersects lines fitted to sub-pixel edge points of each marker side;
+        "subpix" runs ``cornerSubPix`` on each corner, which is pulled about
+        0.2 px into a blurred convex corner and so shrinks the board (a scale
+        error of ~5 mm at 3.6 m for 200 mm markers).
     window_px : int
         Half-size of the refinement window, px.
     """
@@ -35,7 +39,91 @@ def make_detector(board, *, refine="subpix", window_px=5):
     params.cornerRefinementWinSize = int(window_px)
     params.cornerRefinementMaxIterations = 100
     params.cornerRefinementMinAccuracy = 0.001
-    return cv2.aruco.ArucoDetector(board.aruco_dictionary(), params)
+    detector = cv2.aruco.ArucoDetector(board.aruco_dictionary(), params)
+    if refine == "edges":
+        detector = _EdgeRefinedDetector(detector)
+    return detector
+
+
+class _EdgeRefinedDetector:
+    """An ArucoDetector whose corners :func:`detect_board` refines by edge fitting."""
+
+    _sportspose_edges = True
+
+    def __init__(self, detector):
+        self._detector = detector
+
+    def detectMarkers(self, image):  # noqa: N802 (OpenCV's name)
+        return self._detector.detectMarkers(image)
+
+
+def refine_corners_by_edges(image, corners, *, n_samples=16, max_shift_px=3.0):
+    """Marker corners as intersections of lines fitted to sub-pixel edge points.
+
+    Along each side of each marker (its middle 70 %), the grey profile across
+    the side is sampled and the point where it crosses the mean of its dark and
+    light ends is taken as the edge (unbiased for a symmetric blur); a line is
+    fitted to those points by total least squares; adjacent lines meet in the
+    refined corner. Corners that would move more than ``max_shift_px`` stay.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w), uint8
+    corners : ndarray, shape (n_markers, 4, 2)
+
+    Returns
+    -------
+    ndarray, shape (n_markers, 4, 2)
+    """
+    from scipy.ndimage import map_coordinates
+
+    img = image.astype(np.float32)
+    a = corners
+    b = np.roll(corners, -1, axis=1)                                        # side k runs corner k -> k+1
+    d = b - a
+    length = np.linalg.norm(d, axis=-1, keepdims=True)
+    u = d / length
+    nrm = np.stack([-u[..., 1], u[..., 0]], axis=-1)
+    reach = np.clip(0.35 * length[..., 0] / 6.0, 1.5, 3.0)                         # under one marker cell
+    t = np.linspace(0.15, 0.85, n_samples)
+    s = np.linspace(-1.0, 1.0, 25)
+    p = a[:, :, None, :] + t[None, None, :, None] * d[:, :, None, :]       # (m, 4, T, 2)
+    off = (reach[..., None] * s)[:, :, None, :, None] * nrm[:, :, None, None, :]   # (m, 4, 1, S, 2)
+    q = p[:, :, :, None, :] + off                                          # (m, 4, T, S, 2)
+    prof = map_coordinates(img, [q[..., 1].ravel(), q[..., 0].ravel()], order=1, mode="nearest").reshape(q.shape[:-1])
+    mid = 0.5 * (prof[..., :1] + prof[..., -1:])
+    g = prof - mid
+    cross = (g[..., :-1] * g[..., 1:]) <= 0
+    centre = np.abs(np.arange(s.size - 1) - (s.size - 2) / 2.0)
+    k = np.argmin(np.where(cross, centre, np.inf), axis=-1)                 # crossing nearest the side
+    found = cross.any(axis=-1) & (np.abs(prof[..., 0] - prof[..., -1]) > 10)
+    g0 = np.take_along_axis(g, k[..., None], -1)[..., 0]
+    g1 = np.take_along_axis(g, k[..., None] + 1, -1)[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(g0 != g1, g0 / (g0 - g1), 0.5)
+    step = s[1] - s[0]
+    shift = (s[0] + (k + frac) * step) * reach[..., None]                              # px along the normal
+    pts = p + shift[..., None] * nrm[:, :, None, :]
+    w = found.astype(float)
+    n_ok = w.sum(axis=-1, keepdims=True)
+    c = (pts * w[..., None]).sum(axis=2) / np.maximum(n_ok, 1)             # (m, 4, 2) line points
+    dev = (pts - c[:, :, None, :]) * w[..., None]
+    cov = np.einsum("mkti,mktj->mkij", dev, dev)
+    direction = np.linalg.eigh(cov)[1][..., :, -1]                          # (m, 4, 2) line directions
+    # Corner k is where side k-1 (ending at it) meets side k (starting at it).
+    c_prev, d_prev = np.roll(c, 1, axis=1), np.roll(direction, 1, axis=1)
+    A = np.stack([d_prev, -direction], axis=-1)                             # (m, 4, 2, 2)
+    rhs = c - c_prev
+    ok = (n_ok[..., 0] >= 4) & (np.roll(n_ok[..., 0], 1, axis=1) >= 4) & (np.abs(np.linalg.det(A)) > 1e-6)
+    out = corners.copy()
+    if ok.any():
+        lam = np.linalg.solve(A[ok], rhs[ok][..., None])[..., 0]
+        new = c_prev[ok] + lam[:, :1] * d_prev[ok]
+        move = np.linalg.norm(new - corners[ok], axis=-1) <= max_shift_px
+        sub = out[ok]
+        sub[move] = new[move]
+        out[ok] = sub
+    return out
 
 
 def detect_board(image, board, *, detector=None):
@@ -62,6 +150,9 @@ def detect_board(image, board, *, detector=None):
     out = np.full((board.n_points, 2), np.nan)
     if ids is None or len(ids) == 0:
         return out
+    if getattr(detector, "_sportspose_edges", False):
+        refined = refine_corners_by_edges(image, np.asarray(corners, float).reshape(-1, 4, 2))
+        corners = list(refined[:, None])
     ids = np.asarray(ids).ravel()
     index = {mid: i for i, mid in enumerate(board.ids)}
     unique, counts = np.unique(ids, return_counts=True)
@@ -161,7 +252,7 @@ def camera_frames(path, *, every=1):
         cap.release()
 
 
-def detect_inputs(paths, board, *, every=1, refine="subpix", progress=True):
+def detect_inputs(paths, board, *, every=1, refine="edges", progress=True):
     """Detect the board in every camera input (one video or image folder per camera).
 
     Cameras are named by the file or folder name without extension. Frames are

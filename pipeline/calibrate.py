@@ -741,7 +741,7 @@ def calibrate_rig(observations, board, *, world="camera", reference_camera=None,
                              message=str(opt.message))
 
 
-def calibrate_files(paths, board, *, every=1, refine="subpix", progress=True, **options):
+def calibrate_files(paths, board, *, every=1, refine="edges", progress=True, **options):
     """Detect the board in each camera input and calibrate (the Python side of ``sportspose calibrate``).
 
     Parameters

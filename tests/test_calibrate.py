@@ -1,0 +1,283 @@
+"""Rig calibration on rendered board images with known truth (paper Section 3)."""
+import cv2
+import numpy as np
+import pytest
+
+from sportspose.pipeline.aruco_detect import BoardObservations, camera_frames, detect_board, detect_inputs, make_detector
+from sportspose.pipeline.board_render import board_image, render_board_view, sample_board_poses
+from sportspose.pipeline.calibrate import (_residuals_and_jacobian, _rodrigues_derivatives, bundle_adjust,
+                                           calibrate_rig, reprojection_residuals)
+from sportspose.pipeline.camera import CameraGroup
+from sportspose.pipeline.geometry import rodrigues_to_matrix
+from sportspose.protocols.board import default_board
+from sportspose.protocols.errors import InputError
+from sportspose.qa.cli import main
+from sportspose.qa.synth import make_rig
+
+N_POSES = 50
+FLOOR = np.diag([1.0, -1.0, -1.0])  # board on the floor, printed face up: board -> world
+
+
+def _faces(cam, board, rvec, tvec, *, max_deg=80.0):
+    Rb = rodrigues_to_matrix(rvec)
+    centre = Rb @ board.center_3d + tvec
+    to_cam = cam.center - centre
+    return (-Rb[:, 2]) @ to_cam > np.cos(np.deg2rad(max_deg)) * np.linalg.norm(to_cam)
+
+
+@pytest.fixture(scope="module")
+def capture():
+    """7 cameras x 51 board poses (frame 0: the board on the floor), rendered, blurred, noisy, detected."""
+    rig, board = make_rig(), default_board()
+    rng = np.random.default_rng(7)
+    R, T = sample_board_poses(rig, board, N_POSES, rng=rng)
+    floor_r = cv2.Rodrigues(FLOOR)[0].ravel()
+    R = np.vstack([floor_r, R])
+    T = np.vstack([-FLOOR @ board.center_3d, T])          # board centre at the world origin
+    texture = board_image(board, px_per_mm=1.5, white=235, black=25)
+    detector = make_detector(board)
+    pts = np.full((len(rig), len(R), board.n_points, 2), np.nan)
+    truth = np.full_like(pts, np.nan)
+    images = {}
+    for f in range(len(R)):
+        W = board.points_3d @ rodrigues_to_matrix(R[f]).T + T[f]
+        for c, cam in enumerate(rig):
+            if not _faces(cam, board, R[f], T[f]) or not cam.in_image(cam.project(W)).any():
+                continue
+            img = render_board_view(cam, board, R[f], T[f], texture=texture, supersample=2, rng=rng)
+            pts[c, f] = detect_board(img, board, detector=detector)
+            truth[c, f] = cam.project(W)
+            if c < 3:
+                images[c, f] = img
+    obs = BoardObservations(rig.names, tuple(c.size for c in rig), pts, np.arange(len(R)))
+    return dict(rig=rig, board=board, obs=obs, truth=truth, R=R, T=T, images=images)
+
+
+@pytest.fixture(scope="module")
+def calibrated(capture):
+    return calibrate_rig(capture["obs"], capture["board"])
+
+
+def _rigid_align(A, B):
+    """A moved by the best rotation + translation onto B (Kabsch), shape (n, 3)."""
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    d = np.sign(np.linalg.det(U @ Vt))
+    return (A - ca) @ (U @ np.diag([1, 1, d]) @ Vt) + cb
+
+
+def test_detection_is_subpixel(capture):
+    seen = np.isfinite(capture["obs"].points).all(-1)
+    err = np.linalg.norm(capture["obs"].points - capture["truth"], axis=-1)[seen]
+    assert seen.sum() > 1500
+    assert np.median(err) < 0.35
+    # Markers found are the right ones: no corner is off by a marker's size.
+    assert err.max() < 5.0
+
+
+def test_rendered_rig_recovers_truth(capture, calibrated):
+    rig, res = capture["rig"], calibrated
+    assert res.success, res.message
+    assert res.mean_error_px <= 0.5
+    assert res.initial_error_px > res.mean_error_px
+    for cam, true in zip(res.cameras, rig):
+        np.testing.assert_allclose(cam.matrix[[0, 1], [0, 1]], true.matrix[[0, 1], [0, 1]], rtol=0.005)
+    # The world is cam_01's frame: compare the rig's shape (gauge-free) after the best rigid alignment;
+    # the scale comes from the board and is not aligned.
+    est = _rigid_align(res.cameras.centers, rig.centers)
+    assert np.linalg.norm(est - rig.centers, axis=1).max() < 5.0
+    assert np.allclose(res.cameras[0].rotation, 0) and np.allclose(res.cameras[0].translation, 0)
+    # Distances between cameras do not depend on the gauge at all.
+    d_est = np.linalg.norm(res.cameras.centers[:, None] - res.cameras.centers[None], axis=-1)
+    d_true = np.linalg.norm(rig.centers[:, None] - rig.centers[None], axis=-1)
+    assert np.abs(d_est - d_true).max() < 8.0
+
+
+def test_stats_agree_with_residuals(calibrated):
+    res = calibrated
+    for c, s in enumerate(res.stats):
+        e = np.linalg.norm(res.residuals[res.obs_camera == c], axis=1)
+        assert s.n_points == e.size > 0
+        assert s.mean_px == pytest.approx(e.mean())
+        assert s.p95_px == pytest.approx(np.percentile(e, 95))
+        assert s.n_views == np.unique(res.obs_frame[res.obs_camera == c]).size >= 6
+    assert len(res.spanning_tree) == len(res.cameras) - 1
+
+
+def test_floor_world_frame(capture):
+    rig, board = capture["rig"], capture["board"]
+    res = calibrate_rig(capture["obs"], board, world="floor", floor_frame=0)
+    # The floor board defines the world exactly as make_rig's: centres agree without alignment.
+    # World origin = the board origin (top-left of the sheet), which lies at T[0] in the truth.
+    assert np.linalg.norm(res.cameras.centers - (rig.centers - capture["T"][0]), axis=1).max() < 15.0
+    np.testing.assert_allclose(rodrigues_to_matrix(res.board_rotations[0]), FLOOR, atol=1e-9)
+    assert res.cameras.centers[:, 2].min() > 1000  # Z up: every camera is above the floor
+    assert res.cameras.metadata["world"].startswith("floor")
+
+
+def test_calibration_toml_round_trip(calibrated, tmp_path):
+    path = tmp_path / "calibration.toml"
+    calibrated.cameras.to_toml(path)
+    back = CameraGroup.from_toml(path)
+    np.testing.assert_allclose(back.centers, calibrated.cameras.centers, atol=1e-6)
+    assert back.metadata["error"] == pytest.approx(calibrated.mean_error_px)
+
+
+def _corner_problem(n_views=25, noise=0.2, seed=3):
+    rig, board = make_rig(), default_board()
+    rng = np.random.default_rng(seed)
+    R, T = sample_board_poses(rig, board, n_views, rng=rng)
+    W = np.einsum("fij,pj->fpi", rodrigues_to_matrix(R), board.points_3d) + T[:, None]
+    px = rig.project(W)
+    seen = np.stack([cam.in_image(px[c]) & _faces_all(cam, board, R, T)[:, None] for c, cam in enumerate(rig)])
+    return rig, board, R, T, px, seen, rng.normal(0, noise, px.shape)
+
+
+def _faces_all(cam, board, R, T):
+    return np.array([_faces(cam, board, r, t, max_deg=75) for r, t in zip(R, T)])
+
+
+def test_bundle_adjust_solvers_agree():
+    rig, board, R, T, px, seen, noise = _corner_problem()
+    ci, vi, pi = np.nonzero(seen)
+    obs = px[ci, vi, pi] + noise[ci, vi, pi]
+    cams = np.array([np.r_[c.rotation, c.translation, c.matrix[0, 0], c.matrix[1, 1], c.matrix[0, 2], c.matrix[1, 2],
+                           c.distortion] for c in rig])
+    boards = np.c_[R, T]
+    start = cams.copy()
+    start[1:, 3:6] += 15.0
+    start[:, 6:8] *= 1.01
+    out = {s: bundle_adjust(start, boards, board.points_3d, ci, vi, pi, obs, solver=s) for s in ("schur", "scipy")}
+    for s, (c, b, info) in out.items():
+        assert info.success, (s, info.message)
+        err = np.linalg.norm(reprojection_residuals(c, b, board.points_3d, ci, vi, pi, obs), axis=1)
+        assert err.mean() < 0.3, s
+        np.testing.assert_array_equal(c[0, :6], start[0, :6])  # the gauge camera stays put
+    np.testing.assert_allclose(out["schur"][0][:, 3:6], out["scipy"][0][:, 3:6], atol=0.05)
+    np.testing.assert_allclose(out["schur"][0][:, 6:8], out["scipy"][0][:, 6:8], rtol=1e-4)
+
+
+def test_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    cams = np.array([[0.1, 0.2, -0.1, 10, 20, 3000, 1200, 1210, 960, 600, -0.1, 0.08, 0.001, -0.002, -0.02],
+                     [0.3, -0.2, 0.1, -10, 5, 3500, 1100, 1110, 950, 610, -0.12, 0.05, 0.0, 0.001, 0.01]])
+    boards = np.c_[rng.normal(0, 0.3, (3, 3)), rng.normal(0, 200, (3, 3))]
+    pts = np.c_[rng.uniform(0, 500, (24, 2)), np.zeros(24)]
+    oc, ov, op = rng.integers(0, 2, 60), rng.integers(0, 3, 60), rng.integers(0, 24, 60)
+    obs = rng.normal(size=(60, 2))
+    res, J = _residuals_and_jacobian(cams, boards, pts, oc, ov, op, obs)
+    np.testing.assert_allclose(res, reprojection_residuals(cams, boards, pts, oc, ov, op, obs), atol=1e-9)
+    for block, arr, index in (("cam", cams, oc), ("view", boards, ov)):
+        for k in range(arr.shape[1]):
+            h = 1e-6 * max(1.0, np.abs(arr[:, k]).max())
+            up, down = arr.copy(), arr.copy()
+            up[:, k] += h
+            down[:, k] -= h
+            args = (up, boards) if block == "cam" else (cams, up)
+            args_d = (down, boards) if block == "cam" else (cams, down)
+            num = (reprojection_residuals(*args, pts, oc, ov, op, obs)
+                   - reprojection_residuals(*args_d, pts, oc, ov, op, obs)) / (2 * h)
+            col = k if block == "cam" else 15 + k
+            np.testing.assert_allclose(J[:, :, col], num, rtol=1e-4, atol=1e-5 * np.abs(num).max() + 1e-9)
+
+
+def test_rodrigues_derivatives_match_opencv():
+    r = np.vstack([np.random.default_rng(1).normal(size=(5, 3)), np.zeros(3)])
+    R, dR = _rodrigues_derivatives(r)
+    for i in range(len(r)):
+        Rc, Jc = cv2.Rodrigues(r[i])
+        np.testing.assert_allclose(R[i], Rc, atol=1e-12)
+        np.testing.assert_allclose(dR[i], Jc.reshape(3, 3, 3), atol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# bad input
+def _obs_from(rig, px, seen):
+    pts = np.where(seen[..., None], px, np.nan)
+    return BoardObservations(rig.names, tuple(c.size for c in rig), pts, np.arange(px.shape[1]))
+
+
+def test_camera_that_never_shares_a_view_is_named():
+    rig, board, R, T, px, seen, noise = _corner_problem(n_views=40)
+    seen = seen.copy()
+    alone = seen[6] & ~seen[:6].any(axis=0).any(axis=-1)[:, None]
+    # cam_07 keeps only frames in which no other camera sees the board; the others lose those frames.
+    others = seen[:6].any(axis=-1).any(axis=0)
+    seen[6] = seen[6] & ~others[:, None]
+    seen[6, :12] = False
+    seen[6, 12:] = seen[6, 12:] | False
+    for f in range(12, 40):  # give cam_07 views of its own: hide the others in those frames
+        if _faces(rig[6], board, R[f], T[f], max_deg=75) and rig[6].in_image(px[6, f]).all():
+            seen[:6, f] = False
+            seen[6, f] = True
+    n_views = int(seen[6].any(axis=-1).sum())
+    assert n_views >= 6 and not alone.all()
+    with pytest.raises(InputError, match=rf"camera cam_07 never shares a board view with another camera "
+                                         rf"\(it had {n_views} board views\)"):
+        calibrate_rig(_obs_from(rig, px + noise, seen), board)
+
+
+def test_too_few_detections_for_intrinsics():
+    rig, board, R, T, px, seen, noise = _corner_problem(n_views=25)
+    seen = seen.copy()
+    keep = np.flatnonzero(seen[2].any(axis=-1))[:3]
+    mask = np.zeros(seen.shape[1], bool)
+    mask[keep] = True
+    seen[2] &= mask[:, None]
+    with pytest.raises(InputError, match=r"camera cam_03: too few detections for intrinsics: .* in \d+ frames but at least 6"):
+        calibrate_rig(_obs_from(rig, px + noise, seen), board)
+
+
+def test_unknown_options_and_floor_without_frame(capture):
+    with pytest.raises(InputError, match="world is 'ceiling'"):
+        calibrate_rig(capture["obs"], capture["board"], world="ceiling")
+    with pytest.raises(InputError, match="world='floor' needs floor_frame"):
+        calibrate_rig(capture["obs"], capture["board"], world="floor")
+    with pytest.raises(InputError, match="reference camera 'cam_99' is not among the inputs"):
+        calibrate_rig(capture["obs"], capture["board"], reference_camera="cam_99")
+
+
+def test_unreadable_video(tmp_path):
+    bad = tmp_path / "cam_01.mp4"
+    bad.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(InputError, match=r"cam_01.mp4: unreadable video"):
+        detect_inputs([bad], default_board(), progress=False)
+    assert main(["calibrate", str(bad), str(bad.with_name("cam_02.mp4")), "--out", str(tmp_path / "c.toml")]) == 2
+
+
+def test_video_frames_every_k(tmp_path, capture):
+    path = tmp_path / "cam_01.avi"
+    img = next(iter(capture["images"].values()))
+    small = cv2.resize(img, (480, 300))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (480, 300), isColor=False)
+    if not writer.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    for _ in range(7):
+        writer.write(small)
+    writer.release()
+    frames = list(camera_frames(path, every=3))
+    assert [i for i, _ in frames] == [0, 3, 6]
+    assert frames[0][1].shape == (300, 480)
+
+
+def test_cli_calibrates_image_folders(capture, tmp_path):
+    """Three neighbouring cameras written as JPEG folders, through ``sportspose calibrate``."""
+    board = capture["board"]
+    n_frames = capture["obs"].n_frames
+    blank = np.full((1200, 1920), 110, np.uint8)
+    dirs = []
+    for c in range(3):
+        d = tmp_path / capture["rig"].names[c]
+        d.mkdir()
+        for f in range(n_frames):
+            cv2.imwrite(str(d / f"{f:04d}.jpg"), capture["images"].get((c, f), blank), [cv2.IMWRITE_JPEG_QUALITY, 95])
+        dirs.append(str(d))
+    out = tmp_path / "calibration.toml"
+    assert main(["calibrate", *dirs, "--out", str(out)]) == 0
+    group = CameraGroup.from_toml(out)
+    assert group.names == ("cam_01", "cam_02", "cam_03")
+    assert group.metadata["error"] < 0.6
+    table = (tmp_path / "calibration_report.csv").read_text().splitlines()
+    assert table[0] == "camera,n_views,n_points,mean_px,median_px,p95_px" and len(table) == 5
+    assert (tmp_path / "calibration_cameras.png").stat().st_size > 10_000
+    assert board.n_markers == 6
