@@ -12,6 +12,9 @@ step is vectorised over joints and candidates (an (n_joints, S, S) array).
 A frame where a joint has no valid candidate ends that joint's path; the next
 frame with candidates starts a new, independent segment.
 """
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from sportspose.protocols.errors import InputError
@@ -19,6 +22,7 @@ from sportspose.protocols.errors import InputError
 
 
 _CHUNK = 64  # frames prepared together before their sequential steps
+_MAX_THREADS = 4
 
 
 def _augment(points, valid, order, last_pts, last_ok, aug_prev, aug_now):
@@ -38,6 +42,10 @@ def _augment(points, valid, order, last_pts, last_ok, aug_prev, aug_now):
     aug_now[:, :, :3, :] = -2.0 * np.swapaxes(now, 2, 3)
     aug_now[:, :, 3, :] = 1.0
     aug_now[:, :, 4, :] = np.einsum("...k,...k->...", now, now)
+
+
+def _workers(n_items):
+    return max(1, min(n_items, os.cpu_count() or 1, _MAX_THREADS))
 
 
 def shortest_path(points, valid, *, node_cost=None):
@@ -71,6 +79,22 @@ def shortest_path(points, valid, *, node_cost=None):
     choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
     if n_frames == 0 or n_cand == 0:
         return choice
+    # Joints are independent: split them over threads (numpy releases the GIL
+    # in the array operations that dominate each step).
+    groups = np.array_split(np.arange(n_joints), _workers(n_joints if n_frames * n_cand > 10_000 else 1))
+    if len(groups) > 1:
+        with ThreadPoolExecutor(len(groups)) as pool:
+            parts = list(pool.map(lambda g: _shortest_path(points[:, g], valid[:, g],
+                                                           None if node_cost is None else node_cost[:, g]), groups))
+        for g, part in zip(groups, parts):
+            choice[:, g] = part
+        return choice
+    return _shortest_path(points, valid, node_cost)
+
+
+def _shortest_path(points, valid, node_cost):
+    n_frames, n_joints, n_cand, _ = points.shape
+    choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
 
     # Compact to the valid candidates (the same slot count for every frame and
     # joint: the most any has), so that a step costs what exists, not S^2.

@@ -15,6 +15,8 @@ Subsets of a camera set are rows of a boolean matrix, shape (n_subsets, n_cams);
 the sum of the per-camera normal-matrix terms over a subset is one matrix
 product with it, which is what makes all 120 subsets of 7 cameras cheap.
 """
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -289,7 +291,7 @@ def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=No
     points = np.full((n_frames, n_joints, n_sub, 3), np.nan, dtype=dtype)
     valid = np.zeros((n_frames, n_joints, n_sub), dtype=bool)
     error = np.full((n_frames, n_joints, n_sub), np.inf, dtype=dtype)
-    for start in range(0, n_frames, chunk_frames):
+    def run_chunk(start):  # chunks write disjoint slices, so threads may share the outputs
         sl = slice(start, min(start + chunk_frames, n_frames))
         nf = sl.stop - sl.start
         terms = normal_terms(xy_j[sl], w_j[sl], P)           # (f, J, C, 10)
@@ -313,4 +315,13 @@ def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=No
         valid[sl] = ok
         points[sl] = np.where(ok[..., None], X, np.nan)
         error[sl] = np.where(ok, err, np.inf)
+
+    starts = range(0, n_frames, chunk_frames)
+    workers = max(1, min(len(starts), os.cpu_count() or 1, 4))
+    if workers > 1:
+        with ThreadPoolExecutor(workers) as pool:  # numpy releases the GIL in the array work
+            list(pool.map(run_chunk, starts))
+    else:
+        for start in starts:
+            run_chunk(start)
     return Candidates(points=points, valid=valid, error=error, subsets=subsets)
