@@ -28,3 +28,62 @@ def test_top_level_help_lists_commands(capsys):
 def test_no_command_prints_help_and_fails(capsys):
     assert cli.main([]) == 2
     assert "usage: sportspose" in capsys.readouterr().out
+
+
+# -- bad input through the whole CLI: one line on stderr, exit 2, no traceback --
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+DATA_SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
+
+
+@pytest.fixture
+def session_copy(tmp_path):
+    dst = tmp_path / "session"
+    shutil.copytree(DATA_SAMPLES, dst, ignore=shutil.ignore_patterns("ground_truth.npz"))
+    return dst
+
+
+def run_cli(argv, capsys):
+    code = cli.main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return code, captured.err
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "qa"])
+def test_missing_session_file(command, tmp_path, capsys):
+    code, err = run_cli([command, tmp_path / "nowhere", "--out", tmp_path / "out"], capsys)
+    assert code == 2
+    assert f"sportspose {command}: error: session file not found: {tmp_path / 'nowhere'}" in err
+
+
+def test_unknown_trial_kind(session_copy, tmp_path, capsys):
+    toml = session_copy / "session.toml"
+    toml.write_text(toml.read_text().replace('kind = "evaluation"', 'kind = "evalutaion"', 1))
+    code, err = run_cli(["reconstruct", session_copy, "--out", tmp_path / "out"], capsys)
+    assert code == 2 and "kind is 'evalutaion' but expected one of calibration, evaluation, capture" in err
+
+
+def test_camera_absent_from_calibration(session_copy, tmp_path, capsys):
+    path = session_copy / "trials" / "tennis_01" / "keypoints2d.npz"
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["cameras"] = np.array(["cam_01", "cam_02", "cam_03", "cam_04", "cam_05", "cam_06", "cam_99"])
+    np.savez(path, **arrays)
+    code, err = run_cli(["reconstruct", session_copy, "--trial", "tennis_01", "--out", tmp_path / "out"], capsys)
+    assert code == 2 and "cam_99" in err and "not in the calibration" in err
+
+
+def test_wrong_keypoint_shape(session_copy, tmp_path, capsys):
+    path = session_copy / "trials" / "tennis_01" / "keypoints2d.npz"
+    with np.load(path) as z:
+        arrays = dict(z)
+    arrays["keypoints"] = arrays["keypoints"][..., :2]
+    np.savez(path, **arrays)
+    code, err = run_cli(["reconstruct", session_copy, "--trial", "tennis_01", "--out", tmp_path / "out"], capsys)
+    assert code == 2
+    assert "keypoints has shape (150, 7, 17, 2) but expected (n, n, 17, 3)" in err and "tennis_01" in err
