@@ -8,6 +8,8 @@ the Jacobian by central differences of the projection.
 """
 import numpy as np
 
+from .geometry import solve_symmetric3
+
 _STEP_XY = 1e-6        # finite-difference step in normalised coordinates (~1e-3 px)
 _LAMBDA0 = 1e-3        # initial LM damping, relative to the diagonal of J^T J
 
@@ -50,25 +52,6 @@ def reprojection_error(cameras, points, pixels, mask):
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.sqrt(total / n)
     return np.where((n > 0) & np.isfinite(out), out, np.nan)
-
-
-def _solve3(A, b):
-    """Closed-form solve of (n, 3, 3) symmetric positive systems A x = b (n, 3); NaN if singular."""
-    a00, a01, a02 = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
-    a11, a12, a22 = A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / det
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv,
-                     (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-                     (c02 * b0 + c12 * b1 + c22 * b2) * inv], axis=-1)
 
 
 def _project_with_jacobian(camera, points):
@@ -154,7 +137,8 @@ def refine_points(cameras, points, pixels, weights, *, iterations=3):
             JtJ[m] += np.einsum("nki,nkj->nij", Jw, J)
             Jtr[m] += np.einsum("nki,nk->ni", Jw, r)
         damped = JtJ + lam[:, None, None] * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-12 * eye)
-        step = -_solve3(damped, Jtr)
+        step = -solve_symmetric3(damped[:, 0, 0], damped[:, 0, 1], damped[:, 0, 2], damped[:, 1, 1],
+                                 damped[:, 1, 2], damped[:, 2, 2], Jtr[:, 0], Jtr[:, 1], Jtr[:, 2])
         X_new = X + np.where(np.isfinite(step), step, 0.0)
         cost_new = _cost(cameras, X_new, P, W, members)
         better = np.isfinite(cost_new) & (cost_new < cost)

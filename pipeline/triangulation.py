@@ -22,6 +22,8 @@ from itertools import combinations
 
 import numpy as np
 
+from .geometry import solve_symmetric3
+
 # Per-camera normal-equation terms, flattened: the 6 unique entries of the
 # symmetric 3x3 matrix M (xx, xy, xz, yy, yz, zz), the 3 of g, and h.
 _M_IDX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -163,20 +165,8 @@ def solve_normal(terms):
         NaN where the system is degenerate (fewer than two independent rays).
     """
     m00, m01, m02, m11, m12, m22, g0, g1, g2, _ = terms
-    c00 = m11 * m22 - m12 * m12
-    c01 = m02 * m12 - m01 * m22
-    c02 = m01 * m12 - m02 * m11
-    c11 = m00 * m22 - m02 * m02
-    c12 = m01 * m02 - m00 * m12
-    c22 = m00 * m11 - m01 * m01
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    scale = (m00 + m11 + m22) / 3.0
-    good = np.abs(det) > _DEGENERATE * scale ** 3
-    inv = np.where(good, -1.0 / np.where(good, det, 1.0), np.nan)
-    x = (c00 * g0 + c01 * g1 + c02 * g2) * inv
-    y = (c01 * g0 + c11 * g1 + c12 * g2) * inv
-    z = (c02 * g0 + c12 * g1 + c22 * g2) * inv
-    return np.stack([x, y, z], axis=-1)
+    # the terms hold M and g of  M X + g = 0
+    return -solve_symmetric3(m00, m01, m02, m11, m12, m22, g0, g1, g2, rcond=_DEGENERATE)
 
 
 def triangulate_weighted(xy, weights, extrinsics):

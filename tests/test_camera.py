@@ -147,3 +147,17 @@ def test_batched_rodrigues_agrees_with_opencv():
     for idx in np.ndindex(4, 6):
         np.testing.assert_allclose(R[idx], cv2.Rodrigues(rvecs[idx])[0], atol=1e-12)
     np.testing.assert_allclose(rodrigues_to_matrix(matrix_to_rodrigues(R)), R, atol=1e-12)
+
+
+def test_solve_symmetric3_matches_linalg_and_flags_degenerate():
+    from sportspose.pipeline.geometry import solve_symmetric3
+
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(50, 3, 3))
+    M = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    M[0] = np.outer([1.0, 2, 3], [1.0, 2, 3])            # rank 1: degenerate
+    b = rng.normal(size=(50, 3))
+    x = solve_symmetric3(M[:, 0, 0], M[:, 0, 1], M[:, 0, 2], M[:, 1, 1], M[:, 1, 2], M[:, 2, 2],
+                         b[:, 0], b[:, 1], b[:, 2])
+    assert np.isnan(x[0]).all()
+    np.testing.assert_allclose(x[1:], np.linalg.solve(M[1:], b[1:, :, None])[..., 0], rtol=1e-8, atol=1e-10)
