@@ -9,11 +9,11 @@ Accepted inputs (:func:`load_dataset` picks the layout from the path):
 ``poses3d.npz``
     FORMATS.md. Its ``fps`` key gives the rate; without one, ``fps=`` must.
 session folder (has ``session.toml``)
-    Every trial whose ``poses3d`` file exists, one sequence each, at the
-    session's ``fps`` (a poses3d ``fps`` that disagrees is an error). Trials
-    that only give keypoints2d or videos are skipped: run ``sportspose
-    reconstruct`` first and pass its output folder. No reconstruction is run
-    here.
+    One sequence per trial, at the session's ``fps`` (a poses3d ``fps`` that
+    disagrees is an error): its ``poses3d`` file where it exists, otherwise
+    its ``keypoints2d`` reconstructed in memory with the pipeline's defaults
+    (as ``sportspose qa`` does). Trials that only give videos are skipped:
+    run ``sportspose detect`` first.
 folder of ``poses3d.npz`` files (e.g. the output of ``sportspose reconstruct``)
     Every ``**/poses3d.npz`` below it, sorted by path.
 SportsPose release layout
@@ -55,7 +55,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sportspose.pipeline.arrays_io import load_poses3d
+from sportspose.pipeline.arrays_io import load_keypoints2d, load_poses3d
+from sportspose.pipeline.camera import CameraGroup
+from sportspose.pipeline.reconstruct import reconstruct_trial
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.session import load_session
 from sportspose.protocols.skeleton import JOINT_INDEX, JOINT_NAMES, N_JOINTS
@@ -274,20 +276,26 @@ def load_csv(path, *, fps=None, unit="mm", name=None):
     return Dataset(name or path.stem, tuple(sequences))
 
 
-def load_session_folder(path, *, name=None):
-    """A session folder: every trial with an existing poses3d file, at the session's rate."""
+def load_session_folder(path, *, name=None, progress=False):
+    """A session folder: each trial's poses3d, or its keypoints2d reconstructed, at the session's rate."""
     session = load_session(path)
     sequences = []
+    calibration = None
     for trial in session.trials:
-        if trial.poses3d is None or not trial.poses3d.is_file():
-            continue
-        poses = load_poses3d(trial.poses3d)
-        if poses.fps is not None and not np.isclose(poses.fps, session.fps):
-            raise InputError(f"{trial.poses3d}: fps {poses.fps} Hz but {session.source} says fps = {session.fps}")
-        sequences.append(make_sequence(trial.name, poses.joints, session.fps, source=trial.poses3d))
+        if trial.poses3d is not None and trial.poses3d.is_file():
+            poses = load_poses3d(trial.poses3d)
+            if poses.fps is not None and not np.isclose(poses.fps, session.fps):
+                raise InputError(f"{trial.poses3d}: fps {poses.fps} Hz but {session.source} says fps = {session.fps}")
+            sequences.append(make_sequence(trial.name, poses.joints, session.fps, source=trial.poses3d))
+        elif trial.keypoints2d is not None:
+            calibration = calibration or CameraGroup.from_toml(session.calibration)
+            kp = load_keypoints2d(trial.keypoints2d)
+            rec = reconstruct_trial(kp.keypoints, calibration.subset(kp.cameras, source=trial.keypoints2d),
+                                    fps=session.fps, progress=progress, source=trial.keypoints2d, desc=trial.name)
+            sequences.append(make_sequence(trial.name, rec.joints, session.fps, source=trial.keypoints2d))
     if not sequences:
-        raise InputError(f"{session.source}: no trial has an existing poses3d file; "
-                         "run `sportspose reconstruct` first and pass its output folder")
+        raise InputError(f"{session.source}: no trial gives poses3d or keypoints2d; "
+                         "run `sportspose detect` on its videos first")
     return Dataset(name or Path(session.root).name, tuple(sequences))
 
 

@@ -47,7 +47,7 @@ def _session(tmp_path, fps_in_file=90.0):
         'subject = "S07"\nfps = 90.0\ncalibration = "calibration.toml"\n'
         '[[trial]]\nname = "tennis_01"\nkind = "capture"\nactivity = "tennis"\n'
         'poses3d = "trials/tennis_01/poses3d.npz"\n'
-        '[[trial]]\nname = "static_01"\nkind = "calibration"\nkeypoints2d = "trials/static_01/keypoints2d.npz"\n'
+        '[[trial]]\nname = "static_01"\nkind = "calibration"\nvideos = "trials/static_01/videos"\n'
         '[[trial]]\nname = "jump_01"\nkind = "capture"\nposes3d = "trials/jump_01/poses3d.npz"\n')
     return root
 
@@ -58,6 +58,19 @@ def test_session_folder_uses_the_trials_with_poses3d(tmp_path):
     assert [s.name for s in d.sequences] == ["tennis_01", "jump_01"]
     assert [s.joints.shape[0] for s in d.sequences] == [40, 20] and d.n_frames == 60
     assert all(s.fps == 90.0 for s in d.sequences)
+
+
+def test_session_folder_reconstructs_trials_with_only_keypoints2d():
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "data_samples"
+    d = load_dataset(sample)
+    assert [s.name for s in d.sequences][:3] == ["static_01", "rom_01", "baseball_pitch_01"]
+    with np.load(sample / "ground_truth.npz") as gt:
+        truth = gt["tennis_01/keypoints3d"]
+    tennis = next(s for s in d.sequences if s.name == "tennis_01")
+    err = np.linalg.norm(tennis.joints - truth, axis=-1)
+    assert tennis.fps == 90.0 and np.nanmean(err) < 20.0
 
 
 def test_session_folder_whose_poses_disagree_on_the_rate(tmp_path):
