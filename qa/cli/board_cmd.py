@@ -10,7 +10,7 @@ def add_parser(subparsers):
     p = subparsers.add_parser(
         "board", help="render the ArUco calibration board as a PNG for printing",
         description="Render BOARD.toml (default: the paper's six-marker board, 2 x 3 markers of 200 mm on "
-                    "an 800 x 550 mm sheet) at --dpi pixels per inch. Print at 100 %% scale and measure one marker.")
+                    "an 800 x 550 mm sheet) at --dpi pixels per inch. Print at 100 % scale and measure one marker.")
     p.add_argument("--board", type=Path, default=None, help="BOARD.toml (default: the built-in six-marker board)")
     p.add_argument("--out", type=Path, required=True, help="output PNG")
     p.add_argument("--dpi", type=float, default=300.0, help="print resolution, pixels per inch (default 300)")
