@@ -28,24 +28,50 @@ def _check(joints, fps):
     return joints
 
 
-def export_c3d(path, joints, *, fps, labels=JOINT_NAMES):
-    """Write joints (n_frames, 17, 3) mm to a C3D file: POINT:LABELS, UNITS mm, RATE fps."""
+def write_c3d(path, points, labels, *, fps, subject_prefix=None):
+    """Write 3D points to a C3D file as a marker system exports them (ezc3d).
+
+    Parameters
+    ----------
+    path : path
+    points : ndarray, shape (n_frames, n_points, 3)
+        mm; a NaN sample is a gap, written with residual -1 (C3D's "invalid").
+    labels : sequence of str
+        ``POINT:LABELS``, one per point.
+    fps : float
+        ``POINT:RATE``, Hz.
+    subject_prefix : str, optional
+        Labels become ``PREFIX:LABEL`` (as Qualisys and Vicon write them).
+    """
     import ezc3d
-    joints = _check(joints, fps)
-    n_frames = joints.shape[0]
+
+    points = np.asarray(points, dtype=float)
+    labels = [f"{subject_prefix}:{m}" if subject_prefix else str(m) for m in labels]
+    check_shape("points", points, (None, len(labels), 3))
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    n_frames, n_points = points.shape[:2]
+    valid = np.isfinite(points).all(axis=-1)                       # (F, M)
     c3d = ezc3d.c3d()
     c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]
-    c3d["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
     c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
-    points = np.ones((4, N_JOINTS, n_frames))
-    points[:3] = np.transpose(joints, (2, 1, 0))
-    missing = ~np.isfinite(joints).all(axis=-1).T                   # (17, n_frames)
-    points[:3][:, missing] = 0.0
-    residuals = np.where(missing, -1.0, 0.0)[None]
-    c3d["data"]["points"] = points
-    c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": np.zeros((7, N_JOINTS, n_frames), dtype=bool)}
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = labels
+    c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [""] * n_points
+    data = np.ones((4, n_points, n_frames))
+    data[:3] = np.where(valid[..., None], points, np.nan).transpose(2, 1, 0)
+    # Residual 1 (C3D stores it in units of |POINT:SCALE|) for valid samples, -1 for gaps.
+    residuals = np.where(valid, 1.0, -1.0).T[None]
+    # ezc3d stores a 7-bit camera mask per sample; all set where the sample is valid
+    masks = np.repeat(valid.T[None], 7, axis=0)
+    c3d["data"]["points"] = data
+    c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": masks}
     with atomic_path(path) as tmp:
         c3d.write(str(tmp))
+
+
+def export_c3d(path, joints, *, fps, labels=JOINT_NAMES):
+    """Write joints (n_frames, 17, 3) mm to a C3D file: POINT:LABELS, UNITS mm, RATE fps."""
+    write_c3d(path, _check(joints, fps), labels, fps=fps)
 
 
 def _fmt(v):

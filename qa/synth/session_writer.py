@@ -8,7 +8,6 @@ import io
 import zipfile
 from pathlib import Path
 
-import ezc3d
 import numpy as np
 
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
@@ -17,6 +16,7 @@ from sportspose.protocols.files import atomic_path, write_text_atomic
 from sportspose.protocols.markerset import default_markerset
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.pipeline.arrays_io import save_keypoints2d
+from sportspose.pipeline.exports import write_c3d
 
 from .body import make_subject
 from .detector import ERROR_KINDS, DetectorErrors
@@ -25,44 +25,6 @@ from .trial import synth_trial, true_protocol_weights
 
 CALIBRATION_TRIALS = (("static_01", "static"), ("rom_01", "range_of_motion"))
 _ZIP_DATE = (2020, 1, 1, 0, 0, 0)   # fixed member dates: a rerun writes identical bytes
-
-
-def write_c3d(path, markers, labels, *, fps, subject_prefix=None, n_cameras=7):
-    """Write markers to a C3D file the way a marker system exports them.
-
-    Parameters
-    ----------
-    path : path
-    markers : ndarray, shape (n_frames, n_markers, 3)
-        mm; NaN rows are gaps, written with residual -1 (C3D's "invalid").
-    labels : sequence of str
-    fps : float
-        ``POINT:RATE``.
-    subject_prefix : str, optional
-        Labels become ``PREFIX:LABEL`` (as Qualisys and Vicon write them).
-    n_cameras : int
-        Bits of the per-sample camera mask (all cameras saw a valid sample).
-    """
-    markers = np.asarray(markers, float)
-    labels = [f"{subject_prefix}:{m}" if subject_prefix else str(m) for m in labels]
-    if markers.ndim != 3 or markers.shape[1:] != (len(labels), 3):
-        raise InputError(f"markers has shape {markers.shape} but expected (n_frames, {len(labels)}, 3)")
-    n_frames, n_markers = markers.shape[:2]
-    valid = np.isfinite(markers).all(axis=-1)                      # (F, M)
-    c3d = ezc3d.c3d()
-    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]
-    c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
-    c3d["parameters"]["POINT"]["LABELS"]["value"] = labels
-    c3d["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = [""] * n_markers
-    points = np.ones((4, n_markers, n_frames))
-    points[:3] = np.where(valid[..., None], markers, np.nan).transpose(2, 1, 0)
-    # Residual 1 (C3D stores it in units of |POINT:SCALE|) for valid samples, -1 for gaps.
-    residuals = np.where(valid, 1.0, -1.0).T[None]
-    masks = np.repeat(valid.T[None], n_cameras, axis=0)
-    c3d["data"]["points"] = points
-    c3d["data"]["meta_points"] = {"residuals": residuals, "camera_masks": masks}
-    with atomic_path(path) as tmp:
-        c3d.write(str(tmp))
 
 
 def save_npz_deterministic(path, arrays):
@@ -159,8 +121,7 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
                         errors=errors, marker_lead=marker_lead)
         folder = out / "trials" / name
         save_keypoints2d(folder / "keypoints2d.npz", t.keypoints2d, rig.names, fps=t.fps)
-        write_c3d(folder / "markers.c3d", t.markers, t.marker_labels, fps=t.fps, subject_prefix=subject_prefix,
-                  n_cameras=len(rig))
+        write_c3d(folder / "markers.c3d", t.markers, t.marker_labels, fps=t.fps, subject_prefix=subject_prefix)
         truth[f"{name}/keypoints3d"] = t.keypoints3d
         truth[f"{name}/joint_centres"] = t.joint_centres
         truth[f"{name}/error_kind"] = t.error_kind
