@@ -98,3 +98,38 @@ def test_coco_results(tmp_path):
     with pytest.raises(InputError, match="not valid JSON"):
         (tmp_path / "d.json").write_text("[{")
         load_coco_results({"d": tmp_path / "d.json"})
+
+
+def test_cli_imports_openpose_folders(tmp_path, capsys):
+    from sportspose.pipeline.arrays_io import load_keypoints2d
+    from sportspose.qa.cli import main
+
+    _write_openpose(tmp_path / "op1", [[_person(BODY_25_NAMES, 0.0)], [_person(BODY_25_NAMES, 5.0)]])
+    _write_openpose(tmp_path / "op2", [[_person(BODY_25_NAMES, 1.0)], []])
+    out = tmp_path / "keypoints2d.npz"
+    code = main(["keypoints", "import", "--from", "openpose", "--layout", "BODY_25", "--fps", "90",
+                 f"cam_02={tmp_path / 'op2'}", f"cam_01={tmp_path / 'op1'}", "--out", str(out)])
+    assert code == 0 and "2 frames x 2 cameras (cam_02, cam_01)" in capsys.readouterr().out
+    kp = load_keypoints2d(out)
+    assert kp.cameras == ("cam_02", "cam_01") and kp.fps == 90.0
+    np.testing.assert_allclose(kp.keypoints[1, 1, :, 0], 10 * np.arange(17.0) + 5)
+    assert np.isnan(kp.keypoints[1, 0, :, :2]).all()
+    # bad input: exit 2 with the reason, nothing written
+    assert main(["keypoints", "import", "--from", "openpose", str(tmp_path / "op1"), "--out", str(tmp_path / "x.npz")]) == 2
+    assert "is not CAMERA=PATH" in capsys.readouterr().err
+    assert main(["keypoints", "import", "--from", "openpose", f"c={tmp_path / 'op1'}", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "name the layout" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_cli_imports_coco_results(tmp_path, capsys):
+    from sportspose.pipeline.arrays_io import load_keypoints2d
+    from sportspose.qa.cli import main
+
+    (tmp_path / "a.json").write_text(json.dumps([{"image_id": 7, "keypoints": _person(list(JOINT_INDEX), 0.0), "score": 1}]))
+    out = tmp_path / "k.npz"
+    assert main(["keypoints", "import", "--from", "coco", "--first-image-id", "7", f"cam_a={tmp_path / 'a.json'}",
+                 "--out", str(out)]) == 0
+    kp = load_keypoints2d(out)
+    assert kp.keypoints.shape == (1, 1, 17, 3) and kp.fps is None
+    np.testing.assert_allclose(kp.keypoints[0, 0, :, 0], 10 * np.arange(17.0))

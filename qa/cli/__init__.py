@@ -13,7 +13,7 @@ import sys
 from sportspose.protocols.errors import InputError
 
 # Order shown in --help.
-COMMANDS = ("demo", "synth", "detect", "reconstruct", "qa", "calibrate", "calibration",
+COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "calibrate", "calibration",
             "board", "stats")
 
 

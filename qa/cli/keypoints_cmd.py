@@ -1,0 +1,59 @@
+"""sportspose keypoints import: OpenPose or COCO-results JSON -> keypoints2d.npz."""
+from sportspose.protocols.errors import InputError
+
+_FORMATS = ("openpose", "coco")
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser(
+        "keypoints", help="import 2D keypoints of other tools into keypoints2d.npz",
+        description="2D keypoint files of other tools, mapped to COCO-17 and written as keypoints2d.npz "
+                    "(FORMATS.md): x, y in distorted image pixels, confidence in [0, 1], NaN where "
+                    "nothing was detected.")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    imp = actions.add_parser(
+        "import", help="OpenPose JSON folders or COCO keypoint-results JSON, one per camera",
+        description="Import one input per camera, given as CAMERA=PATH (camera names as in "
+                    "calibration.toml). OpenPose: PATH is a --write_json folder of per-frame "
+                    "*_keypoints.json files (frames in file-name order). COCO: PATH is a results file "
+                    "(a list of {image_id, keypoints, score}); frame i is image FIRST_IMAGE_ID + i. "
+                    "Where a frame holds several people, the most confident one is kept.")
+    imp.add_argument("inputs", nargs="+", metavar="CAMERA=PATH", help="one per camera, in the order wanted")
+    imp.add_argument("--from", dest="fmt", choices=_FORMATS, required=True, help="input format")
+    imp.add_argument("--layout", choices=("BODY_25", "BODY_25B", "COCO", "COCO-17"), default=None,
+                     help="keypoint layout of the model (OpenPose: needed for 25-point files, inferred "
+                          "for 18 and 17; COCO results: default COCO-17)")
+    imp.add_argument("--first-image-id", type=int, default=0, metavar="N",
+                     help="COCO results: image id of frame 0 (default 0)")
+    imp.add_argument("--fps", type=float, default=None, metavar="HZ",
+                     help="frame rate stored in the file, Hz (optional; the session's fps governs)")
+    imp.add_argument("--out", required=True, metavar="FILE", help="keypoints2d.npz to write")
+    p.set_defaults(func=run)
+
+
+def _pairs(inputs):
+    pairs = {}
+    for item in inputs:
+        cam, sep, path = item.partition("=")
+        if not sep or not cam or not path:
+            raise InputError(f"input {item!r} is not CAMERA=PATH")
+        if cam in pairs:
+            raise InputError(f"camera {cam!r} is given twice")
+        pairs[cam] = path
+    return pairs
+
+
+def run(args):
+    from sportspose.pipeline.arrays_io import save_keypoints2d
+    from sportspose.pipeline.keypoint_import import load_coco_results, load_openpose
+
+    pairs = _pairs(args.inputs)
+    if args.fmt == "openpose":
+        keypoints, cameras = load_openpose(pairs, layout=args.layout)
+    else:
+        keypoints, cameras = load_coco_results(pairs, layout=args.layout or "COCO-17",
+                                               first_image_id=args.first_image_id)
+    save_keypoints2d(args.out, keypoints, cameras, fps=args.fps)
+    n_frames, n_cams = keypoints.shape[:2]
+    print(f"wrote {args.out}: {n_frames} frames x {n_cams} cameras ({', '.join(cameras)}) x 17 joints")
+    return 0
