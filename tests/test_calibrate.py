@@ -281,3 +281,33 @@ def test_cli_calibrates_image_folders(capture, tmp_path):
     assert table[0] == "camera,n_views,n_points,mean_px,median_px,p95_px" and len(table) == 5
     assert (tmp_path / "calibration_cameras.png").stat().st_size > 10_000
     assert board.n_markers == 6
+
+
+def test_cli_calibrates_videos(capture, tmp_path):
+    """The same capture as three cameras' MJPG videos, every frame, through ``sportspose calibrate``."""
+    n_frames = capture["obs"].n_frames
+    blank = np.full((1200, 1920), 110, np.uint8)
+    paths = []
+    for c in range(3):
+        path = tmp_path / f"{capture['rig'].names[c]}.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1920, 1200), isColor=False)
+        if not writer.isOpened():
+            pytest.skip("this OpenCV build cannot write MJPG video")
+        writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 100)
+        for f in range(n_frames):
+            writer.write(capture["images"].get((c, f), blank))
+        writer.release()
+        paths.append(str(path))
+    out = tmp_path / "rig.toml"
+    assert main(["calibrate", *paths, "--every", "1", "--out", str(out)]) == 0
+    group = CameraGroup.from_toml(out)
+    assert group.names == ("cam_01", "cam_02", "cam_03")
+    assert group.metadata["error"] < 0.8
+    truth = capture["rig"]
+    for name in group.names:
+        f_true = truth[name].matrix[0, 0]
+        assert abs(group[name].matrix[0, 0] - f_true) / f_true < 0.01, name
+    # camera-to-camera distances need no alignment of the world frames
+    got, want = group.centers, truth.subset(group.names).centers
+    np.testing.assert_allclose(np.linalg.norm(got[1:] - got[0], axis=1),
+                               np.linalg.norm(want[1:] - want[0], axis=1), atol=15.0)
