@@ -87,3 +87,11 @@ def test_wrong_keypoint_shape(session_copy, tmp_path, capsys):
     code, err = run_cli(["reconstruct", session_copy, "--trial", "tennis_01", "--out", tmp_path / "out"], capsys)
     assert code == 2
     assert "keypoints has shape (150, 7, 17, 2) but expected (n, n, 17, 3)" in err and "tennis_01" in err
+
+
+def test_unwritable_output_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code, err = run_cli(["board", "--out", blocker / "board.png"], capsys)
+    assert code == 2 and err.startswith("sportspose board: error: ") and str(blocker) in err
+    assert len(err.strip().splitlines()) == 1

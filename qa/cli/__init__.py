@@ -42,9 +42,10 @@ def main(argv=None):
     except InputError as exc:
         print(f"sportspose {args.command}: error: {exc}", file=sys.stderr)
     except FileNotFoundError as exc:
-        print(f"sportspose {args.command}: error: file not found: {exc.filename or exc}", file=sys.stderr)
-    except (IsADirectoryError, PermissionError, NotADirectoryError) as exc:
-        print(f"sportspose {args.command}: error: {exc}", file=sys.stderr)
+        print(f"sportspose {args.command}: error: file or folder not found: {exc.filename or exc}", file=sys.stderr)
+    except OSError as exc:  # permissions, a full disk, a file where a folder should be ...
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"sportspose {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
     except KeyboardInterrupt:
         print(f"sportspose {args.command}: interrupted", file=sys.stderr)
         return 130
