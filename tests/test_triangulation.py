@@ -115,7 +115,8 @@ def test_candidates_exact_and_invalid_where_camera_dropped(rig):
     assert not cand.valid[0, 0, uses2].any() and cand.valid[0, 0, ~uses2].all() and cand.valid[0, 1:].all()
     ok = cand.valid[0]
     assert np.abs(cand.points[0][ok] - np.repeat(X[:, None], 120, 1)[ok]).max() < 1e-6
-    assert cand.error[0][ok].max() < 1e-3  # px, float32 scoring and np.isinf(cand.error[0][~ok]).all()
+    assert cand.error[0][ok].max() < 1e-3  # px, float32 scoring
+    assert np.isinf(cand.error[0][~ok]).all() and np.isnan(cand.points[0][~ok]).all()
 
 
 def test_candidate_error_is_mean_pixel_distance(rig):
