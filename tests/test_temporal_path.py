@@ -88,3 +88,50 @@ def test_shape_errors_are_named():
         shortest_path(np.zeros((3, 2, 3)), np.zeros((3, 2), bool))
     with pytest.raises(InputError, match="node_cost has shape"):
         shortest_path(np.zeros((3, 1, 2, 3)), np.ones((3, 1, 2), bool), node_cost=np.zeros((3, 2)))
+
+
+def _viterbi(points, valid, node_cost):
+    """Least total cost per joint, summed over segments: a plain float64 DP, one joint and frame at a time."""
+    n_frames, n_joints = valid.shape[:2]
+    total = np.zeros(n_joints)
+    for j in range(n_joints):
+        acc = None
+        for t in range(n_frames):
+            idx = np.flatnonzero(valid[t, j])
+            if idx.size == 0:
+                if acc is not None:
+                    total[j] += acc.min()
+                acc = None
+                continue
+            here = node_cost[t, j, idx]
+            if acc is None:
+                acc = here
+            else:
+                d = np.linalg.norm(prev_pts[:, None] - points[t, j, idx][None], axis=-1)
+                acc = here + (acc[:, None] + d).min(axis=0)
+            prev_pts = points[t, j, idx]
+        if acc is not None:
+            total[j] += acc.min()
+    return total
+
+
+def test_long_sequence_with_gaps_matches_plain_dp():
+    # Longer than the forward pass's frame chunks and big enough to split joints
+    # over threads; gaps of one and several frames; sparse validity.
+    rng = np.random.default_rng(11)
+    n_frames, n_joints, n_cand = 200, 5, 60
+    walk = np.cumsum(rng.normal(0, 5, (n_frames, n_joints, 1, 3)), axis=0) + [2000.0, -1500.0, 900.0]
+    pts = walk + rng.normal(0, 30, (n_frames, n_joints, n_cand, 3))
+    valid = rng.random((n_frames, n_joints, n_cand)) > 0.6
+    valid[63:66, 0] = False              # a gap across the first chunk boundary
+    valid[128, 1] = False                # a one-frame gap at the second
+    valid[0, 2] = False                  # a joint that starts late
+    valid[-1, 3] = False                 # and one that ends early
+    node = rng.uniform(0, 40, valid.shape)
+    for cost in (None, node):
+        choice = shortest_path(pts, valid, node_cost=cost)
+        has = valid.any(axis=2)
+        np.testing.assert_array_equal(choice >= 0, has)
+        assert valid[np.nonzero(has) + (choice[has],)].all()
+        ref = _viterbi(pts, valid, np.zeros(valid.shape) if cost is None else cost)
+        np.testing.assert_allclose(path_cost(pts, choice, node_cost=cost), ref, rtol=1e-6)
