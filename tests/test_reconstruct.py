@@ -191,3 +191,60 @@ def test_camera_group_triangulate():
     conf = np.ones(pix.shape[:-1])
     conf[0, 0] = 0.0
     np.testing.assert_allclose(rig.triangulate(pix, confidence=conf)[0], X[0], atol=1e-6)
+
+
+def test_refinement_reaches_the_least_squares_optimum_of_the_full_lens_model():
+    # Independent reference: scipy least_squares on the confidence-weighted pixel
+    # residuals of cv2.projectPoints (k1, k2, p1, p2, k3 of the synthetic rig).
+    import cv2
+    from scipy.optimize import least_squares
+
+    from sportspose.pipeline.refine import refine_points
+    from sportspose.pipeline.triangulation import triangulate_weighted
+
+    rig = make_rig(seed=3)
+    rng = np.random.default_rng(4)
+    n = 12
+    X = rng.uniform([-800, -800, 200], [800, 800, 1800], (n, 3))
+    pix = np.stack([cv2.projectPoints(X, c.rotation, c.translation, c.matrix, c.distortion)[0][:, 0]
+                    for c in rig], axis=1)                                    # (n, C, 2)
+    pix = pix + rng.normal(0, 3.0, pix.shape)
+    w = rng.uniform(0.3, 1.0, (n, len(rig)))
+    w[:, 5] = 0.0                                   # camera 5 is left out ...
+    pix[:, 5] += 300.0                              # ... so its garbage must not matter
+    start = triangulate_weighted(np.moveaxis(rig.undistort(np.moveaxis(pix, 1, 0)), 0, 1), w,
+                                 rig.projection_matrices)
+    refined = refine_points(rig, start, pix, w, iterations=10)
+    default = refine_points(rig, start, pix, w)     # the pipeline's 3 iterations
+
+    def residuals(p, i):
+        r = [w[i, c] * (cv2.projectPoints(p[None], cam.rotation, cam.translation, cam.matrix,
+                                          cam.distortion)[0][0, 0] - pix[i, c]) for c, cam in enumerate(rig)]
+        return np.concatenate(r)
+
+    for i in range(n):
+        opt = least_squares(residuals, start[i], args=(i,), x_scale=100.0, xtol=1e-12, ftol=1e-12).x
+        np.testing.assert_allclose(refined[i], opt, atol=0.05)
+        cost = lambda p: float((residuals(p, i) ** 2).sum())
+        assert cost(refined[i]) <= cost(start[i]) and cost(default[i]) <= cost(opt) * 1.001 + 1e-6
+
+
+def test_reconstruction_refinement_lowers_reprojection_error(small):
+    # The chosen subsets are the same; refinement moves each point to lower its
+    # confidence-weighted pixel residual (distorted image, full lens model).
+    on = reconstruct_trial(small.keypoints2d, small.rig, fps=small.fps)
+    off = reconstruct_trial(small.keypoints2d, small.rig, fps=small.fps, params=ReconstructionParams(refine=False))
+    np.testing.assert_array_equal(on.subsets, off.subsets)
+    used = (on.subsets[:, None, :] >> np.arange(7)[None, :, None]) & 1 == 1            # (F, C, J)
+    w = np.where(used, small.keypoints2d[..., 2], 0.0)
+
+    def cost(points):                                                                   # (F, J)
+        proj = np.moveaxis(small.rig.project(points), 0, 1)                            # (F, C, J, 2)
+        r2 = ((proj - small.keypoints2d[..., :2]) ** 2).sum(axis=-1)
+        return (w ** 2 * np.where(used, r2, 0.0)).sum(axis=1)
+
+    has = on.subsets > 0
+    c_on, c_off = cost(np.where(has[..., None], on.unsmoothed, 0.0)), cost(np.where(has[..., None], off.unsmoothed, 0.0))
+    assert (c_on[has] <= c_off[has] * (1 + 1e-9)).all() and (c_on[has] < c_off[has]).mean() > 0.9
+    assert np.mean(on.reprojection_error[has]) < np.mean(off.reprojection_error[has])
+    assert np.nanmedian(np.linalg.norm(on.unsmoothed - off.unsmoothed, axis=-1)) > 0.1    # mm: it does move
