@@ -3,8 +3,13 @@
 Joints are COCO-17 in mm, world frame Z up. C3D and CSV keep the world frame;
 TRC is for OpenSim, whose frame is Y up, so by default it is rotated about X
 (world (x, y, z) -> OpenSim (x, z, -y)); ``axes="world"`` keeps the world frame.
-Missing samples: C3D marks them invalid (residual -1), TRC and CSV leave the
-fields empty.
+Missing samples: C3D marks them invalid (residual -1); TRC writes ``NaN``
+(OpenSim's TRCFileAdapter parses each field with ``std::stod``, which reads
+NaN, and its marker tracking skips NaN markers; empty fields are not safe
+there: its tokenizer drops a trailing empty field, so a row whose last marker is
+missing comes up short and the file is refused, and older versions collapse
+every run of tabs); CSV leaves the fields empty (pandas and spreadsheets read
+them as missing).
 """
 import csv
 from pathlib import Path
@@ -74,8 +79,8 @@ def export_c3d(path, joints, *, fps, labels=JOINT_NAMES):
     write_c3d(path, _check(joints, fps), labels, fps=fps)
 
 
-def _fmt(v):
-    return "" if not np.isfinite(v) else f"{v:.4f}"
+def _fmt(v, missing=""):
+    return missing if not np.isfinite(v) else f"{v:.4f}"
 
 
 def export_trc(path, joints, *, fps, axes="opensim", labels=JOINT_NAMES):
@@ -83,7 +88,9 @@ def export_trc(path, joints, *, fps, axes="opensim", labels=JOINT_NAMES):
 
     Header: ``PathFileType 4 (X/Y/Z) <name>``; ``DataRate CameraRate NumFrames
     NumMarkers Units OrigDataRate OrigDataStartFrame OrigNumFrames``; then
-    ``Frame# Time <marker>...`` and ``X1 Y1 Z1 ...``; frames count from 1.
+    ``Frame# Time <marker>...`` and ``X1 Y1 Z1 ...``; a blank line; then one
+    row per frame, frames counting from 1. Missing values are written ``NaN``
+    (see the module docstring for why not empty fields).
     """
     joints = _check(joints, fps)
     if axes not in TRC_AXES:
@@ -97,7 +104,7 @@ def export_trc(path, joints, *, fps, axes="opensim", labels=JOINT_NAMES):
              "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, N_JOINTS + 1)),
              ""]
     for f in range(n_frames):
-        values = "\t".join(_fmt(v) for v in data[f].ravel())
+        values = "\t".join(_fmt(v, "NaN") for v in data[f].ravel())
         lines.append(f"{f + 1}\t{f / fps:.5f}\t{values}")
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -69,3 +69,46 @@ def test_export_by_suffix_and_bad_input(tmp_path, joints):
         export_poses(tmp_path / "p.xlsx", joints, fps=50.0)
     with pytest.raises(ValueError, match=r"joints has shape \(12, 16, 3\)"):
         export_csv(tmp_path / "q.csv", joints[:, :16], fps=50.0)
+
+
+def _opensim_tokens(line):
+    """Fields of a TRC line as OpenSim 4's FileAdapter::tokenize splits them on tabs:
+    empty fields between tabs are kept, an empty field after the last tab is not."""
+    fields = line.split("\t")
+    return fields[:-1] if fields and fields[-1] == "" else fields
+
+
+def test_trc_reads_as_opensim_reads_it(tmp_path, joints):
+    # The checks of OpenSim's TRCFileAdapter::extendRead, including a frame whose
+    # LAST marker is missing (empty fields there would make the row one short).
+    j = joints.copy()
+    j[7, 16] = np.nan
+    export_trc(tmp_path / "p.trc", j, fps=90.0)
+    lines = (tmp_path / "p.trc").read_text().split("\n")
+    assert lines[0].split("\t")[0] == "PathFileType"
+    keys = [k for k in _opensim_tokens(lines[1]) if k]
+    assert keys == ["DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
+                    "OrigDataStartFrame", "OrigNumFrames"]
+    assert len([v for v in _opensim_tokens(lines[2]) if v]) == len(keys)
+    labels = [v for v in _opensim_tokens(lines[3]) if v]
+    assert labels[:2] == ["Frame#", "Time"] and labels[2:] == list(JOINT_NAMES)
+    xyz = [v for v in _opensim_tokens(lines[4]) if v]
+    assert xyz == [f"{a}{i}" for i in range(1, 18) for a in "XYZ"]
+    assert lines[5] == ""
+    rows = [_opensim_tokens(line) for line in lines[6:] if line]
+    assert len(rows) == 12 and all(len(r) == 2 + 3 * 17 for r in rows)
+    assert all(v != "" for r in rows for v in r)                 # no empty field anywhere
+    values = np.array([[float(v) for v in r[2:]] for r in rows]).reshape(12, 17, 3)   # as std::stod
+    assert np.isnan(values[7, 16]).all() and np.isnan(values[4, 9]).all()
+    assert np.isfinite(values).sum() == np.isfinite(j).sum()
+
+
+def test_c3d_reads_back_as_markers(tmp_path, joints):
+    # The QA side's own reader: labels, rate, mm, gaps as NaN.
+    from sportspose.qa.markers import Markers
+    export_c3d(tmp_path / "p.c3d", joints, fps=90.0)
+    m = Markers.from_c3d(tmp_path / "p.c3d")
+    assert m.labels == JOINT_NAMES and m.rate == 90.0 and m.units == "mm" and m.positions.shape == joints.shape
+    ok = np.isfinite(joints)
+    np.testing.assert_allclose(m.positions[ok], joints[ok], atol=1e-3)
+    assert np.isnan(m.positions[4, 9]).all() and np.isfinite(m.positions).sum() == ok.sum()
