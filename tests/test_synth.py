@@ -82,9 +82,15 @@ def test_marker_frame_offset_alignment(tennis):
     assert np.ptp(wrong) > 1.0
 
 
-def test_detector_error_rates_as_configured():
+@pytest.fixture(scope="module")
+def rom_with_errors():
     errors = DetectorErrors(swap_rate=0.03, outlier_rate=0.02, miss_rate=0.04, pixel_sigma=1.5)
-    t = synth_trial("range_of_motion", seed=1, errors=errors)        # 900 frames x 7 cams x 17
+    return synth_trial("range_of_motion", seed=1, errors=errors)        # 900 frames x 7 cams x 17
+
+
+def test_detector_error_rates_as_configured(rom_with_errors):
+    t = rom_with_errors
+    errors = t.errors
     codes = t.error_kind
     seen = codes != OUTSIDE
     n = seen.sum()
@@ -110,8 +116,6 @@ def test_detector_error_rates_as_configured():
     sw = codes == SWAPPED
     twin = uv[:, :, list(FLIP_PERMUTATION)]
     assert np.abs(kp[..., :2][sw] - twin[sw]).max() < 8 * 1.5
-    # side views swap more often than front/back views (documented bias)
-    assert errors.swap_side_view_bias > 1
 
 
 def test_detector_off_is_only_pixel_noise():
@@ -246,3 +250,51 @@ def test_cli_writes_session(tmp_path, capsys):
 
 def test_activities_cover_the_paper():
     assert set(ACTIVITIES) == {"baseball_pitch", "jump", "tennis", "volleyball", "soccer"}
+
+
+def test_points_outside_the_image_are_nan_with_zero_confidence():
+    # The default rig sees the whole body; zoom one camera so that part of it falls outside.
+    rig = make_rig(seed=0)
+    cam = rig[0]
+    K = cam.matrix.copy()
+    K[:2, :2] *= 3.0
+    zoomed = rig.replace_cameras([cam.replace(matrix=K)] + list(rig.cameras[1:]))
+    t = synth_trial("jump", seed=0, n_frames=60, rig=zoomed)
+    codes, kp = t.error_kind, t.keypoints2d
+    uv = zoomed[0].project(t.keypoints3d)
+    inside = zoomed[0].in_image(uv) & (zoomed[0].depth(t.keypoints3d) > 0)
+    assert 0.1 < (~inside).mean() < 0.9                    # the test exercises both cases
+    np.testing.assert_array_equal(codes[:, 0] == OUTSIDE, ~inside)
+    assert np.isnan(kp[:, 0][~inside][:, :2]).all() and (kp[:, 0][~inside][:, 2] == 0).all()
+    reported = (codes != MISSED) & (codes != OUTSIDE)
+    xy = kp[..., :2][reported]
+    assert np.isfinite(xy).all()
+    assert (xy >= 0).all() and (xy <= np.array(cam.size) - 1).all()     # every reported point lies in the image
+
+
+def test_side_views_swap_more_often_than_front_views(rom_with_errors):
+    t = rom_with_errors
+    off = t.marker_frame_offset
+    lateral = t.segment_rotations[off:off + t.n_frames, 0, :, 1]          # pelvis left axis (F, 3)
+    view = t.keypoints3d[:, 11:13].mean(axis=1)[:, None] - t.rig.centers[None]
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    side = np.abs(np.einsum("fcd,fd->fc", view, lateral))
+    swapping = (t.error_kind == SWAPPED).any(axis=-1)
+    assert (side > 0.7).sum() > 500 and (side < 0.3).sum() > 500
+    assert swapping[side > 0.7].mean() > 1.5 * swapping[side < 0.3].mean()
+
+
+DATA_SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
+
+
+@pytest.mark.skipif(not (DATA_SAMPLES / "session.toml").is_file(), reason="data_samples/ is not in this checkout")
+def test_data_samples_are_what_synth_writes_today(tmp_path):
+    # data_samples/ is committed output of `sportspose synth data_samples --seed 0 --frames 150`:
+    # a change to the synthetic lab must regenerate it (the demo and docs rely on it).
+    out = tmp_path / "data_samples"
+    assert main(["synth", str(out), "--seed", "0", "--frames", "150"]) == 0
+    written = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    committed = sorted(p.relative_to(DATA_SAMPLES) for p in DATA_SAMPLES.rglob("*") if p.is_file())
+    assert written == committed
+    for rel in written:
+        assert (out / rel).read_bytes() == (DATA_SAMPLES / rel).read_bytes(), f"data_samples/{rel} differs"
