@@ -180,7 +180,7 @@ class Reconstruction:
                 "params": np.array(self.params.to_json()), "log": np.array(self.log, dtype=str)}
 
 
-def _check_inputs(keypoints, cameras, fps, source):
+def _check_inputs(keypoints, cameras, fps, params, source):
     if not isinstance(cameras, CameraGroup):
         raise InputError(f"cameras must be a CameraGroup, got {type(cameras).__name__}")
     keypoints = validate_keypoints(keypoints, source=source)
@@ -190,6 +190,9 @@ def _check_inputs(keypoints, cameras, fps, source):
                          f"but the calibration gives {len(cameras)} cameras ({', '.join(cameras.names)})")
     if not (fps and fps > 0):
         raise InputError(f"fps is {fps} but expected a positive rate in Hz")
+    if params.min_cameras > len(cameras):
+        raise InputError(f"{where}min_cameras is {params.min_cameras} but the calibration gives only "
+                         f"{len(cameras)} cameras ({', '.join(cameras.names)})")
     return keypoints
 
 
@@ -300,7 +303,7 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
     Reconstruction
     """
     params = params or ReconstructionParams()
-    keypoints = _check_inputs(keypoints, cameras, fps, source)
+    keypoints = _check_inputs(keypoints, cameras, fps, params, source)
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
     bar = tqdm(total=4, desc=desc or "reconstruct", unit="stage", disable=not progress, leave=False)

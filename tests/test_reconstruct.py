@@ -119,6 +119,8 @@ def test_bad_input_messages(small):
         ReconstructionParams(path_cost="time")
     with pytest.raises(InputError, match="fps is 0"):
         reconstruct_trial(kp, rig, fps=0)
+    with pytest.raises(InputError, match=r"min_cameras is 8 but the calibration gives only 7 cameras \(cam_01"):
+        reconstruct_trial(kp, rig, fps=90.0, params=ReconstructionParams(min_cameras=8))
 
 
 def _write_session(root, trial, *, cameras=None):
