@@ -143,10 +143,16 @@ def _check_sizes(sizes, ratio, *, subsample):
         return None
     msg = (f"local movement depends on the number of poses, and datasets {small!r} ({n_small} poses) and "
            f"{big!r} ({n_big} poses) differ by more than {ratio:g}x")
+    if n_small == 0:
+        return (f"{msg}: {small!r} has no pose with shoulders, elbows, wrists, hips, knees and ankles all "
+                "present, so it has no local movement")
+    # Subsets of equal size need n_poses no larger than the smallest dataset.
+    equal = f"--n-poses {n_small} (n_poses={n_small})"
     if not subsample:
-        raise InputError(f"{msg}; drop --no-subsample (subsample=False) to compare random subsets of "
-                         "equal size, or compare datasets of similar size")
-    return f"{msg} even after subsampling (a dataset has fewer poses than n_poses); their AUCs are not comparable"
+        raise InputError(f"{msg}; compare random subsets of equal size instead: drop --no-subsample "
+                         f"(subsample=False) and pass {equal}, or compare datasets of similar size")
+    return (f"{msg} even after subsampling (a dataset has fewer poses than n_poses); their AUCs are not "
+            f"comparable: pass {equal} for subsets of equal size")
 
 
 def compute_stats(datasets, *, n_poses=DEFAULT_N_POSES, seed=0, subsample=True, n_sides=DEFAULT_N_SIDES,

@@ -1,4 +1,6 @@
 """compute_stats / write_stats and ``sportspose stats`` end to end on small data."""
+import warnings
+
 import cv2
 import numpy as np
 import pandas as pd
@@ -101,6 +103,19 @@ def test_very_different_sizes_without_subsampling_are_refused():
     with pytest.warns(UserWarning, match=r"differ by more than 2x even after subsampling"):
         r = compute_stats([big, small], n_poses=500, n_sides=5)
     assert r.notes and r.local_movement["n_poses"].tolist() == [500, 500, 200, 200]
+    assert "pass --n-poses 200 (n_poses=200) for subsets of equal size" in r.notes[0]
+    # Following the advice gives subsets of equal size, and no warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        equal = compute_stats([big, small], n_poses=200, n_sides=5)
+    assert not equal.notes and equal.local_movement["n_poses"].tolist() == [200, 200, 200, 200]
+    with pytest.raises(InputError, match=r"drop --no-subsample \(subsample=False\) and pass --n-poses 200"):
+        compute_stats([big, small], subsample=False)
+    no_wrists = swinging_poses(300)
+    no_wrists[:, [J["left_wrist"], J["right_wrist"]]] = np.nan
+    with pytest.warns(UserWarning, match=r"'nowrists' has no pose with shoulders, elbows, wrists"):
+        r = compute_stats([big, Dataset("nowrists", (Sequence("take", no_wrists, FPS),))], n_sides=5)
+    assert np.isnan(r.local_movement["auc"].iloc[2:]).all()
     ok = compute_stats([big, dataset("similar", 600)], subsample=False, n_sides=5)
     assert ok.local_movement["n_poses"].tolist() == [900, 900, 600, 600]
 
