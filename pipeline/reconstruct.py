@@ -188,6 +188,8 @@ def _check_inputs(keypoints, cameras, fps, params, source):
     if keypoints.shape[1] != len(cameras):
         raise InputError(f"{where}keypoints has shape {keypoints.shape} ({keypoints.shape[1]} cameras on axis 1) "
                          f"but the calibration gives {len(cameras)} cameras ({', '.join(cameras.names)})")
+    if keypoints.shape[0] == 0:
+        raise InputError(f"{where}keypoints has shape {keypoints.shape}: no frames to reconstruct")
     if not (fps and fps > 0):
         raise InputError(f"fps is {fps} but expected a positive rate in Hz")
     if params.min_cameras > len(cameras):

@@ -121,6 +121,8 @@ def test_bad_input_messages(small):
         reconstruct_trial(kp, rig, fps=0)
     with pytest.raises(InputError, match=r"min_cameras is 8 but the calibration gives only 7 cameras \(cam_01"):
         reconstruct_trial(kp, rig, fps=90.0, params=ReconstructionParams(min_cameras=8))
+    with pytest.raises(InputError, match=r"keypoints has shape \(0, 7, 17, 3\): no frames"):
+        reconstruct_trial(kp[:0], rig, fps=90.0)
 
 
 def _write_session(root, trial, *, cameras=None):
