@@ -5,7 +5,12 @@ Per sequence, at that sequence's frame rate:
 1. Smooth the 3D joints as the pipeline does: the zero-lag Butterworth filter
    of :func:`sportspose.pipeline.filtering.butterworth_filter`, 6 Hz, 4th order
    overall (2nd order forward and backward); NaN gaps are bridged for
-   filtering and put back. ``cutoff_hz=None`` skips smoothing.
+   filtering and put back. ``cutoff_hz=None`` skips smoothing. Every dataset
+   is filtered alike, including the pipeline's own output (poses3d.npz from
+   ``sportspose reconstruct``, session trials reconstructed in memory), which
+   was smoothed once already: the second zero-lag pass scales a component of
+   frequency f by 1 / (1 + (f / 6 Hz)^4) again (0.1 % at 1 Hz, 6 % at 3 Hz),
+   a small price for comparing datasets under one rule.
 2. Central differences at the rate ``fps`` (np.gradient's interior stencil):
    velocity ``v[t] = (x[t+1] - x[t-1]) * fps / 2`` and acceleration
    ``a[t] = (x[t+1] - 2 x[t] + x[t-1]) * fps**2``. A sample exists only where
