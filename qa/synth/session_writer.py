@@ -28,7 +28,7 @@ _ZIP_DATE = (2020, 1, 1, 0, 0, 0)   # fixed member dates: a rerun writes identic
 
 
 def save_npz_deterministic(path, arrays):
-    """Write an .npz (uncompressed members, fixed dates) atomically; same arrays, same bytes."""
+    """Write an .npz (deflated members, fixed dates) atomically; same arrays, same bytes."""
     with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             for key, value in arrays.items():
