@@ -1,8 +1,10 @@
 """Speed of the markerless reconstruction (paper Sec. 3.1) on 900 frames x 7 cameras x 17 joints.
 
 Prints, per method and path cost, the median wall time of several runs, frames
-per second, and the peak traced memory of one run (tracemalloc, which sees
-numpy's buffers). Target: the full method in <= 1.0 s (10x real time at 90 Hz)
+per second, the peak traced memory of one run (tracemalloc, which sees
+numpy's buffers), and the mean 3D error of that run against the synthetic
+truth (so the paper's Eq. 1 path and the default node cost are compared on
+accuracy as well as speed). Target: the full method in <= 1.0 s (10x real time at 90 Hz)
 and < 2 GB.
 
 With ``--aniposelib-python PATH`` (a separate venv with aniposelib and
@@ -63,10 +65,11 @@ def time_config(trial, params, runs):
         reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
         times.append(time.perf_counter() - t0)
     tracemalloc.start()
-    reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
+    rec = reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    return statistics.median(times), peak
+    err = np.linalg.norm(rec.joints - trial.keypoints3d, axis=-1)
+    return statistics.median(times), peak, float(np.nanmean(err)) if np.isfinite(err).any() else np.nan
 
 
 def run_aniposelib(python, trial, ransac_frames):
@@ -103,10 +106,11 @@ def main(argv=None):
     reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps)  # warm-up
     results = {}
     for name, kw in CONFIGS:
-        med, peak = time_config(trial, ReconstructionParams(**kw), args.runs)
+        med, peak, err = time_config(trial, ReconstructionParams(**kw), args.runs)
         results[name] = med
         print(f"{name:62s} median {med:6.3f} s  {n_frames / med:8.0f} frames/s  "
-              f"{n_frames / trial.fps / med:5.1f}x real time  peak {peak / 2**20:6.0f} MiB")
+              f"{n_frames / trial.fps / med:5.1f}x real time  peak {peak / 2**20:6.0f} MiB  "
+              f"mean 3D error {err:5.1f} mm")
 
     if args.aniposelib_python:
         ani = run_aniposelib(args.aniposelib_python, trial, args.ransac_frames)
