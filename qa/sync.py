@@ -44,7 +44,7 @@ def check_rates(marker_rate, fps, *, source=None, resample=False):
                      f"(or ask for resampling: --resample)")
 
 
-def resample(positions, rate, new_rate):
+def resample(positions, rate, new_rate, *, start=0.0):
     """Resample trajectories to another rate by linear interpolation in time.
 
     A new sample is NaN when either neighbouring old sample is NaN, so gaps
@@ -56,23 +56,58 @@ def resample(positions, rate, new_rate):
         Time on axis 0.
     rate, new_rate : float
         Hz. Sample ``k`` of the input is at time ``k / rate``.
+    start : float, keyword-only
+        Time of the first new sample in input frames (>= 0): new sample ``k``
+        is at time ``(start + k * rate / new_rate) / rate``.
 
     Returns
     -------
     ndarray, shape (n_new, ...)
-        ``n_new = floor((n_frames - 1) * new_rate / rate) + 1``.
+        ``n_new = floor((n_frames - 1 - start) * new_rate / rate) + 1``.
     """
     positions = np.asarray(positions, dtype=float)
     n = positions.shape[0]
     if n == 0:
         return positions.copy()
-    n_new = int(np.floor((n - 1) * new_rate / rate + 1e-9)) + 1
-    t = np.arange(n_new) * (rate / new_rate)  # in input frames
+    n_new = max(int(np.floor((n - 1 - start) * new_rate / rate + 1e-9)) + 1, 0)
+    t = start + np.arange(n_new) * (rate / new_rate)  # in input frames
     lo = np.clip(np.floor(t).astype(int), 0, n - 1)
     hi = np.clip(lo + 1, 0, n - 1)
     frac = (t - lo).reshape((-1,) + (1,) * (positions.ndim - 1))
     # NaN * 0 is NaN, so a gap on either side makes the sample a gap.
     return positions[lo] * (1.0 - frac) + positions[hi] * frac
+
+
+def resample_synchronised(positions, rate, fps, offset):
+    """Resample a marker stream to ``fps`` so that an integer offset stays exact.
+
+    ``offset`` counts marker frames at the file's ``rate``: markerless frame 0
+    is at marker time ``offset / rate``. Rounding that to a whole frame at
+    ``fps`` would shift the streams by up to half a frame (5.6 ms at 90 Hz,
+    tens of mm for a fast wrist); instead the new grid starts at the fraction of
+    a frame that makes the rounded offset land exactly on that instant.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n_marker_frames, ...)
+    rate, fps : float
+        Marker rate and markerless rate, Hz.
+    offset : int
+        ``marker_frame_offset`` in marker frames at ``rate``.
+
+    Returns
+    -------
+    positions : ndarray, shape (n_new, ...)
+        At ``fps``; row ``i + new_offset`` is markerless frame ``i``.
+    new_offset : int
+        The offset in frames at ``fps``.
+    """
+    exact = offset * fps / rate  # marker time of markerless frame 0, in frames at fps
+    new_offset = int(np.floor(exact + 1e-9))
+    # New sample k is at marker time (k + exact - new_offset) / fps: the first one
+    # within a frame after marker frame 0, and sample new_offset + i on markerless frame i.
+    start = max(exact - new_offset, 0.0) * rate / fps  # in input frames
+    return resample(positions, rate, fps, start=start), new_offset
 
 
 def apply_offset(positions, n_frames, offset):

@@ -30,7 +30,7 @@ from .markers import Markers
 from .metrics import all_joint_errors, present
 from .protocol_fit import CalibrationTrial, fit_protocol
 from .report import Thresholds, evaluate_thresholds, write_report
-from .sync import apply_offset, check_offset, check_rates, resample
+from .sync import apply_offset, check_offset, check_rates, resample_synchronised
 
 
 class SyncWarning(UserWarning):
@@ -235,9 +235,8 @@ def _load_markers(trial, fps, n_frames, *, strip_prefix, resample_markers, notes
         renamed = "; ".join(f"{k} -> {', '.join(v)}" for k, v in markers.duplicates.items())
         notes.append(f"{trial.name}: duplicate marker labels made unique ({renamed})")
     if not check_rates(markers.rate, fps, source=trial.markers, resample=resample_markers):
-        positions = resample(positions, markers.rate, fps)
-        # The offset counts marker frames at the file's rate.
-        offset = int(round(trial.marker_frame_offset * fps / markers.rate))
+        # The offset counts marker frames at the file's rate; the new grid keeps it exact.
+        positions, offset = resample_synchronised(positions, markers.rate, fps, trial.marker_frame_offset)
         resampled = True
         notes.append(f"{trial.name}: markers resampled from {markers.rate:g} Hz to {fps:g} Hz; "
                      f"marker_frame_offset {trial.marker_frame_offset} becomes {offset}")

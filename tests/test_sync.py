@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from sportspose.protocols.errors import InputError
-from sportspose.qa.sync import apply_offset, check_offset, check_rates, cross_correlate_lag, resample
+from sportspose.qa.sync import (apply_offset, check_offset, check_rates, cross_correlate_lag, resample,
+                                resample_synchronised)
 
 
 def _motion(n, seed=0):
@@ -40,6 +41,30 @@ def test_resample_linear_and_gaps():
     x[5] = np.nan
     g = resample(x, 100.0, 90.0)
     assert np.isnan(g[[4, 5]]).all() and np.isfinite(g[[0, 1, 2, 3, 6]]).all()
+
+
+@pytest.mark.parametrize("rate, offset", [(100.0, 7), (100.0, -7), (180.0, 10), (60.0, 3), (90.0, 4)])
+def test_resampled_markers_land_on_the_markerless_instants(rate, offset):
+    # A marker signal linear in time is interpolated exactly: after resampling and
+    # the offset, row i must hold the value at markerless frame i's instant,
+    # offset / rate + i / 90 s (rounding the offset to a 90-Hz frame would miss by
+    # up to half a frame).
+    fps, n = 90.0, 40
+    tm = np.arange(300) / rate
+    x = np.stack([1000.0 * tm, -50.0 * tm + 3.0], axis=-1)  # (300, 2)
+    y, new_offset = resample_synchronised(x, rate, fps, offset)
+    synced = apply_offset(y, n, new_offset)
+    t = offset / rate + np.arange(n) / fps
+    inside = (t >= 0) & (t <= tm[-1])
+    np.testing.assert_allclose(synced[inside], np.stack([1000.0 * t, -50.0 * t + 3.0], -1)[inside], atol=1e-9)
+    assert np.isnan(synced[~inside]).all()
+    assert inside.sum() >= n - 7
+
+
+def test_resample_start_shifts_the_grid():
+    x = np.arange(11, dtype=float)[:, None]
+    y = resample(x, 100.0, 50.0, start=0.5)
+    np.testing.assert_allclose(y[:, 0], 0.5 + 2.0 * np.arange(5))
 
 
 @pytest.mark.parametrize("true_shift", [0, 2, -3])
