@@ -133,7 +133,10 @@ def local_frames(m1, m2, m3, *, min_sine=MIN_SINE):
     -------
     ndarray, shape (..., 3, 3)
         Columns ``v1/|v1|``, ``v2/|v2|``, ``v3/|v3|``; NaN where a marker is
-        missing or the triplet is degenerate.
+        missing or the triplet is degenerate. As in the paper, ``v3`` is the
+        cross product of the unnormalised ``v1``, ``v2`` (its unit vector is the
+        same either way) and ``v2`` is not orthogonalised against ``v1``, so A is
+        a general, non-orthogonal basis.
     """
     m1, m2, m3 = np.broadcast_arrays(*(np.asarray(m, dtype=float) for m in (m1, m2, m3)))
     v1, v2 = m2 - m1, m3 - m1

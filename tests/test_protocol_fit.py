@@ -35,6 +35,23 @@ def test_local_frames_are_normalised_and_degenerate_is_nan():
     assert np.isnan(local_frames(m1, m2, m3)[0]).all()
 
 
+def test_local_frame_is_eq4_not_orthonormalised():
+    # Eq. (4): the columns are v1, v2 and v3 = v1 x v2 each scaled to unit length;
+    # v2 is NOT made orthogonal to v1. Hand-computed: v1 = (2, 0, 0), v2 = (1, 1, 0),
+    # v1 x v2 = (0, 0, 2).
+    A = local_frames(np.zeros(3), np.array([2.0, 0, 0]), np.array([1.0, 1, 0]))
+    r = np.sqrt(0.5)
+    np.testing.assert_allclose(A, [[1, r, 0], [0, r, 0], [0, 0, 1]], atol=1e-15)
+    # The paper crosses the unnormalised v1, v2; normalising them first gives the
+    # same unit v3 (only the length of the cross product changes).
+    rng = np.random.default_rng(4)
+    m1, m2, m3 = rng.normal(size=(3, 20, 3)) * 100
+    v1, v2 = m2 - m1, m3 - m1
+    u3 = np.cross(v1 / np.linalg.norm(v1, axis=-1, keepdims=True), v2 / np.linalg.norm(v2, axis=-1, keepdims=True))
+    np.testing.assert_allclose(local_frames(m1, m2, m3)[..., 2], u3 / np.linalg.norm(u3, axis=-1, keepdims=True),
+                               atol=1e-12)
+
+
 def test_solve_weights_matches_stacked_lstsq():
     rng = np.random.default_rng(0)
     A = rng.normal(size=(50, 3, 3))

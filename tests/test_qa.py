@@ -293,6 +293,19 @@ def test_scene_with_gaps_and_offset(tmp_path):
     assert "no reference" in html and "xcorr lag" in html
 
 
+def test_offset_direction_noise_free(tmp_path):
+    # Marker frame i + 7 is markerless frame i. Without noise or gaps the rigid
+    # mapping is exact, so the reference joints must equal the true joints frame
+    # by frame (up to the C3D's float32 storage); a shift the wrong way (i - 7),
+    # or none, would be off by the motion of 14 or 7 frames.
+    root, truth = make_scene_session(tmp_path / "s", offset=7, noise=(0.0, 0.0), gap_fraction=0.0)
+    result = run_qa(root, tmp_path / "out", progress=False)
+    for t in result.evaluation:
+        np.testing.assert_allclose(t.reference, truth[t.name]["joints"], atol=1e-2)
+        assert t.sync.lag == 0
+    assert (result.per_activity[["mean_error_mm", "mpjpe_mm", "pa_mpjpe_mm"]].to_numpy() < 1e-2).all()
+
+
 def test_wrong_offset_is_reported(tmp_path):
     root, _ = make_scene_session(tmp_path / "s", offset=4)
     text = (root / "session.toml").read_text()
