@@ -252,3 +252,18 @@ def test_reconstruction_refinement_lowers_reprojection_error(small):
     assert (c_on[has] <= c_off[has] * (1 + 1e-9)).all() and (c_on[has] < c_off[has]).mean() > 0.9
     assert np.mean(on.reprojection_error[has]) < np.mean(off.reprojection_error[has])
     assert np.nanmedian(np.linalg.norm(on.unsmoothed - off.unsmoothed, axis=-1)) > 0.1    # mm: it does move
+
+
+def test_chosen_subsets_never_use_a_dropped_camera(small):
+    # Fig. 2 wired into the trial: per frame and joint, the up to two least
+    # confident cameras below the threshold are out of every candidate.
+    from sportspose.pipeline.triangulation import select_cameras
+    kp = small.keypoints2d
+    rec = reconstruct_trial(kp, small.rig, fps=small.fps)
+    conf = np.moveaxis(kp[..., 2], 1, 2)                                          # (F, J, C)
+    seen = np.isfinite(np.moveaxis(kp[..., 0], 1, 2)) & (conf > 0)
+    kept = select_cameras(conf, seen, threshold=0.5)
+    bits = (rec.subsets[..., None] >> np.arange(7)) & 1 == 1                      # (F, J, C)
+    dropped = seen & ~kept
+    assert dropped.sum() > 50                         # the detector errors do make cameras drop
+    assert not (bits & dropped).any()
