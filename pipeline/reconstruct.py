@@ -308,7 +308,7 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
     keypoints = _check_inputs(keypoints, cameras, fps, params, source)
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
-    bar = tqdm(total=4, desc=desc or "reconstruct", unit="stage", disable=not progress, leave=False)
+    bar = tqdm(total=4, desc=desc or "reconstruct", unit="stage", disable=not progress or None, leave=False)
     log = []
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
