@@ -30,7 +30,8 @@ SportsPose release ``calib.pkl``
     in metres when every camera's |T| is below 100 (a rig within 100 m), else in
     mm (``units=`` overrides). Optional ``size`` / ``image_size`` (w, h), else
     ``image_size=`` (1920 x 1200, the SportsPose rig). Unpickling runs only
-    numpy arrays and builtin containers: any other class is refused.
+    numpy arrays and builtin containers: any other class is refused. Any pickle
+    protocol is read, Python 2 ones included (their byte strings as latin-1).
 
 OpenCV YAML / XML (``cv2.FileStorage``)
     One camera per file (named by the file stem) or top-level maps, one per
@@ -184,6 +185,8 @@ _SAFE_GLOBALS = {
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
     ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
     ("collections", "OrderedDict"),
+    # Protocols 0-2 store bytes (an array's buffer) as _codecs.encode(text, "latin1"): a pure function.
+    ("_codecs", "encode"),
 }
 
 
@@ -202,7 +205,7 @@ def from_calib_pkl(path, *, units="auto", image_size=(1920.0, 1200.0)):
     _check_units(units)
     try:
         with open(path, "rb") as f:
-            data = _NumpyOnlyUnpickler(f).load()
+            data = _NumpyOnlyUnpickler(f, encoding="latin1").load()   # latin1: Python 2 pickles of arrays
     except pickle.UnpicklingError as exc:
         raise InputError(f"{path}: not loaded ({exc}); calib.pkl may hold only numpy arrays, numbers and containers") from None
     except (EOFError, ValueError, TypeError, AttributeError) as exc:

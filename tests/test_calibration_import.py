@@ -82,6 +82,20 @@ def test_calib_pkl_units_detected(tmp_path, metres):
     np.testing.assert_allclose(back.project(POINTS), rig.project(POINTS), atol=1e-7)
 
 
+@pytest.mark.parametrize("protocol", range(pickle.HIGHEST_PROTOCOL + 1))
+def test_calib_pkl_every_pickle_protocol(tmp_path, protocol):
+    # Protocols 0-2 (Python 2 compatible) store array buffers through _codecs.encode.
+    rig = make_rig(n_cams=2)
+    d = _pkl_dict(rig)
+    d["cam_01"]["f"] = np.float64(d["cam_01"]["f"][0])               # a numpy scalar, one focal length
+    d["cam_01"]["k"] = d["cam_01"]["k"].astype(np.float32)
+    p = tmp_path / "calib.pkl"
+    p.write_bytes(pickle.dumps(d, protocol=protocol))
+    back = from_calib_pkl(p)
+    assert back[0].matrix[0, 0] == back[0].matrix[1, 1] == rig[0].matrix[0, 0]
+    np.testing.assert_allclose(back[1].project(POINTS), rig[1].project(POINTS), atol=1e-7)
+
+
 def test_calib_pkl_refuses_code(tmp_path):
     class Evil:
         def __reduce__(self):
