@@ -273,13 +273,22 @@ def _smooth(points, fps, params, log):
 
 
 def _log_long_gaps(long_gap, present, max_gap, log):
-    # A run of a gap starts where long_gap turns on; count runs between present frames only.
-    starts = long_gap & ~np.vstack([np.zeros((1, long_gap.shape[1]), bool), long_gap[:-1]])
-    for j in np.flatnonzero(starts.any(axis=0)):
-        if not present[:, j].any():
-            continue  # never reconstructed: reported separately
-        log.append(f"{JOINT_NAMES[j]}: {int(starts[:, j].sum())} gaps ({int(long_gap[:, j].sum())} frames) "
-                   f"longer than max_gap_frames={max_gap} left as NaN")
+    """Findings on (F, J) NaN runs not filled: interior gaps longer than ``max_gap``,
+    and frames without a point before a joint's first or after its last point."""
+    n = long_gap.shape[0]
+    lead = np.argmax(present, axis=0)                     # frames before the first point
+    trail = np.argmax(present[::-1], axis=0)              # frames after the last point
+    t = np.arange(n)[:, None]
+    interior = long_gap & (t >= lead) & (t < n - trail)
+    # A gap starts where ``interior`` turns on.
+    starts = interior & ~np.vstack([np.zeros((1, interior.shape[1]), bool), interior[:-1]])
+    for j in np.flatnonzero(present.any(axis=0)):         # never reconstructed: reported separately
+        if starts[:, j].any():
+            log.append(f"{JOINT_NAMES[j]}: {int(starts[:, j].sum())} gaps ({int(interior[:, j].sum())} frames) "
+                       f"longer than max_gap_frames={max_gap} left as NaN")
+        if lead[j] or trail[j]:
+            log.append(f"{JOINT_NAMES[j]}: no point in the first {int(lead[j])} and the last {int(trail[j])} "
+                       "frames, left as NaN")
 
 
 def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, source=None, desc=None):

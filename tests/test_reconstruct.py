@@ -97,6 +97,14 @@ def test_joint_never_seen_by_two_cameras_is_nan_and_logged(small):
     assert "nose: 12 frames seen by fewer than 2 cameras" in rec.log
     assert any(line.startswith("nose: 1 gaps (12 frames) longer than max_gap_frames=10") for line in rec.log)
     assert np.isnan(rec.joints[10:22, JOINT_INDEX["nose"]]).all()
+    # Missing frames at the ends are no interior gap, whatever their length.
+    ends = kp.copy()
+    ends[:2, :, JOINT_INDEX["left_eye"], :2] = np.nan
+    ends[-3:, :, JOINT_INDEX["left_eye"], :2] = np.nan
+    log = reconstruct_trial(ends, small.rig, fps=small.fps).log
+    assert "left_eye: no point in the first 2 and the last 3 frames, left as NaN" in log
+    assert not any(line.startswith("left_eye: ") and "gaps" in line for line in log)
+    assert any(line.startswith("nose: 1 gaps (12 frames)") for line in log)
     # A short gap is bridged: with max_gap_frames=12 the nose is filled there.
     filled = reconstruct_trial(kp, small.rig, fps=small.fps, params=ReconstructionParams(max_gap_frames=12))
     assert np.isfinite(filled.joints[10:22, JOINT_INDEX["nose"]]).all()
