@@ -8,11 +8,13 @@ at first use and cached.
 
 Two stages, as in MediaPipe's pose graph:
 
-1. ``pose_detection`` (224 x 224, letterboxed full frame, values in [-1, 1]):
+1. ``pose_detection`` (224 x 224, values in [-1, 1]) on the letterboxed full
+   frame and, for a frame that is not square, on squares of its short side
+   along the long side (:func:`detector_windows`; MediaPipe only letterboxes):
    SSD boxes on 2254 anchors, each with 4 key points; the best one, averaged
    with the boxes that overlap it (weighted non-maximum suppression), gives a
    rotated square region from its hip centre (point 0) and body-scale point
-   (point 1).
+   (point 1). The best-scoring window wins.
 2. ``pose_landmark_full`` (256 x 256 crop of that region, values in [0, 1]):
    39 landmarks (33 body + 6 auxiliary) with visibility, a pose-presence
    score and 64 x 64 heatmaps that refine the landmark positions.
@@ -85,6 +87,43 @@ def ssd_anchors():
         centres = np.stack([x.ravel(), y.ravel()], -1)
         out.append(np.repeat(centres, per_cell, axis=0))
     return np.concatenate(out)
+
+
+def detector_windows(sizes):
+    """Square windows of the pose detector over each image.
+
+    The letterboxed full frame first, then, for an image that is not square,
+    squares of its short side spread evenly (overlapping) along its long side.
+    Letterboxed, a 16:9 frame leaves 44 % of the 224 px input as padding and
+    the detector misses a standing person shorter than about the frame height
+    (the Sports2D demo video); the squares see the same person 1.8 times larger.
+
+    Parameters
+    ----------
+    sizes : ndarray, shape (n, 2)
+        Image width and height, px.
+
+    Returns
+    -------
+    owner : ndarray of int, shape (m,)
+        Image of each window.
+    centre : ndarray, shape (m, 2)
+        Window centres, image pixels (OpenCV convention).
+    side : ndarray, shape (m,)
+        Window sides, px.
+    """
+    owner, centre, side = [], [], []
+    for i, (w, h) in enumerate(np.asarray(sizes, dtype=float).reshape(-1, 2)):
+        short, long_ = min(w, h), max(w, h)
+        n_tiles = int(np.ceil(long_ / short - 1e-9))
+        starts = np.linspace(0.0, long_ - short, n_tiles) if n_tiles > 1 else np.zeros(0)
+        along = starts + short / 2 - 0.5
+        across = np.full_like(along, short / 2 - 0.5)
+        tiles = np.stack([along, across] if w >= h else [across, along], axis=-1)
+        owner += [i] * (1 + len(tiles))
+        centre += [[w / 2 - 0.5, h / 2 - 0.5], *tiles]
+        side += [long_] + [short] * len(tiles)
+    return np.array(owner, dtype=int), np.array(centre, dtype=float).reshape(-1, 2), np.array(side, dtype=float)
 
 
 def decode_detections(raw_boxes, raw_scores, anchors, *, min_score=0.5):
@@ -250,17 +289,24 @@ class BlazePoseDetector:
 
     # --- stage 1 ---
     def find_people(self, images):
-        """Detector on whole images (letterboxed): regions ``(centre (n,2), size (n,), rotation (n,))``
-        and score ``(n,)``; NaN regions where nobody scored ``min_detection_score``."""
-        sizes = np.array([img.shape[1::-1] for img in images], dtype=float)
-        side = sizes.max(-1)
-        m = _crop_affine(sizes / 2 - 0.5, side, np.zeros(len(images)), DETECTOR_SIZE)
-        crops = crop_images(images, m, (DETECTOR_SIZE, DETECTOR_SIZE))
+        """Detector on whole images: regions ``(centre (n,2), size (n,), rotation (n,))`` and score ``(n,)``.
+
+        Each image goes through the detector as the letterboxed full frame and
+        as the squares of :func:`detector_windows`, all in one call; the window
+        with the best score gives the region. NaN regions where nobody scored
+        ``min_detection_score``.
+        """
+        sizes = np.array([img.shape[1::-1] for img in images], dtype=float).reshape(-1, 2)
+        owner, centres, sides = detector_windows(sizes)
+        m = _crop_affine(centres, sides, np.zeros(len(sides)), DETECTOR_SIZE)
+        crops = crop_images([images[i] for i in owner], m, (DETECTOR_SIZE, DETECTOR_SIZE))
         x = crops.astype(np.float32) / 127.5 - 1.0
         raw_boxes, raw_scores = self.detector.run(self._det_out, {self.detector.get_inputs()[0].name: x})
         kps, score = decode_detections(raw_boxes, raw_scores, self.anchors, min_score=self.min_detection_score)
         kps_img = apply_affine(invert_affine(m), kps - 0.5)   # detector pixels -> OpenCV centres
-        return alignment_rect(kps_img[:, 0], kps_img[:, 1]), score
+        order = np.lexsort((-score, owner))                    # per image, best score first
+        best = order[np.unique(owner[order], return_index=True)[1]]
+        return alignment_rect(kps_img[best, 0], kps_img[best, 1]), score[best]
 
     # --- stage 2 ---
     def landmarks_in_rois(self, images, centre, size, rotation):

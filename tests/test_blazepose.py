@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from sportspose.pipeline import blazepose
-from sportspose.pipeline.blazepose import (BLAZEPOSE_TO_COCO, BlazePoseDetector, alignment_rect,
+from sportspose.pipeline.blazepose import (BLAZEPOSE_TO_COCO, BlazePoseDetector, alignment_rect, detector_windows,
                                            mediapipe_model_files, ssd_anchors)
 from sportspose.pipeline.tflite_to_onnx import convert_tflite, converted_onnx, densify
 from sportspose.protocols.errors import InputError
@@ -35,6 +35,18 @@ def test_anchors_and_alignment_rect():
     np.testing.assert_allclose(size, [2 * 80 * 1.25, 2 * 50 * 1.25])
     np.testing.assert_allclose(rot, [0.0, np.pi / 2], atol=1e-12)   # upright body; body lying to the right
     assert BLAZEPOSE_TO_COCO[JOINT_INDEX["left_hip"]] == 23
+
+
+def test_detector_windows_cover_wide_and_tall_frames():
+    owner, centre, side = detector_windows(np.array([[1768.0, 994.0], [500.0, 500.0], [480.0, 1000.0]]))
+    np.testing.assert_array_equal(owner, [0, 0, 0, 1, 2, 2, 2, 2])
+    # Letterboxed full frame first, then squares of the short side from one end to the other.
+    np.testing.assert_allclose(side, [1768, 994, 994, 500, 1000, 480, 480, 480])
+    np.testing.assert_allclose(centre[:3], [[883.5, 496.5], [496.5, 496.5], [1768 - 497.5, 496.5]])
+    np.testing.assert_allclose(centre[4:], [[239.5, 499.5], [239.5, 239.5], [239.5, 499.5], [239.5, 759.5]])
+    # Every pixel of the wide frame lies in some square window.
+    lo, hi = centre[1:3, 0] + 0.5 - side[1:3] / 2, centre[1:3, 0] + 0.5 + side[1:3] / 2
+    assert lo[0] == 0 and hi[-1] == 1768 and np.all(lo[1:] <= hi[:-1])
 
 
 def test_missing_mediapipe_says_how_to_install(monkeypatch):
@@ -128,10 +140,10 @@ def test_demo_video_tracks_the_person(detector):
     video = _package_file("Sports2D", "Demo/demo.mp4")
     kp, fps = detect_videos({"cam": video}, detector, max_frames=8)
     assert kp.shape == (8, 1, 17, 3) and fps == 30.0
-    # The detector misses the small figure on the full frame at frame 0 (NaN); the track found at
-    # frame 1 settles on the whole body within two frames.
-    assert np.isnan(kp[0, 0, :, :2]).all() and np.isfinite(kp[1:, 0, :, :2]).all()
-    tracked = kp[3:, 0]
+    # Letterboxed, the 16:9 frame's figure is too small for the detector (it fired on the wrong place
+    # and the track took frames to settle); the square windows find the whole body at frame 0.
+    assert np.isfinite(kp[..., :2]).all()
+    tracked = kp[:, 0]
     for frame in tracked:
         _check_skeleton(frame, confident=("nose", "left_shoulder", "right_shoulder", "left_hip", "right_hip"))
     # The person stands on the box left of centre (x 550-800, y 50-500 of 1768 x 994).
@@ -157,4 +169,4 @@ def test_cli_default_model_on_the_demo_video(tmp_path, detector, monkeypatch):
     assert main(["detect", str(root), "--out", str(tmp_path / "out"), "--max-frames", "3"]) == 0
     kp = load_keypoints2d(tmp_path / "out" / "walk" / "keypoints2d.npz")
     assert kp.cameras == ("cam_02",) and kp.keypoints.shape == (3, 1, 17, 3)
-    assert np.isnan(kp.keypoints[0, 0, :, :2]).all() and np.isfinite(kp.keypoints[1:, 0, :, :2]).all()
+    assert np.isfinite(kp.keypoints[..., :2]).all()
