@@ -199,3 +199,13 @@ def test_bad_sessions_exit_2_with_the_reason(tmp_path, capsys):
     assert "cam_01.avi: video could not be opened" in capsys.readouterr().err
     assert main(["detect", str(root), "--model", str(tmp_path / "none.onnx"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_videos_folder_without_a_calibrated_camera_names_it(tmp_path, capsys):
+    root = make_session(tmp_path)
+    (root / "trials" / "t1" / "videos" / "cam_01.avi").unlink()
+    out = tmp_path / "o"
+    assert main(["detect", str(root), "--model", str(heatmap_model(tmp_path)), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no video for camera(s) cam_01 (found cam_03.avi" in err and "Traceback" not in err
+    assert not out.exists()
