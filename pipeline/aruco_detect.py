@@ -265,7 +265,8 @@ def detect_inputs(paths, board, *, every=1, refine="edges", progress=True):
     from tqdm import tqdm
 
     paths = [Path(p) for p in paths]
-    names = [p.name.split(".")[0] if p.is_file() else p.name for p in paths]
+    # The file's stem, as ``sportspose detect`` matches trial videos to calibrated cameras.
+    names = [p.stem if p.is_file() else p.name for p in paths]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f"camera inputs must have distinct names; {', '.join(dup)} appear more than once")

@@ -260,6 +260,20 @@ def test_video_frames_every_k(tmp_path, capture):
     assert frames[0][1].shape == (300, 480)
 
 
+def test_cameras_are_named_by_file_stem_as_detect_matches_them(tmp_path, capture):
+    from sportspose.pipeline.video import find_camera_videos
+    img = cv2.resize(next(iter(capture["images"].values())), (480, 300))
+    path = tmp_path / "lab.cam_01.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (480, 300), isColor=False)
+    if not writer.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    writer.write(img)
+    writer.release()
+    obs = detect_inputs([path], capture["board"], progress=False)
+    assert obs.names == ("lab.cam_01",)
+    assert find_camera_videos(tmp_path, obs.names) == {"lab.cam_01": path}
+
+
 def test_cli_calibrates_image_folders(capture, tmp_path):
     """Three neighbouring cameras written as JPEG folders, through ``sportspose calibrate``."""
     board = capture["board"]
