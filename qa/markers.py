@@ -7,6 +7,7 @@ check is probed by ezc3d in a child process, and the number of frames read is
 compared to the header. Units are converted to mm once, here; invalid samples
 (negative residual, or NaN coordinates) become NaN.
 """
+import math
 import struct
 import subprocess
 import sys
@@ -150,6 +151,9 @@ class Markers:
 def check_c3d_header(path):
     """Check the C3D header and parameter section without ezc3d.
 
+    The header's pointers and sizes against the file's length, then the chain
+    of parameter records (:func:`check_parameter_section`).
+
     Returns
     -------
     str or None
@@ -181,6 +185,12 @@ def check_c3d_header(path):
     if (param_block - 1 + n_param_blocks) * 512 > size:
         return (f"truncated: the parameter section needs {n_param_blocks} blocks from block "
                 f"{param_block} but the file has {size} bytes")
+    with open(path, "rb") as f:
+        f.seek((param_block - 1) * 512)
+        section = f.read(n_param_blocks * 512)
+    problem = check_parameter_section(section, end)
+    if problem is not None:
+        return problem
     # Scale factor (float): negative means float data. Only its sign bit matters,
     # which sits in byte 3 for IEEE little-endian, byte 0 for big-endian and
     # byte 1 for DEC (VAX) floats.
@@ -195,6 +205,54 @@ def check_c3d_header(path):
         if need > size:
             return (f"truncated: the header announces {n_frames} frames of {n_points} points "
                     f"({need} bytes) but the file has {size} bytes")
+    return None
+
+
+def check_parameter_section(section, byteorder="<"):
+    """Walk the records of a C3D parameter section; None if they chain up, else what is wrong.
+
+    Each group or parameter record gives the offset of the next one; a
+    parameter's type, dimensions and data must fit before it. ezc3d trusts
+    these numbers, and a corrupt dimension can make it loop for minutes over a
+    giant array, so a file that fails here is only read in a child process.
+
+    Parameters
+    ----------
+    section : bytes
+        The parameter section, from its 4-byte header to the end of its blocks.
+    byteorder : {"<", ">"}
+        Of the 16-bit offsets (the processor type).
+    """
+    size, i = len(section), 4
+    while i + 2 <= size:
+        nchar, gid = struct.unpack_from("bb", section, i)
+        if nchar == 0:  # end of the parameter section
+            return None
+        name_end = i + 2 + abs(nchar)
+        if name_end + 2 > size:
+            return f"parameter record at byte {i} runs past the parameter section"
+        name = section[i + 2:name_end].decode("latin-1")
+        (offset,) = struct.unpack_from(f"{byteorder}h", section, name_end)
+        nxt = name_end + offset if offset else size
+        if offset < 0 or nxt > size:
+            return f"{name}: the next record would be at byte {nxt}, outside the parameter section"
+        if gid > 0:  # a parameter: type, dimensions, data must fit before the next record
+            j = name_end + 2
+            if j + 2 > nxt:
+                return f"parameter {name} is shorter than its type and dimension count"
+            kind, n_dims = struct.unpack_from("bB", section, j)
+            if kind not in (-1, 1, 2, 4):
+                return f"parameter {name} has type {kind}, not -1, 1, 2 or 4"
+            if j + 2 + n_dims > nxt:
+                return f"parameter {name}: {n_dims} dimensions do not fit in its record"
+            dims = section[j + 2:j + 2 + n_dims]
+            n_bytes = abs(kind) * math.prod(dims)  # Python ints: 255 dimensions cannot overflow
+            if j + 2 + n_dims + n_bytes > nxt:
+                return (f"parameter {name}: dimensions {list(dims)} give {n_bytes} bytes of data, "
+                        f"more than its record holds")
+        if not offset:
+            return None
+        i = nxt
     return None
 
 

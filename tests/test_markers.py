@@ -137,3 +137,29 @@ def test_copy_reads_like_original(c3d_dir, tmp_path):
     shutil.copy(src, tmp_path / "s.c3d")
     a, b = Markers.from_c3d(src), Markers.from_c3d(tmp_path / "s.c3d")
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def _corrupt_label_prefixes(src, dst, *, byte, value):
+    """Copy ``src`` with one byte of its SUBJECTS:LABEL_PREFIXES record changed (1: n_dims, 2: dim 0)."""
+    data = bytearray(src.read_bytes())
+    at = data.find(b"LABEL_PREFIXES", (data[0] - 1) * 512) + len("LABEL_PREFIXES") + 2  # after the offset
+    data[at + byte] = value
+    dst.write_bytes(bytes(data))
+    return dst
+
+
+def test_corrupt_parameter_dimensions_never_hang_the_interpreter(c3d_dir, tmp_path, monkeypatch):
+    # 38 dimensions where the record holds 2: ezc3d loops for minutes on this
+    # file in-process, so it must only ever be read in a child process.
+    src = c3d_dir / "kinematics_tennis_serve.c3d"
+    bad = _corrupt_label_prefixes(src, tmp_path / "dims.c3d", byte=1, value=38)
+    assert check_c3d_header(bad) == "parameter LABEL_PREFIXES: 38 dimensions do not fit in its record"
+    monkeypatch.setattr("sportspose.qa.markers._PROBE_TIMEOUT_S", 3)
+    with pytest.raises(InputError, match=r"dims\.c3d: not a C3D file that ezc3d can read \(parameter "
+                                         r"LABEL_PREFIXES: 38 dimensions .*no result after 3 s"):
+        Markers.from_c3d(bad)
+    # A dimension too large for its record: ezc3d refuses it, and its reason is passed on.
+    big = _corrupt_label_prefixes(src, tmp_path / "big.c3d", byte=2, value=250)
+    assert "dimensions [250, 1] give 250 bytes of data, more than its record holds" in check_c3d_header(big)
+    with pytest.raises(InputError, match=r"big\.c3d: not a C3D file that ezc3d can read .*ezc3d: OSError"):
+        Markers.from_c3d(big)
