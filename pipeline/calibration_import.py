@@ -15,7 +15,8 @@ Qualisys QTM ``.qca.txt`` (XML, ``<calibration><cameras><camera serial=...>``)
     ``subpixel`` (64) per pixel of the full sensor; the principal point is then
     shifted by the ``<fov_video>`` (or ``<fov_marker>``) window's left/top, and
     the image size is that window's (right - left + 1, bottom - top + 1).
-    Without a window, size = (sensorMaxU - sensorMinU, sensorMaxV - sensorMinV) / subpixel.
+    Without a window, size = (sensorMaxU - sensorMinU, sensorMaxV - sensorMinV) / subpixel,
+    rounded to whole pixels (QTM writes the last sub-pixel index, 122879 for 1920 px).
     ``radialDistortion1..3`` -> k1, k2, k3 and ``tangentalDistortion1..2`` -> p1,
     p2 of OpenCV's model in normalised coordinates. Cameras are named by serial.
     These conventions could not be checked against QTM's documentation here;
@@ -133,8 +134,9 @@ def from_qca(path, *, optical_axis="+z", subpixel=64.0):
             size = (_attr(fov, "right", where) - left + 1, _attr(fov, "bottom", where) - top + 1)
             cx, cy = cx - left, cy - top
         else:
-            size = ((_attr(intr, "sensorMaxU", where) - _attr(intr, "sensorMinU", where)) / subpixel,
-                    (_attr(intr, "sensorMaxV", where) - _attr(intr, "sensorMinV", where)) / subpixel)
+            # Whole pixels: QTM writes the last sub-pixel index (sensorMaxU = 122879 for 1920 px).
+            size = (float(np.round((_attr(intr, "sensorMaxU", where) - _attr(intr, "sensorMinU", where)) / subpixel)),
+                    float(np.round((_attr(intr, "sensorMaxV", where) - _attr(intr, "sensorMinV", where)) / subpixel)))
         dist = [_attr(intr, "radialDistortion1", where, 0.0), _attr(intr, "radialDistortion2", where, 0.0),
                 _attr(intr, "tangentalDistortion1", where, 0.0), _attr(intr, "tangentalDistortion2", where, 0.0),
                 _attr(intr, "radialDistortion3", where, 0.0)]

@@ -46,6 +46,16 @@ def test_qca_hand_computed(tmp_path):
     assert flipped.depth([-1000.0, 100.0, 550.0]) < 0
 
 
+def test_qca_without_video_window_takes_the_sensor_size(tmp_path):
+    # As QTM writes it: the last sub-pixel index, (1920 * 64 - 1) x (1088 * 64 - 1).
+    p = tmp_path / "sensor.qca.txt"
+    text = HAND_QCA.replace('<fov_video left="100" top="50" right="1379" bottom="849"/>', "")
+    p.write_text(text.replace('sensorMaxU="122880"', 'sensorMaxU="122879"').replace('sensorMaxV="69120"', 'sensorMaxV="69631"'))
+    cam = from_qca(p)["51234"]
+    assert cam.size == (1920.0, 1088.0)
+    np.testing.assert_allclose(cam.matrix[:2, 2], [740.0, 450.0])     # no window offset to subtract
+
+
 def test_qca_round_trip(tmp_path):
     rig = make_rig()
     p = tmp_path / "rig.qca.txt"
