@@ -139,12 +139,23 @@ def marker_gaps(trial_names, labels, gaps):
     """
     fig = Figure(figsize=(11, 0.45 * len(trial_names) + 1.6))
     ax = fig.add_subplot()
-    img = ax.imshow(np.ma.masked_invalid(gaps), aspect="auto", vmin=0, vmax=1, cmap="Reds")
+    img = ax.imshow(np.ma.masked_invalid(gaps), aspect="auto", vmin=0, vmax=gap_colour_limit(gaps),
+                    cmap="Reds")
     ax.set_yticks(np.arange(len(trial_names)), trial_names, fontsize="small")
     ax.set_xticks(np.arange(len(labels)), labels, rotation=90, fontsize="x-small")
-    ax.set_title("Marker gaps (fraction of frames missing; blank: marker absent)", fontsize="small")
-    fig.colorbar(img, ax=ax, fraction=0.02)
+    ax.set_title("Marker gaps (blank: marker absent from the trial)", fontsize="small")
+    fig.colorbar(img, ax=ax, fraction=0.02).set_label("fraction of frames missing", fontsize="small")
     return _png(fig)
+
+
+def gap_colour_limit(gaps):
+    """Top of the gap colour scale: the largest gap fraction rounded up to 5 %, at least 5 %.
+
+    A fixed 0..1 scale leaves the usual few-percent gaps nearly white.
+    """
+    gaps = np.asarray(gaps, dtype=float)
+    top = float(gaps[np.isfinite(gaps)].max()) if np.isfinite(gaps).any() else 0.0
+    return float(min(1.0, max(0.05, np.ceil(top * 20 - 1e-9) / 20)))
 
 
 def protocol_fit_bars(joints, fit_rms, loto_rms):

@@ -85,3 +85,12 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     # The green PASS banner of the verdict is on the first screen.
     b, g, r = (img[..., i].astype(int) for i in range(3))
     assert ((g - r > 20) & (g - b > 10) & (g > 180)).sum() > 500
+
+
+def test_gap_colour_scale_follows_the_largest_gap():
+    from sportspose.qa.plots import gap_colour_limit
+
+    assert gap_colour_limit(np.array([[0.0, 0.08], [np.nan, 0.02]])) == pytest.approx(0.10)
+    assert gap_colour_limit(np.array([[0.0, 0.001]])) == pytest.approx(0.05)
+    assert gap_colour_limit(np.array([[0.93, 1.0]])) == 1.0
+    assert gap_colour_limit(np.full((2, 2), np.nan)) == pytest.approx(0.05)
