@@ -113,8 +113,13 @@ class TopDownModel:
 
     def _run(self, x):
         step = self.max_batch or len(x)
-        outs = [self.session.run(self.output_names, {self.input_name: x[i:i + step]})
-                for i in range(0, len(x), step)]
+        outs = []
+        for i in range(0, len(x), step):
+            chunk = x[i:i + step]
+            n = len(chunk)
+            if n < step:   # a fixed batch size: fill the last call with blank crops, keep the real rows
+                chunk = np.concatenate([chunk, np.zeros((step - n,) + chunk.shape[1:], chunk.dtype)])
+            outs.append([o[:n] for o in self.session.run(self.output_names, {self.input_name: chunk})])
         return [np.concatenate([o[k] for o in outs]) for k in range(len(self.output_names))]
 
     def predict(self, crops):

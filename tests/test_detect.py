@@ -24,8 +24,8 @@ HM_PEAKS = np.column_stack([RNG.uniform(1.2, HM_W - 2.2, 17), RNG.uniform(1.2, H
 SIMCC_BINS = np.column_stack([RNG.integers(0, 2 * IN_W, 17), RNG.integers(0, 2 * IN_H, 17)])
 
 
-def _save(tmp_path, name, nodes, outputs, inits):
-    inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, IN_H, IN_W])
+def _save(tmp_path, name, nodes, outputs, inits, *, batch="N"):
+    inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, [batch, 3, IN_H, IN_W])
     zero = [helper.make_node("ReduceMean", ["image"], ["mean"], axes=[1, 2, 3], keepdims=1),
             helper.make_node("Mul", ["mean", "zero"], ["nothing"])]
     inits = inits + [numpy_helper.from_array(np.zeros((1, 1, 1, 1), np.float32), "zero")]
@@ -37,12 +37,13 @@ def _save(tmp_path, name, nodes, outputs, inits):
     return path
 
 
-def heatmap_model(tmp_path, peaks=HM_PEAKS, sigma=1.5, scale=1.0):
+def heatmap_model(tmp_path, peaks=HM_PEAKS, sigma=1.5, scale=1.0, batch="N"):
     yy, xx = np.mgrid[0:HM_H, 0:HM_W]
     hm = np.stack([np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma ** 2)) for x, y in peaks])
     const = numpy_helper.from_array((scale * hm[None]).astype(np.float32), "maps")
-    out = helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, ["N", 17, HM_H, HM_W])
-    return _save(tmp_path, "heatmap", [helper.make_node("Add", ["nothing", "maps"], ["heatmaps"])], [out], [const])
+    out = helper.make_tensor_value_info("heatmaps", TensorProto.FLOAT, [batch, 17, HM_H, HM_W])
+    return _save(tmp_path, f"heatmap_{batch}", [helper.make_node("Add", ["nothing", "maps"], ["heatmaps"])], [out],
+                 [const], batch=batch)
 
 
 def simcc_model(tmp_path):
@@ -96,6 +97,19 @@ def test_heatmap_model_through_full_frame_crop(tmp_path, frames):
         want = expected_image_points(HM_PEAKS * (IN_W / HM_W), centre, size)
         np.testing.assert_allclose(kp[i, :, :2], want, atol=1e-4)   # log-parabola is exact for Gaussians
     assert np.all(kp[..., 2] > 0.8) and np.all(kp[..., 2] <= 1)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_fixed_batch_models_take_any_number_of_cameras(tmp_path, frames, batch):
+    det = TopDownDetector(heatmap_model(tmp_path, batch=batch))
+    assert det.model.max_batch == batch
+    det.model.session = spy = SpySession(det.model.session)
+    kp = det.detect(frames, ["a", "b"])
+    assert spy.batches == [batch] * -(-2 // batch)          # 2 crops: two calls of 1, or one of 3 padded
+    for i, f in enumerate(frames):
+        centre, size = full_frame_box(f.shape[1], f.shape[0])
+        np.testing.assert_allclose(kp[i, :, :2], expected_image_points(HM_PEAKS * (IN_W / HM_W), centre, size),
+                                   atol=1e-4)
 
 
 def test_next_box_follows_the_previous_keypoints(tmp_path, frames):
