@@ -212,9 +212,11 @@ def check_parameter_section(section, byteorder="<"):
     """Walk the records of a C3D parameter section; None if they chain up, else what is wrong.
 
     Each group or parameter record gives the offset of the next one; a
-    parameter's type, dimensions and data must fit before it. ezc3d trusts
-    these numbers, and a corrupt dimension can make it loop for minutes over a
-    giant array, so a file that fails here is only read in a child process.
+    parameter's type, dimensions and data, and every record's description, must
+    fit before it; group ids are unique and every parameter's group exists.
+    ezc3d trusts these numbers: a corrupt dimension count makes it loop for
+    minutes, a parameter turned into a group makes it crash, so a file that
+    fails here is only read in a child process.
 
     Parameters
     ----------
@@ -224,10 +226,11 @@ def check_parameter_section(section, byteorder="<"):
         Of the 16-bit offsets (the processor type).
     """
     size, i = len(section), 4
+    groups, used = set(), {}
     while i + 2 <= size:
         nchar, gid = struct.unpack_from("bb", section, i)
         if nchar == 0:  # end of the parameter section
-            return None
+            break
         name_end = i + 2 + abs(nchar)
         if name_end + 2 > size:
             return f"parameter record at byte {i} runs past the parameter section"
@@ -236,8 +239,13 @@ def check_parameter_section(section, byteorder="<"):
         nxt = name_end + offset if offset else size
         if offset < 0 or nxt > size:
             return f"{name}: the next record would be at byte {nxt}, outside the parameter section"
-        if gid > 0:  # a parameter: type, dimensions, data must fit before the next record
-            j = name_end + 2
+        j = name_end + 2  # after the offset: the record's contents, then its description
+        if gid < 0:
+            if -gid in groups:
+                return f"group {name}: group id {-gid} is given twice"
+            groups.add(-gid)
+        elif gid > 0:  # a parameter: type, dimensions, data must fit before the next record
+            used.setdefault(gid, name)
             if j + 2 > nxt:
                 return f"parameter {name} is shorter than its type and dimension count"
             kind, n_dims = struct.unpack_from("bB", section, j)
@@ -247,12 +255,18 @@ def check_parameter_section(section, byteorder="<"):
                 return f"parameter {name}: {n_dims} dimensions do not fit in its record"
             dims = section[j + 2:j + 2 + n_dims]
             n_bytes = abs(kind) * math.prod(dims)  # Python ints: 255 dimensions cannot overflow
-            if j + 2 + n_dims + n_bytes > nxt:
+            j += 2 + n_dims + n_bytes
+            if j > nxt:
                 return (f"parameter {name}: dimensions {list(dims)} give {n_bytes} bytes of data, "
                         f"more than its record holds")
+        if j + 1 > nxt or j + 1 + section[j] > nxt:
+            return f"{name}: its description runs past the next record"
         if not offset:
-            return None
+            break
         i = nxt
+    orphans = sorted(set(used) - groups)
+    if orphans:
+        return f"parameter {used[orphans[0]]} belongs to group {orphans[0]}, which the file does not define"
     return None
 
 

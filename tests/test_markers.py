@@ -163,3 +163,18 @@ def test_corrupt_parameter_dimensions_never_hang_the_interpreter(c3d_dir, tmp_pa
     assert "dimensions [250, 1] give 250 bytes of data, more than its record holds" in check_c3d_header(big)
     with pytest.raises(InputError, match=r"big\.c3d: not a C3D file that ezc3d can read .*ezc3d: OSError"):
         Markers.from_c3d(big)
+
+
+def test_parameter_turned_group_is_not_read_in_process(c3d_dir, tmp_path, monkeypatch):
+    # POINT:UNITS with its group id byte flipped to -35 becomes a "group" whose
+    # description length is the parameter's type byte (255): ezc3d segfaults on it.
+    data = bytearray((c3d_dir / "kinematics_tennis_serve.c3d").read_bytes())
+    at = data.find(b"\x05\x01UNITS", (data[0] - 1) * 512)
+    data[at + 1] = 256 - 35
+    bad = tmp_path / "units.c3d"
+    bad.write_bytes(bytes(data))
+    assert check_c3d_header(bad) == "UNITS: its description runs past the next record"
+    # (ezc3d 1.7 crashes with signal 11; whatever it does, this process only sees an InputError.)
+    with pytest.raises(InputError, match=r"units\.c3d: not a C3D file that ezc3d can read \(UNITS: its "
+                                         r"description runs past the next record; ezc3d: "):
+        Markers.from_c3d(bad)
