@@ -12,6 +12,9 @@ from sportspose.protocols.errors import InputError
 from sportspose.protocols.session import load_session
 from sportspose.protocols.skeleton import FLIP_PERMUTATION
 from sportspose.qa.cli import main
+from sportspose.qa.synth.body import SEGMENT_INDEX
+from sportspose.qa.synth.kinematics import to_world
+from sportspose.qa.synth.motion import keyframe_curve
 from sportspose.qa.synth import (ACTIVITIES, MISSED, OCCLUDED, OK, OUTLIER, OUTSIDE, SEGMENTS, SWAPPED,
                                  DetectorErrors, make_rig, make_subject, protocol_joints, synth_trial,
                                  true_protocol_weights, write_c3d, write_session)
@@ -152,6 +155,73 @@ def test_jump_rises_and_accelerations_are_sporty():
     s = synth_trial("tennis", seed=0)
     acc = np.linalg.norm(np.gradient(np.gradient(s.keypoints3d, 1 / 90, axis=0), 1 / 90, axis=0), axis=-1) / 1000
     assert 100 < acc[:, 10].max() < 1500
+
+
+def test_keyframe_curve_is_c2_and_passes_keys_without_stopping():
+    kt = np.array([0.0, 0.4, 0.7, 1.0, 1.5, 2.0, 2.6])
+    kv = np.array([10.0, 60.0, 100.0, 20.0, 20.0, -30.0, -30.0])
+    np.testing.assert_allclose(keyframe_curve(kt, kv, kt), kv, atol=1e-12)
+    dt = 1e-5
+
+    def deriv(x, k):            # one-sided finite differences just left / right of x
+        f = [keyframe_curve(kt, kv, np.array([x + s * dt])) for s in range(-2, 3)]
+        left, right = (f[2] - f[0]) / (2 * dt), (f[4] - f[2]) / (2 * dt)
+        if k == 2:
+            left, right = (f[2] - 2 * f[1] + f[0]) / dt ** 2, (f[4] - 2 * f[3] + f[2]) / dt ** 2
+        return left[0], right[0]
+    for x in kt[1:-1]:
+        for k, tol in ((1, 0.05), (2, 5.0)):
+            lo, hi = deriv(x, k)
+            assert abs(lo - hi) < tol + 1e-3 * abs(lo), (x, k, lo, hi)
+    # the monotone key at 0.4 is passed at speed (the old blend stopped there), the turn at 0.7 is not
+    assert deriv(0.4, 1)[0] > 100.0 and abs(deriv(0.7, 1)[0]) < 0.05
+    t = np.linspace(-0.2, 2.8, 30001)
+    y = keyframe_curve(kt, kv, t)
+    i = np.clip(np.searchsorted(kt, t, side="right") - 1, 0, kt.size - 2)
+    assert (y <= np.maximum(kv[i], kv[i + 1]) + 1e-9).all() and (y >= np.minimum(kv[i], kv[i + 1]) - 1e-9).all()
+    hold = (t > 1.0) & (t < 1.5)
+    assert np.ptp(y[hold]) < 1e-9                          # equal keys hold flat, no ripple
+    v = np.gradient(y, t)
+    assert abs(v[np.searchsorted(t, 0.0)]) < 0.5 and abs(v[-1]) < 1e-9     # starts and ends at rest
+
+
+@pytest.mark.parametrize("activity", ["baseball_pitch", "soccer", "jump", "static", "range_of_motion", "tennis"])
+def test_planted_feet_stay_put_and_never_sink(activity):
+    t = synth_trial(activity, seed=0, errors=DetectorErrors.off())
+    sole = to_world(t.segment_rotations, t.segment_origins, t.subject.contact_segments, t.subject.contact_local)
+    speed = np.linalg.norm(np.gradient(sole[..., :2], 1 / t.fps, axis=0), axis=-1)       # mm/s
+    planted = sole[..., 2] < 2.0                           # the floor is a soft minimum: <= 1.4 mm hover
+    assert planted.mean() > 0.2
+    assert np.median(speed[planted]) < 3.0, np.median(speed[planted])
+    assert sole[..., 2].min() > -0.01                      # never into the floor
+    if activity in ("static", "range_of_motion"):
+        assert sole[..., 2].min(axis=1).max() < 1.5        # and never hovers while standing
+
+
+def test_volleyball_feet_mostly_planted():
+    # The approach jump has double-support phases where the scripted legs move the feet apart;
+    # root translation cannot pin both, so this one slides more than the others (documented).
+    t = synth_trial("volleyball", seed=0, errors=DetectorErrors.off())
+    sole = to_world(t.segment_rotations, t.segment_origins, t.subject.contact_segments, t.subject.contact_local)
+    speed = np.linalg.norm(np.gradient(sole[..., :2], 1 / t.fps, axis=0), axis=-1)
+    planted = sole[..., 2] < 2.0
+    assert np.median(speed[planted]) < 30.0 and sole[..., 2].min() > -0.01
+
+
+def test_tennis_serve_contact_looks_like_a_serve():
+    for seed in (0, 3):
+        t = synth_trial("tennis", seed=seed, errors=DetectorErrors.off())
+        kp = t.keypoints3d
+        f = int(np.argmax(kp[:, 10, 2]))                    # contact: the hitting wrist at its highest
+        assert 1.15 < kp[f, 10, 2] / t.subject.stature < 1.3
+        arm = kp[f, 10] - kp[f, 6]
+        assert np.degrees(np.arccos(arm[2] / np.linalg.norm(arm))) < 30      # nearly vertical above the shoulder
+        off = t.marker_frame_offset
+        R = t.segment_rotations[off + f]
+        assert R[SEGMENT_INDEX["thorax"], :, 2] @ R[SEGMENT_INDEX["pelvis"], :, 1] > 0.2   # leans to the left
+        assert kp[f, 9, 2] < kp[f, 5, 2]                  # the tossing arm has dropped below its shoulder
+        speed = _speeds(kp, t.fps)[:, 10]
+        assert 10.0 < speed[f - 12:f + 1].max() < 20.0       # the whip peaks just before contact
 
 
 def test_determinism_and_windows():

@@ -15,8 +15,8 @@ from sportspose.pipeline.filtering import butterworth_filter
 from .activities import SCRIPTS
 from .kinematics import DOFS, NEUTRAL, _rot, forward_kinematics, to_world
 
-_FLOOR_CUTOFF_HZ = 8.0      # smooths the switch of the supporting sole point
-_CONTACT_TAU_MM = 15.0      # soft choice of the supporting point by height
+_FLOOR_SOFTNESS_MM = 1.0    # soft minimum of the sole heights: C-infinity, never below the floor
+_STANCE_MM = (0.5, 4.0)     # a sole point fully supports below the first height, not above the second
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,8 +39,23 @@ class Motion:
     angles: dict
 
 
-def minimum_jerk(times, values, t):
-    """Quintic blend through keys: C2, zero velocity and acceleration at each key.
+def _minmod(a, b):
+    """The smaller of two numbers of one sign, else 0 (shape-preserving slope limiter)."""
+    return np.where(a * b > 0, np.sign(a) * np.minimum(np.abs(a), np.abs(b)), 0.0)
+
+
+def keyframe_curve(times, values, t):
+    """C2 curve through the keys that does not stop at them (quintic Hermite).
+
+    Velocity at an inner key is the weighted harmonic mean of the two
+    neighbouring slopes (Fritsch-Butland, as PCHIP) and zero where the keys
+    turn or hold; acceleration is the minmod of the accelerations that the
+    two neighbouring cubic Hermite pieces would have there. So a limb keeps
+    moving through a key on its way (the wrist at ball contact), turns
+    without overshoot at a key that is an extremum, holds flat between equal
+    keys, and starts and ends at rest. Values, velocities and accelerations
+    are continuous at the keys (C2); between keys the curve stays within the
+    two keys' values.
 
     Parameters
     ----------
@@ -56,10 +71,27 @@ def minimum_jerk(times, values, t):
     times, values, t = (np.asarray(a, float) for a in (times, values, t))
     if times.size == 1:
         return np.full(t.shape, values[0])
+    h = np.diff(times)
+    d = np.diff(values) / h
+    v = np.zeros_like(values)
+    w1, w2 = 2.0 * h[1:] + h[:-1], h[1:] + 2.0 * h[:-1]
+    same = d[:-1] * d[1:] > 0
+    d0, d1 = np.where(same, d[:-1], 1.0), np.where(same, d[1:], 1.0)
+    v[1:-1] = np.where(same, (w1 + w2) / (w1 / d0 + w2 / d1), 0.0)
+    a = np.zeros_like(values)
+    a_end = (-6.0 * d + 2.0 * v[:-1] + 4.0 * v[1:]) / h       # cubic Hermite piece at its right key
+    a_start = (6.0 * d - 4.0 * v[:-1] - 2.0 * v[1:]) / h      # ... at its left key
+    a[1:-1] = _minmod(a_end[:-1], a_start[1:])
     i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
-    u = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)
-    s = u ** 3 * (10.0 + u * (-15.0 + 6.0 * u))
-    return values[i] + (values[i + 1] - values[i]) * s
+    hi = h[i]
+    u = np.clip((t - times[i]) / hi, 0.0, 1.0)
+    u2, u3 = u * u, u ** 3
+    u4, u5 = u3 * u, u3 * u2
+    return ((1.0 - 10.0 * u3 + 15.0 * u4 - 6.0 * u5) * values[i]
+            + (10.0 * u3 - 15.0 * u4 + 6.0 * u5) * values[i + 1]
+            + hi * ((u - 6.0 * u3 + 8.0 * u4 - 3.0 * u5) * v[i] + (-4.0 * u3 + 7.0 * u4 - 3.0 * u5) * v[i + 1])
+            + hi * hi * ((0.5 * u2 - 1.5 * u3 + 1.5 * u4 - 0.5 * u5) * a[i]
+                         + (0.5 * u3 - u4 + 0.5 * u5) * a[i + 1]))
 
 
 def _flight_profile(t, flights):
@@ -72,6 +104,51 @@ def _flight_profile(t, flights):
         height += h * b
         air = np.maximum(air, b)
     return height, air
+
+
+def _soft_min(z):
+    """Smooth minimum over axis 1 (mm), never above the minimum.
+
+    ``-s log(sum exp(-z / s))`` lies between ``min - s log(n)`` and ``min``,
+    so with it as the floor level the lowest sole point hovers at most
+    ``s log(n)`` (1.4 mm) above the floor and never sinks into it.
+    """
+    lo = z.min(axis=1)
+    return lo - _FLOOR_SOFTNESS_MM * np.log(np.exp(-(z - lo[:, None]) / _FLOOR_SOFTNESS_MM).sum(axis=1))
+
+
+def _pinned_xy(contact, *, lift):
+    """Horizontal root path that keeps the supporting sole points where they are.
+
+    Parameters
+    ----------
+    contact : ndarray, shape (n_frames, n_points, 3)
+        Sole points with the root at the origin, mm.
+    lift : ndarray, shape (n_frames,)
+        Scripted flight height, mm.
+
+    Returns
+    -------
+    ndarray, shape (n_frames, 2)
+        Root x, y (mm), starting at 0. Each frame's step cancels the
+        height-weighted mean step of the points on the floor, so a single
+        supporting point stays exactly in place (heel, then toe in a
+        push-off; the new foot after a step). With nothing on the floor
+        (flight) the last supported step carries on, as a body in flight does.
+    """
+    height = contact[..., 2] + (lift - _soft_min(contact[..., 2]))[:, None]
+    lo, hi = _STANCE_MM
+    x = np.clip((hi - height) / (hi - lo), 0.0, 1.0)
+    w = x * x * (3.0 - 2.0 * x)                                        # smoothstep, (n, points)
+    w = 0.5 * (w[1:] + w[:-1])
+    step = np.diff(contact[..., :2], axis=0)                           # (n-1, points, 2)
+    total = w.sum(axis=1)
+    supported = total > 1e-9
+    root_step = -np.einsum("fp,fpd->fd", w, step) / np.where(supported, total, 1.0)[:, None]
+    # flight: repeat the last supported step (none before the first support)
+    last = np.maximum.accumulate(np.where(supported, np.arange(supported.size), -1))
+    root_step = np.where((last >= 0)[:, None], root_step[np.maximum(last, 0)], 0.0)
+    return np.vstack([np.zeros((1, 2)), np.cumsum(root_step, axis=0)])
 
 
 def _smooth_noise(rng, shape, *, fps, cutoff_hz):
@@ -108,6 +185,7 @@ def build_motion(subject, activity, times, *, fps, rng, time_scale=1.0, heading=
     t = np.asarray(times, float)
     n = t.size
     angles = {}
+    gains = {}
     for dof in DOFS:
         keys = script.keys.get(dof)
         if keys is None:
@@ -115,38 +193,36 @@ def build_motion(subject, activity, times, *, fps, rng, time_scale=1.0, heading=
             continue
         kt = np.array([k[0] for k in keys]) * time_scale
         kv = np.array([k[1] for k in keys])
-        # Each repetition differs a little in amplitude, as a real athlete's do.
-        kv = kv[0] + (kv - kv[0]) * (1.0 + rng.normal(0.0, 0.05))
-        angles[dof] = minimum_jerk(kt, kv, t)
+        # Each repetition differs a little in amplitude, as a real athlete's do;
+        # limbs scripted alike (a jump, a squat) vary alike, or one foot would
+        # hover while the other stands.
+        gain = gains.setdefault((dof.removeprefix("l_").removeprefix("r_"), keys), 1.0 + rng.normal(0.0, 0.05))
+        kv = kv[0] + (kv - kv[0]) * gain
+        angles[dof] = keyframe_curve(kt, kv, t)
+    if script.sway_mm > 0:
+        # Quiet standing sways as an inverted pendulum over the feet: the whole
+        # body tilts (the ankles, set from the foot pitch, absorb it forward /
+        # back; both hips abduct alike sideways), so the feet stay put.
+        tilt = np.rad2deg(script.sway_mm / np.sqrt(2) / subject.lengths["thigh"]
+                          * _smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.5))
+        for dof in ("trunk_flex", "trunk_bend", "neck_rot"):
+            angles[dof] = angles[dof] + 0.15 * _smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
+        angles["pelvis_tilt"] = angles["pelvis_tilt"] + tilt[:, 0]
+        angles["l_hip_abd"] = angles["l_hip_abd"] + tilt[:, 1]
+        angles["r_hip_abd"] = angles["r_hip_abd"] - tilt[:, 1]
     for side in "lr":
         # A scripted foot pitch sets the ankle: the sole's pitch is the sum of the
         # sagittal angles down the leg (pelvis tilt - hip + knee - ankle = -pitch).
         keys = script.keys.get(f"{side}_foot_pitch", ((0.0, 0.0),))
-        pitch = minimum_jerk(np.array([k[0] for k in keys]) * time_scale, np.array([k[1] for k in keys]), t)
+        pitch = keyframe_curve(np.array([k[0] for k in keys]) * time_scale, np.array([k[1] for k in keys]), t)
         angles[f"{side}_ankle_flex"] = (angles["pelvis_tilt"] - angles[f"{side}_hip_flex"]
                                         + angles[f"{side}_knee_flex"] + pitch)
-    sway = np.zeros((n, 3))
-    if script.sway_mm > 0:
-        sway[:, :2] = script.sway_mm / np.sqrt(2) * _smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.5)
-        for dof in ("trunk_flex", "trunk_bend", "neck_rot"):
-            angles[dof] = angles[dof] + 0.15 * _smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
 
     R, O = forward_kinematics(subject, angles, np.zeros((n, 3)))
     contact = to_world(R, O, subject.contact_segments, subject.contact_local)    # (n, 4, 3)
     flights = tuple((a * time_scale, b * time_scale, h) for a, b, h in script.flight)
-    lift, air = _flight_profile(t, flights)
-    floor = butterworth_filter(contact[..., 2].min(axis=1), _FLOOR_CUTOFF_HZ, fs=fps)
-    z = -floor + lift
-
-    # Keep the supporting sole point still: the root moves against its velocity.
-    rel = contact[..., 2] - contact[..., 2].min(axis=1, keepdims=True)
-    w = np.exp(-rel / _CONTACT_TAU_MM)
-    w /= w.sum(axis=1, keepdims=True)
-    vel = np.gradient(contact[..., :2], 1.0 / fps, axis=0)
-    support = (1.0 - air)[:, None] * np.einsum("fc,fcd->fd", w, vel)
-    xy = -np.cumsum(support, axis=0) / fps
-    xy = butterworth_filter(xy, _FLOOR_CUTOFF_HZ, fs=fps) * script.travel_scale
-    root = np.column_stack([xy, z]) + sway
+    lift, _ = _flight_profile(t, flights)
+    root = np.column_stack([_pinned_xy(contact, lift=lift), lift - _soft_min(contact[..., 2])])
 
     heading = rng.uniform(0.0, 360.0) if heading is None else float(heading)
     if centre is None:
