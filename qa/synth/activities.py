@@ -4,10 +4,12 @@ Each script is a right-handed athlete's movement facing +x: per degree of
 freedom (see ``kinematics.DOFS``) a list of ``(time s, angle deg)`` keys.
 Feet are scripted by ``{l,r}_foot_pitch``, the sole's pitch to the floor
 (0 flat, negative heel up), and the ankle angle follows from the leg.
-Between keys the angle follows a quintic minimum-jerk blend (zero velocity and
-acceleration at each key), so every trajectory is C2 and the whip phases of
-the throwing and kicking limbs reach realistic peak speeds (tennis serve and
-pitch: wrist 8-15 m/s; soccer kick: ankle 8-15 m/s; paper Fig. 3-4).
+Between keys the angle follows ``motion.keyframe_curve``: a C2 curve that
+passes through the keys without stopping (zero velocity only where the angle
+turns or holds, and at the start and end), so a limb is still moving at ball
+contact, release or impact, and the whip phases reach realistic peak speeds
+(tennis serve: wrist 10-15 m/s just before contact; pitch: wrist ~9 m/s;
+soccer kick: ankle 8-15 m/s; paper Fig. 3-4).
 
 ``flight`` lists airborne phases (start s, end s, apex height mm); ``event``
 is the moment a shorter window is centred on.
@@ -23,7 +25,6 @@ class Script:
     keys: MappingProxyType
     flight: tuple = ()
     sway_mm: float = 0.0          # quiet-standing postural sway (static trial)
-    travel_scale: float = 1.0
     extra: dict = field(default_factory=dict)
 
 

@@ -1,10 +1,12 @@
 """From an activity script to segment poses over time: angles, feet on the floor, placement.
 
 The pelvis (root) is not scripted in space. Its height puts the lowest sole
-point on the floor (z = 0), plus the scripted flight phases; its horizontal
-path keeps the supporting foot where it is, so steps, strides and pivots move
-the body as legs do. The whole movement is then turned to a seeded heading
-and centred in the 2 x 2 m volume. Every step is smooth (C2).
+point on the floor (z = 0; a soft minimum, so it never sinks and hovers at
+most 1.4 mm), plus the scripted flight phases; its horizontal path cancels
+the step of the sole points on the floor, so a supporting heel or toe stays
+exactly where it is and steps, strides and pivots move the body as legs do.
+The whole movement is then turned to a seeded heading and centred in the
+2 x 2 m volume.
 """
 from dataclasses import dataclass
 
