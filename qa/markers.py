@@ -213,7 +213,8 @@ def check_parameter_section(section, byteorder="<"):
 
     Each group or parameter record gives the offset of the next one; a
     parameter's type, dimensions and data, and every record's description, must
-    fit before it; group ids are unique and every parameter's group exists.
+    fit before it; group ids are unique, every parameter's group exists, every
+    group has parameters, and POINT has USED and LABELS.
     ezc3d trusts these numbers: a corrupt dimension count makes it loop for
     minutes, a parameter turned into a group makes it crash, so a file that
     fails here is only read in a child process.
@@ -226,7 +227,7 @@ def check_parameter_section(section, byteorder="<"):
         Of the 16-bit offsets (the processor type).
     """
     size, i = len(section), 4
-    groups, used = set(), {}
+    groups, used = {}, {}
     while i + 2 <= size:
         nchar, gid = struct.unpack_from("bb", section, i)
         if nchar == 0:  # end of the parameter section
@@ -243,9 +244,9 @@ def check_parameter_section(section, byteorder="<"):
         if gid < 0:
             if -gid in groups:
                 return f"group {name}: group id {-gid} is given twice"
-            groups.add(-gid)
+            groups[-gid] = name.upper()
         elif gid > 0:  # a parameter: type, dimensions, data must fit before the next record
-            used.setdefault(gid, name)
+            used.setdefault(gid, set()).add(name.upper())
             if j + 2 > nxt:
                 return f"parameter {name} is shorter than its type and dimension count"
             kind, n_dims = struct.unpack_from("bB", section, j)
@@ -264,9 +265,22 @@ def check_parameter_section(section, byteorder="<"):
         if not offset:
             break
         i = nxt
-    orphans = sorted(set(used) - groups)
+    orphans = sorted(set(used) - set(groups))
     if orphans:
-        return f"parameter {used[orphans[0]]} belongs to group {orphans[0]}, which the file does not define"
+        return (f"parameter {sorted(used[orphans[0]])[0]} belongs to group {orphans[0]}, "
+                f"which the file does not define")
+    # A parameter whose group-id byte is corrupt turns into an empty "group" and
+    # leaves its own group short of it; both have made ezc3d crash.
+    empty = [groups[g] for g in groups if g not in used]
+    if empty:
+        return f"group {empty[0]} has no parameters"
+    point = next((g for g, n in groups.items() if n == "POINT"), None)
+    if point is None:
+        return "no POINT group"
+    if "USED" not in used[point]:
+        return "no POINT:USED parameter"
+    if not any(n.startswith("LABELS") for n in used[point]):
+        return "no POINT:LABELS parameter"
     return None
 
 

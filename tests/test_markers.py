@@ -178,3 +178,16 @@ def test_parameter_turned_group_is_not_read_in_process(c3d_dir, tmp_path, monkey
     with pytest.raises(InputError, match=r"units\.c3d: not a C3D file that ezc3d can read \(UNITS: its "
                                          r"description runs past the next record; ezc3d: "):
         Markers.from_c3d(bad)
+
+
+def test_labels_turned_group_is_not_read_in_process(c3d_dir, tmp_path):
+    # POINT:LABELS with its group-id byte corrupted: an empty group "LABELS" and a
+    # POINT group without labels, which ezc3d 1.7 segfaults on.
+    data = bytearray((c3d_dir / "kinematics_tennis_serve.c3d").read_bytes())
+    at = data.find(b"\x06\x01LABELS", (data[0] - 1) * 512)
+    data[at + 1] = 256 - 30
+    bad = tmp_path / "labels.c3d"
+    bad.write_bytes(bytes(data))
+    assert check_c3d_header(bad) == "group LABELS has no parameters"
+    with pytest.raises(InputError, match=r"labels\.c3d: not a C3D file that ezc3d can read \(group LABELS"):
+        Markers.from_c3d(bad)
