@@ -249,3 +249,15 @@ def write_stats(result, out_dir):
               result.cdf_levels, out / "acceleration_cdf.png", quantity="acceleration", unit="m/s²")
     plot_local_movement(result.movement, out / "local_movement.png")
     return [out / f for f in OUTPUT_FILES]
+
+
+def write_sequence_movement(dataset, out_dir, *, n_sides=DEFAULT_N_SIDES):
+    """The paper's Fig. 6 for one dataset: local movement of each of its sequences.
+
+    Writes ``out_dir/local_movement_sequences_<dataset>.png`` (an extension of
+    FORMATS.md's outputs) and returns its path.
+    """
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in dataset.name)
+    path = Path(out_dir) / f"local_movement_sequences_{safe}.png"
+    plot_local_movement(sequence_movement(dataset, n_sides=n_sides), path)
+    return path

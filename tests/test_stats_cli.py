@@ -202,3 +202,23 @@ def test_synthetic_tennis_has_fast_wrists():
     assert k.loc["wrist", "mean_speed_m_s"] > 2 * k.loc["hip", "mean_speed_m_s"]
     n = len(trial.keypoints3d)
     assert all(1 / (2 * n) < auc < 1 for auc in r.local_movement["auc"])
+
+
+def test_cli_per_sequence_plot_is_fig6(tmp_path, capsys):
+    from sportspose.qa.datasets import load_dataset
+    from sportspose.qa.stats import sequence_movement
+
+    out = tmp_path / "o"
+    inputs = _inputs(tmp_path)
+    assert main(["stats", *inputs, "--out", str(out), "--fps", "90", "--n-sides", "6", "--n-poses", "300",
+                 "--name", "SportsPose", "--name", "Lab", "--per-sequence"]) == 0
+    printed = capsys.readouterr().out
+    for name in ("SportsPose", "Lab"):
+        png = out / f"local_movement_sequences_{name}.png"
+        assert str(png) in printed
+        img = cv2.imread(str(png))
+        assert img is not None and img.shape[1] > 300 and img.std() > 5
+    # one curve per sequence, each from that sequence's poses alone
+    d = load_dataset(inputs[0], fps=90.0)
+    per_seq = sequence_movement(d, n_sides=6)
+    assert list(per_seq) == [s.name for s in d.sequences]

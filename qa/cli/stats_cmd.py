@@ -7,7 +7,7 @@ from sportspose.protocols.errors import InputError
 from ..datasets import LAYOUTS, UNITS, load_dataset
 from ..kinematics import DEFAULT_CUTOFF_HZ
 from ..local_movement import DEFAULT_N_SIDES
-from ..stats import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES, compute_stats, write_stats
+from ..stats import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES, compute_stats, write_sequence_movement, write_stats
 
 
 def add_parser(subparsers):
@@ -44,6 +44,9 @@ def add_parser(subparsers):
     p.add_argument("--cutoff", type=float, default=DEFAULT_CUTOFF_HZ, metavar="HZ",
                    help=f"Butterworth cutoff in Hz before differentiation, 4th order zero-lag "
                         f"(default {DEFAULT_CUTOFF_HZ:g}, as the pipeline); 0 disables smoothing")
+    p.add_argument("--per-sequence", action="store_true",
+                   help="also plot the local movement of every sequence of each dataset on its own "
+                        "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
     p.set_defaults(func=run)
 
 
@@ -69,4 +72,7 @@ def run(args):
         print(f"sportspose stats: warning: {w.message}", file=sys.stderr)
     for path in write_stats(result, args.out):
         print(path)
+    if args.per_sequence:
+        for dataset in datasets:
+            print(write_sequence_movement(dataset, args.out, n_sides=args.n_sides))
     return 0
