@@ -388,4 +388,5 @@ def test_demo_runs_the_chain_with_reconstruction(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Jump" in out and "Soccer" in out and "Total" in out
     assert sorted(p.name for p in (tmp_path / "demo" / "poses3d").iterdir()) == ["jump_01", "rom_01", "soccer_01", "static_01"]
-    assert (tmp_path / "demo" / "qa" / "report.html").is_file()
+    html = (tmp_path / "demo" / "qa" / "report.html").read_text()
+    assert "Jump" in html and "Soccer" in html and "data:image/png;base64," in html

@@ -180,8 +180,13 @@ def test_cli_reconstruct(tmp_path, small, capsys):
     out = tmp_path / "out"
     assert main(["reconstruct", str(tmp_path), "--out", str(out), "--no-progress", "--export", "csv",
                  "--export", "trc"]) == 0
-    assert (out / "t1" / "poses3d.npz").is_file() and (out / "t1" / "poses3d.csv").is_file()
-    assert (out / "t1" / "poses3d.trc").is_file()
+    joints = load_poses3d(out / "t1" / "poses3d.npz").joints
+    np.testing.assert_allclose(joints, reconstruct_trial(small.keypoints2d, small.rig, fps=90.0).joints,
+                               equal_nan=True, atol=1e-6)
+    rows = (out / "t1" / "poses3d.csv").read_text().splitlines()
+    assert len(rows) == joints.shape[0] + 1 and rows[0].startswith("frame,time_s,nose_x_mm")
+    trc = (out / "t1" / "poses3d.trc").read_text().splitlines()
+    assert trc[0].startswith("PathFileType\t4") and len(trc) == joints.shape[0] + 6
     assert main(["reconstruct", str(tmp_path), "--out", str(out), "--trial", "nope", "--no-progress"]) == 2
     assert "no trial named 'nope'" in capsys.readouterr().err
     assert main(["reconstruct", str(tmp_path), "--out", str(out), "--confidence-threshold", "3"]) == 2
