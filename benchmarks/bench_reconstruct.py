@@ -2,7 +2,8 @@
 
 Prints, per method and path cost, the median wall time of several runs, frames
 per second, the peak traced memory of one run (tracemalloc, which sees
-numpy's buffers), and the mean 3D error of that run against the synthetic
+numpy's buffers), the process's peak resident memory (which includes making
+the synthetic trial), and the mean 3D error of that run against the synthetic
 truth (so the paper's Eq. 1 path and the default node cost are compared on
 accuracy as well as speed). Target: the full method in <= 1.0 s (10x real time at 90 Hz)
 and < 2 GB.
@@ -13,9 +14,11 @@ opencv-contrib, e.g. /tmp/anipose-venv/bin/python) it also times aniposelib's
 prints the ratios; ransac runs on ``--ransac-frames`` frames and is scaled.
 
     .venv/bin/python benchmarks/bench_reconstruct.py [--runs 5] [--aniposelib-python PATH]
+    .venv/bin/python benchmarks/bench_reconstruct.py --frames 9000 --runs 1 --default-only
 """
 import argparse
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -96,6 +99,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="timed runs per configuration (median reported)")
     ap.add_argument("--frames", type=int, default=900, help="frames (90 Hz)")
+    ap.add_argument("--default-only", action="store_true",
+                    help="time only the default configuration (for long --frames runs)")
     ap.add_argument("--aniposelib-python", metavar="PATH", help="python of a venv with aniposelib")
     ap.add_argument("--ransac-frames", type=int, default=10, help="frames given to triangulate_ransac (scaled)")
     args = ap.parse_args(argv)
@@ -105,13 +110,16 @@ def main(argv=None):
     print(f"input: {n_frames} frames x {n_cams} cameras x {n_joints} joints, synthetic lab with detector errors")
     reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps)  # warm-up
     results = {}
-    for name, kw in CONFIGS:
+    configs = [c for c in CONFIGS if c[1] == {}] if args.default_only else CONFIGS
+    for name, kw in configs:
         med, peak, err = time_config(trial, ReconstructionParams(**kw), args.runs)
         results[name] = med
         print(f"{name:62s} median {med:6.3f} s  {n_frames / med:8.0f} frames/s  "
               f"{n_frames / trial.fps / med:5.1f}x real time  peak {peak / 2**20:6.0f} MiB  "
               f"mean 3D error {err:5.1f} mm")
 
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
+    print(f"peak resident memory of the process: {rss:.0f} MiB")
     if args.aniposelib_python:
         ani = run_aniposelib(args.aniposelib_python, trial, args.ransac_frames)
         if ani:

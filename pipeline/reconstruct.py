@@ -10,7 +10,9 @@ Steps of the full method (``method="subsets"``), per frame and joint:
    7 cameras;
 4. per joint, choose one candidate per frame by the shortest path over
    frames (:mod:`.temporal_path`): edge weight = 3D distance (Eq. 1), plus a
-   node cost when ``path_cost="distance+reprojection"``;
+   node cost when ``path_cost="distance+reprojection"``; the candidates are
+   streamed through the path ``4 * chunk_frames`` frames at a time and only
+   the chosen ones are recomputed, so memory does not grow with all of them;
 5. refine the chosen points non-linearly over the cameras of their subset
    with the full distortion model (:mod:`.refine`);
 6. fill gaps of at most ``max_gap_frames`` frames, and smooth with the
@@ -36,8 +38,8 @@ from .arrays_io import load_keypoints2d, save_poses3d, validate_keypoints
 from .camera import CameraGroup
 from .filtering import bridge_gaps, butterworth_filter, min_filter_length
 from .refine import refine_points, reprojection_error
-from .temporal_path import shortest_path
-from .triangulation import (camera_subsets, normal_terms, select_cameras, solve_normal,
+from .temporal_path import PathStream
+from .triangulation import (camera_subsets, iter_candidates, normal_terms, select_cameras, solve_normal,
                             subset_bitmasks, triangulate_candidates)
 
 METHODS = ("subsets", "all", "best-subset")
@@ -85,7 +87,8 @@ class ReconstructionParams:
     missing_view_cost : float
         mm of path cost per kept camera left out of a subset (``distance+reprojection``).
     chunk_frames : int
-        Frames triangulated together (memory bound, not a result setting).
+        Frames triangulated together (memory bound, not a result setting); the
+        full method holds the candidates of 4 chunks at a time.
     """
 
     method: str = "subsets"
@@ -220,27 +223,63 @@ def _choose(method, xy, conf, seen, cameras, params):
                                             threshold=params.confidence_threshold,
                                             max_dropped=params.max_dropped_cameras,
                                             min_cameras=params.min_cameras), 2, 1)
+    if method == "subsets":
+        choice = _path_choice(xy, conf, active, cameras, subsets, params)
+        return _chosen_points(xy, conf, active, P, subsets, choice, params.chunk_frames * _BLOCK_CHUNKS)
     cand = triangulate_candidates(xy, conf, active, P, _focal(cameras), subsets=subsets,
                                   chunk_frames=params.chunk_frames)
-    if method == "best-subset":
-        # Lowest error; among equal errors the larger subset (later index).
-        err = np.where(cand.valid, cand.error, np.inf)
-        choice = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
-        choice = np.where(cand.valid.any(axis=2), choice, -1)
-    else:
-        node = None
-        if params.path_cost == "distance+reprojection":
-            n_active = np.moveaxis(active, 1, 2).sum(axis=2)                    # (F, J)
-            left_out = n_active[..., None] - subsets.sum(axis=1)               # (F, J, S)
-            node = params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
-                + params.missing_view_cost * left_out
-        choice = shortest_path(cand.points, cand.valid, node_cost=node)
+    # best-subset: lowest error; among equal errors the larger subset (later index).
+    err = np.where(cand.valid, cand.error, np.inf)
+    choice = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
+    choice = np.where(cand.valid.any(axis=2), choice, -1)
     has = choice >= 0
     idx = np.where(has, choice, 0)
     pts = np.take_along_axis(cand.points, idx[..., None, None], axis=2)[:, :, 0]
     pts = np.where(has[..., None], pts, np.nan)
     used = subsets[idx] & has[..., None]
     return pts, used
+
+
+_BLOCK_CHUNKS = 4  # triangulation chunks per block of the streamed path (memory bound)
+
+
+def _path_choice(xy, conf, active, cameras, subsets, params):
+    """Chosen subset index (F, J) of the temporal path, -1 where none.
+
+    The candidates are streamed a block of frames at a time through the path's
+    forward sweep, so that those of the whole trial are never held at once.
+    """
+    n_frames, _, n_joints, _ = xy.shape
+    stream = PathStream(n_frames, n_joints, subsets.shape[0])
+    size = subsets.sum(axis=1)
+    blocks = iter_candidates(xy, conf, active, cameras.projection_matrices, _focal(cameras),
+                             subsets=subsets, chunk_frames=params.chunk_frames, block_chunks=_BLOCK_CHUNKS)
+    for start, cand in blocks:
+        node = None
+        if params.path_cost == "distance+reprojection":
+            sl = slice(start, start + cand.points.shape[0])
+            n_active = np.moveaxis(active[sl], 1, 2).sum(axis=2)                # (f, J)
+            left_out = n_active[..., None] - size                              # (f, J, S)
+            node = params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
+                + params.missing_view_cost * left_out
+        stream.advance(cand.points, cand.valid, node_cost=node)
+    return stream.finish()
+
+
+def _chosen_points(xy, conf, active, P, subsets, choice, block):
+    """The weighted DLT of each chosen subset (the candidate chosen, recomputed):
+    points (F, J, 3), NaN where none, and camera masks (F, J, C)."""
+    n_frames, _, n_joints, _ = xy.shape
+    has = choice >= 0
+    used = subsets[np.where(has, choice, 0)] & has[..., None]                  # (F, J, C)
+    xy_j = np.moveaxis(xy, 1, 2)
+    w_j = np.moveaxis(np.where(active, conf, 0.0), 1, 2)
+    pts = np.empty((n_frames, n_joints, 3))
+    for b0 in range(0, n_frames, block):
+        sl = slice(b0, min(b0 + block, n_frames))
+        terms = np.moveaxis(normal_terms(xy_j[sl], w_j[sl], P), -1, 0)       # (10, f, J, C)
+        pts[sl] = solve_normal((terms * used[sl]).sum(axis=-1))
+    return np.where(has[..., None], pts, np.nan), used
 
 
 def _gap_fill_mask(missing, max_gap):

@@ -227,6 +227,62 @@ class Candidates:
     subsets: np.ndarray
 
 
+class _CandidateSolver:
+    """The per-chunk work of :func:`triangulate_candidates`, set up once per trial."""
+
+    def __init__(self, xy, weights, active, extrinsics, focal, subsets):
+        xy = np.asarray(xy, dtype=float)
+        self.n_frames, n_cams, self.n_joints, _ = xy.shape
+        if subsets is None:
+            subsets = camera_subsets(n_cams)
+        self.subsets = np.asarray(subsets, dtype=bool)
+        n_sub = self.subsets.shape[0]
+        self.P = np.asarray(extrinsics, dtype=float)
+        # The reprojection error is computed in float32: 1e-4 px is plenty for scoring.
+        self.R_stack = self.P[:, :, :3].reshape(3 * n_cams, 3).astype(np.float32)  # row 3c + k: axis k of camera c
+        self.t_stack = self.P[:, :, 3].reshape(3 * n_cams).astype(np.float32)
+        self.focal = np.asarray(focal, dtype=np.float32)
+        self.sub_f = self.subsets.astype(float)
+        # Memberships (subset s, camera c), grouped by subset: the reprojection
+        # error is needed only there (441 of 840 pairs for 7 cameras); sums over a
+        # subset's members are a product with the (member, subset) matrix.
+        mem_s, self.mem_c = np.nonzero(self.subsets)
+        self.member_of = np.zeros((mem_s.size, n_sub), dtype=np.float32)
+        self.member_of[np.arange(mem_s.size), mem_s] = 1.0 / self.subsets.sum(axis=1)[mem_s]
+        self.flat_idx = mem_s * 3 * n_cams + 3 * self.mem_c    # into the (S * 3C) camera coordinates
+        # Time-first layout (frames, joints, cams, ...) for the per-point work.
+        self.xy_j = np.moveaxis(xy, 1, 2)
+        self.w_j = np.moveaxis(np.where(active, weights, 0.0), 1, 2)
+        self.inactive = np.moveaxis(~np.asarray(active, dtype=bool), 1, 2).astype(float)
+        self.obs = np.where(np.isfinite(self.xy_j), self.xy_j, 0.0).astype(np.float32)
+
+    def solve(self, sl, points, valid, error):
+        """Fill ``points[k], valid[k], error[k]`` for the frames ``sl`` (k counted from ``sl.start``)."""
+        nf = sl.stop - sl.start
+        n_joints, n_sub, n_cams = self.n_joints, self.subsets.shape[0], self.P.shape[0]
+        terms = normal_terms(self.xy_j[sl], self.w_j[sl], self.P)            # (f, J, C, 10)
+        X = solve_normal(subset_terms(terms, self.subsets))                  # (f, J, S, 3)
+        ok = (self.inactive[sl] @ self.sub_f.T) == 0                         # no dropped/unseen camera
+        ok &= np.isfinite(X).all(axis=-1)
+        Xf = np.where(ok[..., None], X, 0.0).reshape(-1, 3).astype(np.float32)
+        cam = (Xf @ self.R_stack.T + self.t_stack).reshape(nf * n_joints, n_sub * 3 * n_cams)
+        u = np.take(cam, self.flat_idx, axis=1)                # (f*J, M) camera x, y, z of each member
+        v = np.take(cam, self.flat_idx + 1, axis=1)
+        w = np.take(cam, self.flat_idx + 2, axis=1)
+        o = self.obs[sl].reshape(nf * n_joints, n_cams, 2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ex = u / w - o[:, self.mem_c, 0]
+            ey = v / w - o[:, self.mem_c, 1]
+        e = np.sqrt(ex * ex + ey * ey) * self.focal[self.mem_c]
+        behind = (w <= 0) | ~np.isfinite(e)
+        e[behind] = 0.0
+        err = (e @ self.member_of).reshape(nf, n_joints, n_sub)
+        ok &= ((behind.astype(np.float32) @ self.member_of) == 0).reshape(nf, n_joints, n_sub)
+        valid[:nf] = ok
+        points[:nf] = np.where(ok[..., None], X, np.nan)
+        error[:nf] = np.where(ok, err, np.inf)
+
+
 def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chunk_frames=32,
                            dtype=np.float64):
     """Triangulate every subset of the active cameras of every frame and joint.
@@ -251,67 +307,79 @@ def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=No
     Returns
     -------
     Candidates
+        Of every frame; :func:`iter_candidates` gives them block by block instead.
     """
-    xy = np.asarray(xy, dtype=float)
-    n_frames, n_cams, n_joints, _ = xy.shape
-    if subsets is None:
-        subsets = camera_subsets(n_cams)
-    subsets = np.asarray(subsets, dtype=bool)
-    n_sub = subsets.shape[0]
-    P = np.asarray(extrinsics, dtype=float)
-    # The reprojection error is computed in float32: 1e-4 px is plenty for scoring.
-    R_stack = P[:, :, :3].reshape(3 * n_cams, 3).astype(np.float32)  # row 3c + k: axis k of camera c
-    t_stack = P[:, :, 3].reshape(3 * n_cams).astype(np.float32)
-    focal = np.asarray(focal, dtype=np.float32)
-    sub_f = subsets.astype(float)
-    # Memberships (subset s, camera c), grouped by subset: the reprojection
-    # error is needed only there (441 of 840 pairs for 7 cameras); sums over a
-    # subset's members are a product with the (member, subset) matrix.
-    mem_s, mem_c = np.nonzero(subsets)
-    member_of = np.zeros((mem_s.size, n_sub), dtype=np.float32)
-    member_of[np.arange(mem_s.size), mem_s] = 1.0 / subsets.sum(axis=1)[mem_s]
-    flat_idx = (mem_s * 3 * n_cams + 3 * mem_c)[None, :]      # into the (S * 3C) camera coordinates
-
-    # Time-first layout (frames, joints, cams, ...) for the per-point work.
-    xy_j = np.moveaxis(xy, 1, 2)
-    w_j = np.moveaxis(np.where(active, weights, 0.0), 1, 2)
-    inactive = np.moveaxis(~np.asarray(active, dtype=bool), 1, 2).astype(float)
-    obs = np.where(np.isfinite(xy_j), xy_j, 0.0).astype(np.float32)
-
+    solver = _CandidateSolver(xy, weights, active, extrinsics, focal, subsets)
+    n_frames, n_joints, n_sub = solver.n_frames, solver.n_joints, solver.subsets.shape[0]
     points = np.full((n_frames, n_joints, n_sub, 3), np.nan, dtype=dtype)
     valid = np.zeros((n_frames, n_joints, n_sub), dtype=bool)
     error = np.full((n_frames, n_joints, n_sub), np.inf, dtype=dtype)
+
     def run_chunk(start):  # chunks write disjoint slices, so threads may share the outputs
         sl = slice(start, min(start + chunk_frames, n_frames))
-        nf = sl.stop - sl.start
-        terms = normal_terms(xy_j[sl], w_j[sl], P)           # (f, J, C, 10)
-        X = solve_normal(subset_terms(terms, subsets))       # (f, J, S, 3)
-        ok = (inactive[sl] @ sub_f.T) == 0                   # no dropped/unseen camera
-        ok &= np.isfinite(X).all(axis=-1)
-        Xf = np.where(ok[..., None], X, 0.0).reshape(-1, 3).astype(np.float32)
-        cam = (Xf @ R_stack.T + t_stack).reshape(nf * n_joints, n_sub * 3 * n_cams)
-        u = np.take(cam, flat_idx[0], axis=1)                # (f*J, M) camera x, y, z of each member
-        v = np.take(cam, flat_idx[0] + 1, axis=1)
-        w = np.take(cam, flat_idx[0] + 2, axis=1)
-        o = obs[sl].reshape(nf * n_joints, n_cams, 2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ex = u / w - o[:, mem_c, 0]
-            ey = v / w - o[:, mem_c, 1]
-        e = np.sqrt(ex * ex + ey * ey) * focal[mem_c]
-        behind = (w <= 0) | ~np.isfinite(e)
-        e[behind] = 0.0
-        err = (e @ member_of).reshape(nf, n_joints, n_sub)
-        ok &= ((behind.astype(np.float32) @ member_of) == 0).reshape(nf, n_joints, n_sub)
-        valid[sl] = ok
-        points[sl] = np.where(ok[..., None], X, np.nan)
-        error[sl] = np.where(ok, err, np.inf)
+        solver.solve(sl, points[sl], valid[sl], error[sl])
 
     starts = range(0, n_frames, chunk_frames)
-    workers = max(1, min(len(starts), os.cpu_count() or 1, 4))
+    workers = _chunk_workers(len(starts))
     if workers > 1:
         with ThreadPoolExecutor(workers) as pool:  # numpy releases the GIL in the array work
             list(pool.map(run_chunk, starts))
     else:
         for start in starts:
             run_chunk(start)
-    return Candidates(points=points, valid=valid, error=error, subsets=subsets)
+    return Candidates(points=points, valid=valid, error=error, subsets=solver.subsets)
+
+
+def _chunk_workers(n_chunks):
+    return max(1, min(n_chunks, os.cpu_count() or 1, 4))
+
+
+def iter_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chunk_frames=32,
+                    block_chunks=4, dtype=np.float64):
+    """The candidates of :func:`triangulate_candidates`, a block of frames at a time.
+
+    The values are those of :func:`triangulate_candidates` exactly (the same
+    chunks, solved the same way); only ``block_chunks * chunk_frames`` frames
+    are held at once, so that a whole trial's candidates never are.
+
+    Parameters
+    ----------
+    xy, weights, active, extrinsics, focal, subsets, chunk_frames, dtype
+        As :func:`triangulate_candidates`.
+    block_chunks : int
+        Chunks per block (solved in parallel threads).
+
+    Yields
+    ------
+    start : int
+        First frame of the block.
+    candidates : Candidates
+        Of frames ``start`` to ``start + len(candidates.points)``.
+    """
+    solver = _CandidateSolver(xy, weights, active, extrinsics, focal, subsets)
+    n_frames, n_joints, n_sub = solver.n_frames, solver.n_joints, solver.subsets.shape[0]
+    block = chunk_frames * block_chunks
+    workers = _chunk_workers(block_chunks)
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    try:
+        for b0 in range(0, n_frames, block):
+            b1 = min(b0 + block, n_frames)
+            points = np.empty((b1 - b0, n_joints, n_sub, 3), dtype=dtype)
+            valid = np.empty((b1 - b0, n_joints, n_sub), dtype=bool)
+            error = np.empty((b1 - b0, n_joints, n_sub), dtype=dtype)
+
+            def run_chunk(start, b0=b0, b1=b1, points=points, valid=valid, error=error):
+                sl = slice(start, min(start + chunk_frames, b1))
+                k = slice(start - b0, sl.stop - b0)
+                solver.solve(sl, points[k], valid[k], error[k])
+
+            starts = range(b0, b1, chunk_frames)
+            if pool is not None and len(starts) > 1:
+                list(pool.map(run_chunk, starts))
+            else:
+                for start in starts:
+                    run_chunk(start)
+            yield b0, Candidates(points=points, valid=valid, error=error, subsets=solver.subsets)
+    finally:
+        if pool is not None:
+            pool.shutdown()

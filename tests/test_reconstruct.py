@@ -280,3 +280,55 @@ def test_chosen_subsets_never_use_a_dropped_camera(small):
     dropped = seen & ~kept
     assert dropped.sum() > 50                         # the detector errors do make cameras drop
     assert not (bits & dropped).any()
+
+
+def _whole_trial_choice(xy, conf, active, cameras, params):
+    """Reference: the path over every frame's candidates held at once (before streaming)."""
+    from sportspose.pipeline.reconstruct import _focal
+    from sportspose.pipeline.temporal_path import shortest_path
+    from sportspose.pipeline.triangulation import camera_subsets, triangulate_candidates
+    subsets = camera_subsets(xy.shape[1], min_size=params.min_cameras)
+    cand = triangulate_candidates(xy, conf, active, cameras.projection_matrices, _focal(cameras),
+                                  subsets=subsets, chunk_frames=params.chunk_frames)
+    node = None
+    if params.path_cost == "distance+reprojection":
+        left_out = np.moveaxis(active, 1, 2).sum(axis=2)[..., None] - subsets.sum(axis=1)
+        node = params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
+            + params.missing_view_cost * left_out
+    choice = shortest_path(cand.points, cand.valid, node_cost=node)
+    has = choice >= 0
+    pts = np.take_along_axis(cand.points, np.where(has, choice, 0)[..., None, None], axis=2)[:, :, 0]
+    return choice, np.where(has[..., None], pts, np.nan), subsets
+
+
+@pytest.mark.parametrize("kw", [{}, {"path_cost": "distance"}, {"chunk_frames": 5, "min_cameras": 3}])
+def test_streamed_path_equals_whole_trial_path(kw):
+    # 300 frames = several streamed blocks; a joint unseen for a while splits its
+    # path into segments; the streamed choice and recomputed points must be the
+    # whole-trial ones exactly.
+    from sportspose.pipeline import reconstruct as rc
+    from sportspose.pipeline.triangulation import select_cameras
+    tr = synth_trial("tennis", seed=7, n_frames=300, errors=DetectorErrors())
+    kp = tr.keypoints2d.copy()
+    kp[100:130, 2:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 2 cameras: a 2-camera segment
+    kp[150:170, 1:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 1: no candidate, a break
+    params = ReconstructionParams(**kw)
+    conf = kp[..., 2]
+    seen = np.isfinite(kp[..., :2]).all(axis=-1) & (conf > 0)
+    conf = np.where(seen, conf, 0.0)
+    xy = np.moveaxis(tr.rig.undistort(np.moveaxis(np.where(seen[..., None], kp[..., :2], np.nan), 1, 0)), 0, 1)
+    active = np.moveaxis(select_cameras(np.moveaxis(conf, 1, 2), np.moveaxis(seen, 1, 2),
+                                        threshold=params.confidence_threshold,
+                                        max_dropped=params.max_dropped_cameras,
+                                        min_cameras=params.min_cameras), 2, 1)
+    choice_ref, pts_ref, subsets = _whole_trial_choice(xy, conf, active, tr.rig, params)
+    pts, used = rc._choose("subsets", xy, conf, seen, tr.rig, params)
+    has = choice_ref >= 0
+    assert not has[150:170, JOINT_INDEX["left_wrist"]].any() and has.mean() > 0.95
+    np.testing.assert_array_equal(used, subsets[np.where(has, choice_ref, 0)] & has[..., None])
+    np.testing.assert_array_equal(np.isnan(pts), np.isnan(pts_ref))
+    np.testing.assert_allclose(pts[has], pts_ref[has], rtol=0, atol=1e-9)
+    # The whole reconstruction then follows from those points: spot-check it.
+    rec = reconstruct_trial(kp, tr.rig, fps=tr.fps, params=params)
+    np.testing.assert_array_equal(rec.subsets > 0, has)
+    assert np.isnan(rec.joints[150:170, JOINT_INDEX["left_wrist"]]).all()

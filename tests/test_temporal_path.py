@@ -4,7 +4,8 @@ import itertools
 import numpy as np
 import pytest
 
-from sportspose.pipeline.temporal_path import path_cost, shortest_path
+from sportspose.pipeline.temporal_path import PathStream, path_cost, shortest_path
+from sportspose.protocols.errors import InputError
 
 
 def _brute(points, valid, node_cost=None):
@@ -135,3 +136,49 @@ def test_long_sequence_with_gaps_matches_plain_dp():
         assert valid[np.nonzero(has) + (choice[has],)].all()
         ref = _viterbi(pts, valid, np.zeros(valid.shape) if cost is None else cost)
         np.testing.assert_allclose(path_cost(pts, choice, node_cost=cost), ref, rtol=1e-6)
+
+
+def _streamed(points, valid, node_cost, block):
+    stream = PathStream(*points.shape[:3])
+    for b in range(0, points.shape[0], block):
+        stream.advance(points[b:b + block], valid[b:b + block],
+                       node_cost=None if node_cost is None else node_cost[b:b + block])
+    return stream.finish()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_streamed_path_equals_whole_trial_path(seed):
+    # Segments (frames without candidates), varying counts of valid candidates
+    # (so the compaction width grows between blocks), node costs or none, blocks
+    # of 1 frame to all; the larger trials use shortest_path's joint threads.
+    rng = np.random.default_rng(seed)
+    n_frames = int(rng.integers(2, 400))
+    n_joints, n_cand = int(rng.integers(1, 7)), int(rng.integers(1, 60))
+    pts = rng.normal(0, 30, (n_frames, n_joints, n_cand, 3)) \
+        + np.cumsum(rng.normal(0, 5, (n_frames, n_joints, 1, 3)), axis=0) + 3000.0
+    valid = rng.random(pts.shape[:-1]) > rng.uniform(0.0, 0.9)
+    valid[rng.random((n_frames, n_joints)) < 0.05] = False
+    valid[: n_frames // 2, :, n_cand // 2:] = False       # fewer candidates in the first half
+    node = rng.uniform(0, 20, valid.shape) if seed % 2 else None
+    ref = shortest_path(pts, valid, node_cost=node)
+    for block in (1, 13, 128, n_frames):
+        np.testing.assert_array_equal(_streamed(pts, valid, node, block), ref)
+
+
+def test_streamed_path_stores_small_predecessors():
+    stream = PathStream(10, 2, 120)
+    assert stream._pred.dtype == np.uint8 and stream._pred.shape == (10, 2, 120)
+    assert PathStream(10, 2, 300)._pred.dtype == np.int16
+
+
+def test_streamed_path_bad_input():
+    stream = PathStream(4, 1, 2)
+    with pytest.raises(InputError, match=r"points has shape \(3, 2, 2, 3\).*expected \(n, 1, 2, 3\)"):
+        stream.advance(np.zeros((3, 2, 2, 3)), np.ones((3, 2, 2), bool))
+    with pytest.raises(InputError, match="at most 4 frames left"):
+        stream.advance(np.zeros((5, 1, 2, 3)), np.ones((5, 1, 2), bool))
+    with pytest.raises(InputError, match=r"node_cost has shape \(2, 1\)"):
+        stream.advance(np.zeros((2, 1, 2, 3)), np.ones((2, 1, 2), bool), node_cost=np.zeros((2, 1)))
+    stream.advance(np.zeros((2, 1, 2, 3)), np.ones((2, 1, 2), bool))
+    with pytest.raises(InputError, match="2 frames were given but the path was set up for 4"):
+        stream.finish()

@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sportspose.pipeline.triangulation import (bitmask_cameras, camera_subsets, select_cameras, subset_bitmasks,
-                                               triangulate_candidates, triangulate_weighted)
+from sportspose.pipeline.triangulation import (bitmask_cameras, camera_subsets, iter_candidates, select_cameras,
+                                               subset_bitmasks, triangulate_candidates, triangulate_weighted)
 from sportspose.qa.synth import make_rig
 
 
@@ -133,3 +133,27 @@ def test_candidate_error_is_mean_pixel_distance(rig):
     without0 = ~cand.subsets[:, 0]
     assert cand.error[0, 0, without0].max() < 1e-3
     assert (cand.error[0, 0, ~without0] > 0.1).all() and (cand.error[0, 0, ~without0] < 5.0).all()
+
+
+def test_candidate_blocks_are_the_whole_trials_candidates(rig):
+    # 23 frames of 5 joints, some cameras unseen or dropped: blocks of 2 chunks of
+    # 3 frames (the last block short) hold exactly the values of one whole-trial call.
+    rng = np.random.default_rng(8)
+    X = rng.uniform([-800, -800, 100], [800, 800, 1900], (23 * 5, 3))
+    xy = np.moveaxis(rig.undistort(rig.project(X)), 0, 1).reshape(23, 5, len(rig), 2).transpose(0, 2, 1, 3)
+    xy = xy + rng.normal(0, 1e-3, xy.shape)
+    conf = rng.uniform(0.2, 1.0, (23, len(rig), 5))
+    active = rng.random(conf.shape) > 0.3
+    xy[~active & (rng.random(conf.shape) > 0.5)] = np.nan
+    focal = np.array([c.matrix[0, 0] for c in rig])
+    whole = triangulate_candidates(xy, conf, active, rig.projection_matrices, focal, chunk_frames=3)
+    seen = []
+    for start, cand in iter_candidates(xy, conf, active, rig.projection_matrices, focal, chunk_frames=3,
+                                       block_chunks=2):
+        seen.append(start)
+        n = cand.points.shape[0]
+        np.testing.assert_array_equal(cand.valid, whole.valid[start:start + n])
+        np.testing.assert_array_equal(cand.points, whole.points[start:start + n])
+        np.testing.assert_array_equal(cand.error, whole.error[start:start + n])
+    assert seen == list(range(0, 23, 6))
+    assert whole.valid.any() and not whole.valid.all()
