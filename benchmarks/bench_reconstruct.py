@@ -108,6 +108,7 @@ def main(argv=None):
     trial = synth_trial("range_of_motion", seed=0, n_frames=args.frames)
     n_frames, n_cams, n_joints, _ = trial.keypoints2d.shape
     print(f"input: {n_frames} frames x {n_cams} cameras x {n_joints} joints, synthetic lab with detector errors")
+    rss_input = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps)  # warm-up
     results = {}
     configs = [c for c in CONFIGS if c[1] == {}] if args.default_only else CONFIGS
@@ -119,7 +120,7 @@ def main(argv=None):
               f"mean 3D error {err:5.1f} mm")
 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
-    print(f"peak resident memory of the process: {rss:.0f} MiB")
+    print(f"peak resident memory of the process: {rss:.0f} MiB ({rss_input:.0f} MiB after making the input)")
     if args.aniposelib_python:
         ani = run_aniposelib(args.aniposelib_python, trial, args.ransac_frames)
         if ani:
