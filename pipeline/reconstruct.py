@@ -240,7 +240,10 @@ def _choose(method, xy, conf, seen, cameras, params):
     return pts, used
 
 
-_BLOCK_CHUNKS = 4  # triangulation chunks per block of the streamed path (memory bound)
+# Triangulation chunks per block of the streamed path: 16 x 32 = 512 frames of candidates
+# (~70 MiB) at a time. Smaller blocks save little memory and interleave the threaded
+# candidate and path stages less well (4 blocks: 0.93 s vs 0.82 s for 900 frames).
+_BLOCK_CHUNKS = 16
 
 
 def _path_choice(xy, conf, active, cameras, subsets, params):
