@@ -16,7 +16,7 @@ import numpy as np
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import write_text_atomic
-from sportspose.protocols.tomlfile import read_toml
+from sportspose.protocols.tomlfile import read_toml, toml_string
 
 from .geometry import rodrigues_to_matrix
 
@@ -309,7 +309,7 @@ class CameraGroup:
                  "# rotation: Rodrigues vector world -> camera; translation: world -> camera in METRES.", ""]
         for cam in self.cameras:
             lines += [f"[{_toml_key(cam.name)}]",
-                      f"name = {_toml_str(cam.name)}",
+                      f"name = {toml_string(cam.name)}",
                       f"size = {_toml_list(cam.size)}",
                       f"matrix = [{', '.join(_toml_list(row) for row in cam.matrix)}]",
                       f"distortions = {_toml_list(cam.distortion)}",
@@ -354,13 +354,9 @@ def _camera_from_table(table, section, path):
         raise InputError(f"{where}: {exc}") from None
 
 
-def _toml_str(s):
-    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
 def _toml_key(k):
     k = str(k)
-    return k if k.replace("_", "").replace("-", "").isalnum() else _toml_str(k)
+    return k if k.replace("_", "").replace("-", "").isalnum() else toml_string(k)
 
 
 def _toml_float(v):
@@ -377,7 +373,7 @@ def _toml_value(value):
     if isinstance(value, (int, float, np.floating, np.integer)):
         return _toml_float(value) if isinstance(value, (float, np.floating)) else str(int(value))
     if isinstance(value, str):
-        return _toml_str(value)
+        return toml_string(value)
     if isinstance(value, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")

@@ -36,3 +36,8 @@ def _type_names(types):
     types = types if isinstance(types, tuple) else (types,)
     names = {int: "an integer", float: "a number", str: "a string", list: "an array", dict: "a table", bool: "true or false"}
     return " or ".join(names.get(t, t.__name__) for t in types)
+
+
+def toml_string(s):
+    """``s`` as a TOML basic string, quoted, with backslashes and quotes escaped."""
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'

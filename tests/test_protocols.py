@@ -117,3 +117,12 @@ def test_markerset_errors(tmp_path):
 def test_check_shape_message():
     with pytest.raises(InputError, match=r"k.npz: keypoints has shape \(90, 6, 17, 2\) but expected \(n, n, 17, 3\)"):
         check_shape("keypoints", np.zeros((90, 6, 17, 2)), (None, None, 17, 3), source="k.npz")
+
+
+def test_toml_string_round_trips_quotes_and_backslashes():
+    import tomllib
+
+    from sportspose.protocols.tomlfile import toml_string
+
+    for text in ['cam "A"', "C:\\rig\\cam_01", "S01"]:
+        assert tomllib.loads(f"k = {toml_string(text)}")["k"] == text

@@ -14,6 +14,7 @@ from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import atomic_path, write_text_atomic
 from sportspose.protocols.markerset import default_markerset
+from sportspose.protocols.tomlfile import toml_string
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.pipeline.arrays_io import save_keypoints2d
 from sportspose.pipeline.exports import write_c3d
@@ -37,10 +38,6 @@ def save_npz_deterministic(path, arrays):
                 info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, buf.getvalue())
-
-
-def _toml_str(s):
-    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def _trial_plan(activities, reps):
@@ -109,7 +106,7 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
     lines = ["# Synthetic session written by `sportspose synth` (sportspose.qa.synth).",
              f"# seed = {int(seed)}, frames per trial = {n_frames or 'natural'}, reps = {int(reps)}; "
              "truth in ground_truth.npz.",
-             f"subject = {_toml_str(subject.name)}",
+             f"subject = {toml_string(subject.name)}",
              "fps = 90.0                         # Hz, both systems (hardware-synchronised)",
              'calibration = "calibration.toml"',
              'markerset = "markerset.toml"', ""]
@@ -126,8 +123,8 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         truth[f"{name}/joint_centres"] = t.joint_centres
         truth[f"{name}/error_kind"] = t.error_kind
         truth[f"{name}/markers_clean"] = t.markers_clean.astype(np.float32)
-        lines += ["[[trial]]", f"name = {_toml_str(name)}", f"kind = {_toml_str(kind)}",
-                  f"activity = {_toml_str(activity)}",
+        lines += ["[[trial]]", f"name = {toml_string(name)}", f"kind = {toml_string(kind)}",
+                  f"activity = {toml_string(activity)}",
                   f'keypoints2d = "trials/{name}/keypoints2d.npz"',
                   f'markers = "trials/{name}/markers.c3d"',
                   f"marker_frame_offset = {t.marker_frame_offset}   # marker frame i + offset = markerless frame i",
