@@ -38,10 +38,9 @@ def report_text(result):
 
 def plot_rig(result, path, *, board=None):
     """Camera positions (mm) with viewing directions and the capture volume: top and side views, PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A bare Figure needs no GUI backend and leaves the caller's pyplot state alone.
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
 
     from sportspose.pipeline.geometry import rodrigues_to_matrix
 
@@ -55,9 +54,10 @@ def plot_rig(result, path, *, board=None):
     lo, hi = origins.min(axis=0), origins.max(axis=0)
     span = float(np.linalg.norm(C.max(axis=0) - C.min(axis=0)))
     arrow = 0.12 * span
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5.5))
+    fig = Figure(figsize=(12, 5.5))
+    ax1, ax2 = fig.subplots(1, 2)
     for ax, (i, j), title in ((ax1, (0, 1), "top view (X, Y)"), (ax2, (0, 2), "side view (X, Z)")):
-        ax.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=True, alpha=0.12,
+        ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=True, alpha=0.12,
                                    color="tab:green", label="capture volume (board poses)"))
         ax.scatter(origins[:, i], origins[:, j], s=6, color="tab:green", alpha=0.5)
         ax.scatter(C[:, i], C[:, j], color="tab:blue", zorder=3)
@@ -77,7 +77,6 @@ def plot_rig(result, path, *, board=None):
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
-    plt.close(fig)
 
 
 def write_calibration_report(result, prefix, *, board=None):
