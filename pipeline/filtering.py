@@ -10,7 +10,6 @@ afterwards (leading and trailing gaps are held at the nearest sample while
 filtering, then restored to NaN).
 """
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from sportspose.protocols.errors import InputError
 
@@ -21,6 +20,8 @@ def butterworth_sos(cutoff_hz, *, fs, order=4):
         raise ValueError(f"order is the overall order of the zero-lag filter and must be even, got {order}")
     if not 0 < cutoff_hz < fs / 2:
         raise InputError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs / 2} Hz (fs={fs})")
+    from scipy.signal import butter  # scipy.signal takes ~0.5 s to import: not at CLI start-up
+
     return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
 
 
@@ -62,6 +63,8 @@ def butterworth_filter(x, cutoff_hz, *, fs, order=4, axis=0):
     some = finite.any(axis=0)
     out = np.full_like(flat, np.nan)
     if some.any():
+        from scipy.signal import sosfiltfilt
+
         out[:, some] = sosfiltfilt(sos, bridged[:, some], axis=0)
     out[~finite] = np.nan
     return np.moveaxis(out.reshape(moved.shape), 0, axis)

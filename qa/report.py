@@ -15,7 +15,6 @@ from sportspose.protocols.activities import activity_label
 from sportspose.protocols.files import write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 
-from . import plots
 from .metrics import ALIGNMENTS, frame_means, nan_mean
 from .tables import METRICS, TOTAL
 
@@ -124,6 +123,8 @@ ul.notes li{margin:2px 0}
 
 def build_html(result):
     """The report as one HTML string (see module docstring for its sections)."""
+    from . import plots  # matplotlib: imported when a report is built, not at CLI start-up
+
     s = result.session
     ev = result.evaluation
     parts = [f"<h1>Markerless QA report: subject {html.escape(str(s.subject))}</h1>",

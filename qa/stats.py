@@ -30,7 +30,6 @@ from sportspose.protocols.files import write_text_atomic
 
 from .kinematics import CDF_LEVELS, DEFAULT_CUTOFF_HZ, DEFAULT_ORDER, cdf_points, dataset_kinematics, summary
 from .local_movement import DEFAULT_N_SIDES, PARTS, REQUIRED_JOINTS, local_movement
-from .stats_plots import plot_cdfs, plot_local_movement
 
 DEFAULT_N_POSES = 50_000
 DEFAULT_MAX_SIZE_RATIO = 2.0
@@ -240,6 +239,8 @@ def write_stats(result, out_dir):
     for name, table in (("kinematics.csv", result.kinematics), ("local_movement.csv", result.local_movement),
                         ("local_movement_curve.csv", result.local_movement_curve)):
         write_text_atomic(out / name, table.to_csv(index=False, lineterminator="\n"))
+    from .stats_plots import plot_cdfs, plot_local_movement  # matplotlib: not at CLI start-up
+
     means = {}
     for row in result.kinematics.itertuples(index=False):
         means.setdefault(row.dataset, {})[row.joint] = (row.mean_speed_m_s, row.mean_acceleration_m_s2)
@@ -257,6 +258,8 @@ def write_sequence_movement(dataset, out_dir, *, n_sides=DEFAULT_N_SIDES):
     Writes ``out_dir/local_movement_sequences_<dataset>.png`` (an extension of
     FORMATS.md's outputs) and returns its path.
     """
+    from .stats_plots import plot_local_movement
+
     safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in dataset.name)
     path = Path(out_dir) / f"local_movement_sequences_{safe}.png"
     plot_local_movement(sequence_movement(dataset, n_sides=n_sides), path)
