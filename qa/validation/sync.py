@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sportspose.pipeline.reconstruction.filtering import butterworth_filter, min_filter_length
+from sportspose.pipeline.reconstruction.biquad import MIN_FRAMES, butterworth_zero_lag
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath
 
@@ -250,7 +250,9 @@ def check_offset(trial: str, reference_joints: ArrayLike, markerless_joints: Arr
 
     Both streams are low-pass filtered first (zero-lag Butterworth, ``cutoff_hz``)
     so that frame-to-frame jitter of the markerless joints does not swamp the
-    velocity; the filter has no lag, so it cannot shift the result.
+    velocity; the filter has no lag, so it cannot shift the result. It is the
+    reconstruction's filter computed in numpy (:mod:`~sportspose.pipeline.reconstruction.biquad`),
+    so the QA of poses3d never imports scipy.signal.
 
     Parameters
     ----------
@@ -280,9 +282,9 @@ def check_offset(trial: str, reference_joints: ArrayLike, markerless_joints: Arr
 
 def _smooth(points: ArrayLike, cutoff_hz: float, fps: float) -> NDArray[np.float64]:
     points = np.asarray(points, dtype=float)
-    if points.shape[0] < min_filter_length() or cutoff_hz >= fps / 2:
+    if points.shape[0] < MIN_FRAMES or cutoff_hz >= fps / 2:
         return points
     try:
-        return butterworth_filter(points, cutoff_hz, fs=fps)
+        return butterworth_zero_lag(points, cutoff_hz, fs=fps)
     except InputError:  # a gap-free stretch too short to filter: compare unfiltered
         return points
