@@ -95,3 +95,52 @@ def test_unwritable_output_is_one_line(tmp_path, capsys):
     code, err = run_cli(["board", "--out", blocker / "board.png"], capsys)
     assert code == 2 and err.startswith("sportspose board: error: ") and str(blocker) in err
     assert len(err.strip().splitlines()) == 1
+
+
+# -- the demo after a plain install: no data_samples/ beside the sources --
+
+def test_demo_sample_lookup(tmp_path, monkeypatch):
+    from sportspose.qa.cli.demo_cmd import SAMPLES_ENV, default_session
+
+    monkeypatch.delenv(SAMPLES_ENV, raising=False)
+    if (DATA_SAMPLES / "session.toml").is_file():              # a clone: the sources' data_samples/
+        assert default_session() == DATA_SAMPLES
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "session.toml").write_text("")
+    monkeypatch.setenv(SAMPLES_ENV, str(tmp_path / "mine"))
+    assert default_session() == tmp_path / "mine"
+    monkeypatch.setenv(SAMPLES_ENV, str(tmp_path / "nowhere"))  # named, absent: nothing else is tried
+    assert default_session() is None
+
+
+def test_demo_without_sample_session_writes_and_runs_a_synthetic_one(tmp_path):
+    import os
+    import re
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    from sportspose.protocols.activities import ACTIVITIES
+    from sportspose.qa.cli.demo_cmd import SAMPLES_ENV
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = dict(os.environ, **{SAMPLES_ENV: str(tmp_path / "no_samples_here")})
+    entry = "import sys; from sportspose.qa.cli import main; sys.exit(main(sys.argv[1:]))"   # the console script
+    proc = subprocess.run([sys.executable, "-c", entry, "demo", "--frames", "30", "--out", "out"],
+                          cwd=elsewhere, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    said = re.search(r"no sample session .*; writing a synthetic session into (\S+) \('sportspose synth \S+ "
+                     r"--seed 0 --frames 30'\), removed after the run", proc.stderr)
+    assert said, proc.stderr[-3000:]
+    assert not Path(said.group(1)).exists()                      # the temporary session is gone
+    assert f"demo: session {said.group(1)}" in proc.stderr
+    assert "Total" in proc.stdout and re.search(r"^(PASS|FAIL|INCOMPLETE): ", proc.stdout, re.M)
+    out = elsewhere / "out"
+    table = pd.read_csv(out / "qa" / "per_activity.csv")
+    assert list(table["activity"]) == [*ACTIVITIES, "Total"] and (table["n_frames"].iloc[:-1] == 30).all()
+    assert sorted(p.name for p in (out / "poses3d").iterdir()) == sorted(
+        ["static_01", "rom_01"] + [f"{a}_01" for a in ACTIVITIES])
+    assert (out / "qa" / "report.html").read_text().count("data:image/png;base64,") >= 6

@@ -1,31 +1,57 @@
-"""``sportspose demo``: the whole chain on the bundled sample session (data_samples/)."""
+"""``sportspose demo``: the whole chain on the sample session, or on a synthetic one written for the run.
+
+A clone has ``data_samples/`` (``sportspose synth data_samples --seed 0
+--frames 150``); a plain ``pip install .`` has not (it is not package data).
+Without it the demo writes that same synthetic session into a temporary
+folder, says so, runs on it and removes it afterwards.
+"""
+import os
 import sys
+import tempfile
+from contextlib import ExitStack
 from pathlib import Path
 
-from sportspose.protocols.errors import InputError
+from sportspose.qa.cli.options import number
+
+#: Where to look for the sample session instead of the source tree and the working folder.
+SAMPLES_ENV = "SPORTSPOSE_DATA_SAMPLES"
+#: The synthetic session the demo writes without one: data_samples/'s seed and length.
+DEMO_SEED = 0
+DEMO_FRAMES = 150
 
 
 def default_session():
-    """data_samples/ of the source tree (the demo's session), or None."""
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "data_samples"
-        if (candidate / "session.toml").is_file():
-            return candidate
-    cwd = Path.cwd() / "data_samples"
-    return cwd if (cwd / "session.toml").is_file() else None
+    """The sample session folder, or None.
+
+    ``$SPORTSPOSE_DATA_SAMPLES`` when set; otherwise ``data_samples/`` beside
+    the sportspose sources (a clone, an editable install) or in the working folder.
+    """
+    override = os.environ.get(SAMPLES_ENV)
+    if override:
+        candidates = [Path(override)]
+    else:
+        here = Path(__file__).resolve()
+        candidates = [parent / "data_samples" for parent in here.parents] + [Path.cwd() / "data_samples"]
+    return next((c for c in candidates if (c / "session.toml").is_file()), None)
 
 
 def add_parser(subparsers):
     p = subparsers.add_parser(
-        "demo", help="run reconstruction and QA on the bundled sample session, print Table 2",
-        description="Run the whole chain on a session (default: the bundled data_samples/): reconstruct "
-                    "every trial that lacks poses3d into OUT/poses3d/, then the marker-based QA into "
-                    "OUT/qa/ (per_activity.csv, per_joint.csv, protocol_fit.csv, report.html), and print "
-                    "the Table-2 layout (errors in mm). The session folder is not modified.")
+        "demo", help="run reconstruction and QA on the sample session (or a synthetic one), print Table 2",
+        description="Run the whole chain on a session: reconstruct every trial that lacks poses3d into "
+                    "OUT/poses3d/, then the marker-based QA (with the rig check and camera ablation) into OUT/qa/ "
+                    "(per_activity.csv, per_joint.csv, protocol_fit.csv, report.html), and print the Table-2 "
+                    "layout (errors in mm). The session is --session, else data_samples/ of the sportspose "
+                    f"source tree (${SAMPLES_ENV} names another folder to look in), else - after a plain "
+                    "'pip install', which has no data_samples/ - a synthetic session written into a temporary "
+                    f"folder for the run ('sportspose synth --seed {DEMO_SEED} --frames {DEMO_FRAMES}', the "
+                    "sample session itself) and removed afterwards. The session folder is not modified.")
     p.add_argument("--session", metavar="DIR",
-                   help="session folder (default: data_samples/ of the sportspose source tree)")
+                   help="session folder (default: data_samples/, else a synthetic session written for the run)")
     p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default: ./demo_out)")
+    p.add_argument("--frames", type=number(lo=30, hi=100_000, integer=True), default=DEMO_FRAMES, metavar="N",
+                   help=f"frames per trial of the synthetic session, when the demo writes one "
+                        f"(default: {DEMO_FRAMES}, as data_samples/)")
     p.set_defaults(func=run)
     return p
 
@@ -36,14 +62,34 @@ def run(args):
     from sportspose.qa.cli.qa_cmd import print_result
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
-    session = Path(args.session) if args.session else default_session()
-    if session is None:
-        raise InputError("no sample session found: data_samples/session.toml is not beside the sportspose "
-                         "sources; give one with --session DIR (or write one with 'sportspose synth')")
     out = Path(args.out)
-    print(f"demo: session {session}", file=sys.stderr)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", SyncWarning)
-        result = run_qa(session, out / "qa", poses3d_dir=out / "poses3d", progress=True)
+    with ExitStack() as stack:
+        session = Path(args.session) if args.session else default_session()
+        if session is None:
+            session = _synthetic_session(stack, args.frames)
+        elif args.frames != DEMO_FRAMES:
+            print(f"demo: note: --frames applies to a synthetic session only; {session} is used as it is",
+                  file=sys.stderr)
+        print(f"demo: session {session}", file=sys.stderr)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SyncWarning)
+            result = run_qa(session, out / "qa", poses3d_dir=out / "poses3d", progress=True)
     print_result(result)
     return 0
+
+
+def _synthetic_session(stack, frames):
+    """Write the demo's synthetic session into a temporary folder that ``stack`` removes."""
+    from tqdm import tqdm
+
+    from sportspose.qa.synth import write_session
+
+    where = "beside the sportspose sources or in the working folder"
+    if os.environ.get(SAMPLES_ENV):
+        where = f"in ${SAMPLES_ENV} ({os.environ[SAMPLES_ENV]})"
+    folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sportspose_demo_"))) / "session"
+    print(f"demo: no sample session (data_samples/session.toml) {where}; writing a synthetic session into "
+          f"{folder} ('sportspose synth {folder} --seed {DEMO_SEED} --frames {frames}'), removed after the run",
+          file=sys.stderr)
+    return write_session(folder, seed=DEMO_SEED, n_frames=frames,
+                         progress=lambda items: tqdm(items, desc="synth trials", unit="trial", disable=None))
