@@ -3,7 +3,7 @@
 Paths in the file are relative to session.toml and are resolved here; nothing
 downstream sees a config dict.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from sportspose.protocols.activities import TRIAL_KINDS
@@ -59,6 +59,26 @@ class Session:
         for t in self.trials:
             paths += [t.keypoints2d, t.poses3d, t.markers, t.videos]
         return tuple(dict.fromkeys(p for p in paths if p is not None))
+
+    def with_trial_files(self, **files):
+        """A copy whose trials read other files, e.g. ``with_trial_files(poses3d={"tennis_01": path})``.
+
+        Keys are the path fields of :class:`Trial` (``keypoints2d``, ``poses3d``,
+        ``markers``, ``videos``), each mapping trial names to paths; used to run a
+        step on the outputs of an earlier one (``sportspose batch``). The
+        session folder and session.toml are unchanged.
+        """
+        unknown = sorted(set(files) - set(_PATH_KEYS))
+        if unknown:
+            raise ValueError(f"not trial file fields: {', '.join(unknown)}; expected some of {', '.join(_PATH_KEYS)}")
+        names = {t.name for t in self.trials}
+        for key, by_trial in files.items():
+            missing = sorted(set(by_trial) - names)
+            if missing:
+                raise InputError(f"{self.source}: no trial named {missing[0]!r} ({key})")
+        trials = tuple(replace(t, **{k: Path(v[t.name]) for k, v in files.items() if t.name in v})
+                       for t in self.trials)
+        return replace(self, trials=trials)
 
     def trials_of_kind(self, kind):
         if kind not in TRIAL_KINDS:

@@ -19,7 +19,7 @@ _FFMPEG_LOGLEVEL = "OPENCV_FFMPEG_LOGLEVEL"
 
 # Order shown in --help.
 COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "calibrate", "calibration",
-            "board", "stats")
+            "board", "stats", "batch")
 
 
 def build_parser():

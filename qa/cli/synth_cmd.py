@@ -32,6 +32,10 @@ def add_parser(subparsers):
                    help="SD of the 2D pixel noise, px (default: 2.0)")
     p.add_argument("--subject-prefix", default=None, metavar="S",
                    help="prefix C3D marker labels as S:LABEL, as Qualisys and Vicon do (default: none)")
+    p.add_argument("--subjects", type=number(lo=1, hi=999, integer=True), default=None, metavar="N",
+                   help="write a dataset instead: OUT/S01 ... OUT/SNN, one session per subject with its own seed, "
+                        "body and activities (a subset of --activities), one rig, and OUT/dataset.toml listing "
+                        "them (for `sportspose batch`)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty OUT")
     p.set_defaults(func=run)
 
@@ -41,6 +45,8 @@ def run(args):
 
     errors = DetectorErrors.off(pixel_sigma=args.pixel_sigma) if args.no_errors \
         else DetectorErrors(pixel_sigma=args.pixel_sigma)
+    if args.subjects is not None:
+        return _run_dataset(args, errors)
     path = write_session(args.out, seed=args.seed, activities=tuple(args.activities), reps=args.reps,
                          n_frames=args.frames, errors=errors, subject_prefix=args.subject_prefix,
                          overwrite=args.overwrite,
@@ -50,4 +56,18 @@ def run(args):
     print(f"wrote {path}: {len(files)} files, {size / 1e6:.2f} MB "
           f"(session.toml, calibration.toml, markerset.toml, trials/*/keypoints2d.npz, trials/*/markers.c3d, "
           f"ground_truth.npz)")
+    return 0
+
+
+def _run_dataset(args, errors):
+    from sportspose.qa.synth import write_dataset
+
+    path = write_dataset(args.out, n_subjects=args.subjects, seed=args.seed, activities=tuple(args.activities),
+                         reps=args.reps, n_frames=args.frames, errors=errors, subject_prefix=args.subject_prefix,
+                         overwrite=args.overwrite,
+                         progress=lambda items: tqdm(items, desc="synth subjects", unit="subject", disable=None))
+    files = sorted(p for p in path.parent.rglob("*") if p.is_file())
+    size = sum(p.stat().st_size for p in files)
+    print(f"wrote {path.parent}: {args.subjects} subject sessions, {len(files)} files, {size / 1e6:.2f} MB "
+          f"({path.name} lists them)")
     return 0

@@ -226,6 +226,25 @@ def load_poses3d_file(path, *, fps=None, name=None):
     return Dataset(name or path.stem, (make_sequence(seq_name, poses.joints, rate, source=path),))
 
 
+def poses3d_dataset(name, files, *, fps=None):
+    """A :class:`Dataset` of named ``poses3d.npz`` files, one sequence each, in the order given.
+
+    Parameters
+    ----------
+    name : str
+    files : sequence of (str, path)
+        Sequence name and its poses3d.npz (``sportspose batch`` passes the
+        trials it reconstructed).
+    fps : float, optional
+        Rate where a file carries none.
+    """
+    sequences = []
+    for seq_name, f in files:
+        seq = load_poses3d_file(f, fps=fps).sequences[0]
+        sequences.append(Sequence(str(seq_name), seq.joints, seq.fps))
+    return Dataset(name, tuple(sequences))
+
+
 def load_videopose3d_h36m(path, *, fps=None, name=None):
     """VideoPose3D's Human3.6M positions as plain arrays: ``positions_3d/<subject>/<action>`` -> (n, 32, 3) m, 50 Hz.
 
@@ -375,11 +394,8 @@ def load_dataset(path, *, name=None, fps=None, unit=None, layout="auto"):
         if not found:
             raise InputError(f"{path}: neither a session folder (session.toml), the SportsPose release "
                              "layout ({indoors,outdoors}/Sxx/...), nor a folder holding poses3d.npz files")
-        sequences = []
-        for f in found:
-            seq = load_poses3d_file(f, fps=fps).sequences[0]
-            sequences.append(Sequence(f.parent.relative_to(path).as_posix(), seq.joints, seq.fps))
-        return Dataset(name or path.name, tuple(sequences))
+        return poses3d_dataset(name or path.name, [(f.parent.relative_to(path).as_posix(), f) for f in found],
+                               fps=fps)
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return load_poses3d_file(path, fps=fps, name=name)

@@ -6,6 +6,7 @@ so that every stage can be checked against truth (``sportspose synth``).
 """
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.qa.synth.body import SEGMENTS, Subject, make_subject
+from sportspose.qa.synth.dataset_writer import subject_plan, write_dataset
 from sportspose.qa.synth.detector import (
                        ERROR_KINDS,
                        MISSED,
@@ -31,4 +32,5 @@ from sportspose.qa.synth.trial import (
 __all__ = ["ACTIVITIES", "CALIBRATION_ACTIVITIES", "CALIBRATION_TRIALS", "ERROR_KINDS", "MARKER_TAIL", "MISSED",
            "OCCLUDED", "OK", "OUTLIER", "OUTSIDE", "SEGMENTS", "SWAPPED", "DetectorErrors", "Subject",
            "SynthTrial", "look_at", "make_rig", "make_subject", "natural_frames", "protocol_joints",
-           "simulate_detections", "synth_trial", "true_protocol_weights", "write_c3d", "write_session"]
+           "simulate_detections", "subject_plan", "synth_trial", "true_protocol_weights", "write_c3d",
+           "write_dataset", "write_session"]

@@ -43,7 +43,8 @@ def _check_out_dir(out_dir, overwrite):
 
 
 def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
-                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None):
+                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None,
+                  rig_seed=None):
     """Write a synthetic session folder and ground_truth.npz.
 
     Parameters
@@ -64,6 +65,8 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         Marker frames before the first markerless frame (``marker_frame_offset``).
     progress : callable, optional
         Wraps the iterable of trials (e.g. ``tqdm``).
+    rig_seed : int, optional
+        Seeds the camera rig instead of ``seed`` (the subjects of one lab share a rig).
 
     Returns
     -------
@@ -77,7 +80,7 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
     if int(reps) < 1:
         raise InputError(f"reps is {reps} but expected at least 1")
     out.mkdir(parents=True, exist_ok=True)
-    rig = make_rig(seed=seed)
+    rig = make_rig(seed=seed if rig_seed is None else rig_seed)
     subject = make_subject(seed=seed, name=subject_name)
     ms = default_markerset()
     rig.to_toml(out / "calibration.toml")

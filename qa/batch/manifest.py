@@ -1,0 +1,102 @@
+"""``DIR/batch_manifest.json``: what each task of a batch read, how, and what it wrote.
+
+One record per task key (``reconstruct/S01/tennis_01``)::
+
+    {"step": "reconstruct", "session": "S01", "trial": "tennis_01",
+     "status": "done" | "failed", "action": "ran" | "skipped", "message": "...",
+     "params": {...},                       # everything but files that decides the result
+     "inputs": {"/abs/path": {"sha256": ..., "size": ..., "mtime_ns": ...}},
+     "outputs": {"sessions/S01/poses3d/tennis_01/poses3d.npz": {"sha256": ..., "size": ...}},
+     "summary": {...}, "seconds": 1.2}
+
+A task is skipped when its record says ``done``, its parameters are equal,
+every input has the same sha256, and every output is still there. A file
+whose size and modification time equal the record's is not read again (its
+recorded hash is taken), so a rerun over gigabytes of video costs a ``stat``
+per file. Output paths are relative to DIR; inputs are absolute.
+
+The runner rewrites the file atomically after every finished task, so a run
+killed at any moment loses at most the tasks that were running.
+"""
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.files import write_text_atomic
+
+MANIFEST = "batch_manifest.json"
+VERSION = 1
+_CHUNK = 1 << 20
+
+
+def sha256_file(path):
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_state(path, previous=None):
+    """``{"sha256", "size", "mtime_ns"}`` of a file; the hash of ``previous`` is reused if size and mtime match."""
+    st = os.stat(path)
+    if previous and previous.get("size") == st.st_size and previous.get("mtime_ns") == st.st_mtime_ns \
+            and isinstance(previous.get("sha256"), str):
+        return dict(previous)
+    return {"sha256": sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def input_states(paths, previous=None):
+    """States of the input files, keyed by absolute path (missing files: ``None``)."""
+    previous = previous or {}
+    out = {}
+    for p in paths:
+        key = str(Path(p).resolve())
+        try:
+            out[key] = file_state(key, previous.get(key))
+        except FileNotFoundError:
+            out[key] = None
+    return out
+
+
+def output_states(out_root, paths):
+    """``{relative path: {"sha256", "size"}}`` of the outputs written under ``out_root``."""
+    root = Path(out_root)
+    return {Path(p).relative_to(root).as_posix(): {"sha256": sha256_file(p), "size": os.path.getsize(p)}
+            for p in paths}
+
+
+def up_to_date(record, params, inputs, out_root):
+    """True if ``record`` (of an earlier run) covers these parameters and inputs and its outputs exist."""
+    if not record or record.get("status") != "done" or record.get("params") != params:
+        return False
+    old = record.get("inputs") or {}
+    if set(old) != set(inputs) or any(v is None for v in inputs.values()):
+        return False
+    if any(old[k] is None or old[k].get("sha256") != v["sha256"] for k, v in inputs.items()):
+        return False
+    outputs = record.get("outputs") or {}
+    return bool(outputs) and all((Path(out_root) / rel).is_file() for rel in outputs)
+
+
+def load_manifest(out_root):
+    """The records of ``out_root/batch_manifest.json`` by task key ({} if there is none)."""
+    path = Path(out_root) / MANIFEST
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a batch manifest ({exc}); remove it or pass --force") from None
+    if not isinstance(data, dict) or data.get("version") != VERSION or not isinstance(data.get("tasks"), dict):
+        raise InputError(f"{path}: not a version-{VERSION} batch manifest; remove it or pass --force")
+    return {k: v for k, v in data["tasks"].items() if isinstance(v, dict)}
+
+
+def write_manifest(out_root, dataset, tasks):
+    """Write the manifest atomically; ``tasks`` maps key -> record (kept in the given order)."""
+    text = json.dumps({"version": VERSION, "dataset": str(dataset), "tasks": tasks}, indent=1, sort_keys=False)
+    write_text_atomic(Path(out_root) / MANIFEST, text + "\n", within=out_root)

@@ -1,0 +1,258 @@
+"""One batch task, run on a Dask worker with the commands' own functions.
+
+:func:`execute` takes a plain dict (the *spec*: step, session, trial, the
+paths of the files the earlier tasks wrote, the options, the manifest record
+of the last run) and returns the task's manifest record. Everything crossing
+to and from the worker is paths and small JSON-able values, never arrays, so
+a cluster whose workers share the filesystem runs the same graph.
+
+Each step names the files it will read, the parameters that decide its
+result and the files it will write; :func:`execute` skips the work when the
+last record covers them (:func:`.manifest.up_to_date`), runs it otherwise,
+and hashes what it wrote. Every output is written atomically by the function
+the command itself uses (``detect_session``, ``reconstruct_session``,
+``run_qa``, ``compute_stats`` + ``write_stats``).
+
+Bad input (:class:`InputError`, an unreadable file) becomes a ``failed``
+record with a one-line message; it is not retried. Any other exception
+propagates, so that Dask retries the task (``retries=`` on submit).
+"""
+import json
+import time
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+
+from sportspose.protocols.errors import InputError
+from sportspose.qa.batch import plan
+from sportspose.qa.batch.manifest import input_states, output_states, up_to_date
+
+
+def _json(value):
+    """``value`` as it reads back from JSON (tuples as lists), so records compare equal across runs."""
+    return json.loads(json.dumps(value, sort_keys=True))
+
+
+def one_line(exc):
+    """An exception as one line: its message, newlines folded."""
+    text = str(exc).strip() or type(exc).__name__
+    return " ".join(text.split())
+
+
+class Work:
+    """What a step will read and write, and the call that does it (returning a summary dict)."""
+
+    def __init__(self, inputs, params, outputs, run):
+        self.inputs, self.params, self.outputs, self.run = list(inputs), _json(params), list(outputs), run
+
+
+def execute(spec):
+    """Run (or skip) one task; the manifest record of what happened.
+
+    Parameters
+    ----------
+    spec : dict
+        ``key``, ``step``, ``session``, ``trial``, ``session_path``, ``out``,
+        ``options`` (the batch's settings per step), ``files`` (outputs of the
+        tasks it depends on), ``previous`` (the last run's record or None)
+        and ``force``.
+
+    Returns
+    -------
+    dict
+        The record of :mod:`.manifest`.
+    """
+    start = time.perf_counter()
+    record = {"step": spec["step"], "session": spec.get("session"), "trial": spec.get("trial")}
+    previous = spec.get("previous")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            work = _STEPS[spec["step"]](spec)
+            inputs = input_states(work.inputs, (previous or {}).get("inputs"))
+            record.update(params=work.params, inputs=inputs)
+            if not spec.get("force") and up_to_date(previous, work.params, inputs, spec["out"]):
+                record.update(status="done", action="skipped", outputs=previous["outputs"],
+                              summary=previous.get("summary", {}), message="")
+                record["seconds"] = round(time.perf_counter() - start, 3)
+                return record
+            missing = sorted(p for p, v in inputs.items() if v is None)
+            if missing:
+                raise InputError(f"input not found: {missing[0]}")
+            summary = work.run() or {}
+            written = [p for p in work.outputs if Path(p).is_file()]
+            record.update(status="done", action="ran", outputs=output_states(spec["out"], written),
+                          summary=_json(summary), message="")
+        notes = list(dict.fromkeys(one_line(w.message) for w in caught))
+        if notes:
+            record["summary"]["warnings"] = notes
+    except (InputError, OSError) as exc:
+        record.update(status="failed", action="ran", outputs={}, summary={}, message=_message(exc))
+    record["seconds"] = round(time.perf_counter() - start, 3)
+    return record
+
+
+def _message(exc):
+    if isinstance(exc, InputError):
+        return one_line(exc)
+    if isinstance(exc, FileNotFoundError):
+        return f"file or folder not found: {exc.filename or exc}"
+    where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+    return f"{exc.strerror or one_line(exc)}{where}"
+
+
+def _session(spec):
+    from sportspose.protocols.session import load_session
+
+    return load_session(spec["session_path"])
+
+
+def _detect(spec):
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.pipeline.detection.detect import detect_session
+    from sportspose.pipeline.detection.video import find_camera_videos
+
+    session = _session(spec)
+    trial = session.trial(spec["trial"])
+    opts = spec["options"]["detect"]
+    cameras = CameraGroup.from_toml(session.calibration).names
+    videos = find_camera_videos(trial.videos, cameras)
+    model = opts.get("model")
+    out = plan.keypoints2d_output(spec["out"], spec["session"], trial.name).parents[1]
+
+    def run():
+        (path,) = detect_session(session.source, out, trial=trial.name, model=model,
+                                 max_frames=opts.get("max_frames"))
+        return {"keypoints2d": str(path)}
+
+    inputs = [session.calibration, *videos.values()] + ([model] if model else [])
+    params = {"trial": trial.name, "fps": session.fps, "cameras": list(cameras), "videos": list(videos),
+              "model": "blazepose" if model is None else "onnx", "max_frames": opts.get("max_frames")}
+    return Work(inputs, params, [out / trial.name / "keypoints2d.npz"], run)
+
+
+def effective_keypoints2d(spec, trial):
+    """The keypoints2d a trial's reconstruction reads: this batch's detection, else the session's.
+
+    A trial that only gives videos takes an earlier batch's detection under
+    DIR if there is one (``--steps reconstruct`` after a run of ``detect``).
+    """
+    given = (spec.get("files") or {}).get("keypoints2d")
+    if given:
+        return Path(given)
+    if trial.keypoints2d is not None:
+        return trial.keypoints2d
+    earlier = plan.keypoints2d_output(spec["out"], spec["session"], trial.name)
+    if earlier.is_file():
+        return earlier
+    raise InputError(f"trial {trial.name} gives only videos and has no detection in {earlier.parents[1]}; "
+                     "run the batch with the detect step (--steps detect,reconstruct,...)")
+
+
+def _reconstruct(spec):
+    from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_session
+
+    session = _session(spec)
+    trial = session.trial(spec["trial"])
+    keypoints = effective_keypoints2d(spec, trial)
+    session = session.with_trial_files(keypoints2d={trial.name: keypoints})
+    params = ReconstructionParams(**spec["options"]["reconstruct"])
+    out = plan.poses3d_output(spec["out"], spec["session"], trial.name).parents[1]
+
+    def run():
+        findings = []
+        reconstruct_session(session, out, trials=[trial.name], params=params, progress=False, log=findings.append)
+        return {"findings": findings}
+
+    return Work([keypoints, session.calibration], {"trial": trial.name, "fps": session.fps,
+                                                   "reconstruction": json.loads(params.to_json())},
+                [out / trial.name / "poses3d.npz"], run)
+
+
+def _not_run_after(spec, needed):
+    failed = sorted(set((spec.get("files") or {}).get("failed", ())) & set(needed))
+    if failed:
+        raise InputError(f"not run: the earlier steps of trial(s) {', '.join(failed)} failed "
+                         "(see their lines in batch_errors.csv)")
+
+
+def _qa(spec):
+    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.workbench import run_qa
+
+    session = _session(spec)
+    opts = dict(spec["options"]["qa"])
+    thresholds = Thresholds(**opts.pop("thresholds", {}))
+    used = [t for t in session.trials if t.markers is not None and t.kind in ("calibration", "evaluation")]
+    _not_run_after(spec, [t.name for t in used])
+    poses = {k: v for k, v in (spec.get("files") or {}).get("poses3d", {}).items()}
+    session = session.with_trial_files(poses3d=poses)
+    out = plan.qa_dir(spec["out"], spec["session"])
+    inputs = [session.source] + ([session.markerset] if session.markerset else [])
+    for t in used:
+        inputs.append(t.markers)
+        inputs += [t.poses3d] if t.poses3d is not None else [t.keypoints2d, session.calibration]
+    inputs = [p for p in dict.fromkeys(inputs) if p is not None]
+    outputs = [out / name for name in ("per_activity.csv", "per_joint.csv", "protocol_fit.csv", "report.html")]
+
+    def run():
+        result = run_qa(session, out, thresholds=thresholds, progress=False, **opts)
+        outputs.extend(p for p in sorted((out / "poses3d").rglob("poses3d.npz")) if p not in outputs)
+        v = result.verdict
+        return {"subject": session.subject, "verdict": v.status, "line": v.line(),
+                "not_scored": list(v.not_scored), "notes": list(result.warnings)}
+
+    return Work(inputs, {"qa": spec["options"]["qa"], "poses3d": sorted(poses)}, outputs, run)
+
+
+def _stats(spec):
+    from sportspose.qa.stats.compute import OUTPUT_FILES, compute_stats, write_stats
+    from sportspose.qa.stats.datasets import poses3d_dataset
+
+    files = spec.get("files") or {}
+    named = [(name, [(trial, Path(p)) for trial, p in trials]) for name, trials in files.get("datasets", [])]
+    named = [(name, trials) for name, trials in named if trials]
+    if not named:
+        raise InputError("not run: no trial was reconstructed")
+    opts = spec["options"]["stats"]
+    out = plan.stats_dir(spec["out"])
+
+    def run():
+        datasets = [poses3d_dataset(name, sorted(trials)) for name, trials in named]
+        result = compute_stats(datasets, progress=False, **opts)
+        write_stats(result, out)
+        left_out = sorted(files.get("failed", ()))
+        return {"datasets": [n for n, _ in named], "left_out": left_out, "notes": list(result.notes)}
+
+    inputs = [p for _, trials in named for _, p in trials]
+    params = {"stats": opts, "datasets": [[n, [t for t, _ in trials]] for n, trials in named]}
+    return Work(inputs, params, [out / f for f in OUTPUT_FILES], run)
+
+
+def _report(spec):
+    from sportspose.qa.batch.dataset_report import DATASET_FILES, report_inputs, write_dataset_outputs
+
+    files = spec["files"]
+    out = Path(spec["out"])
+
+    def run():
+        write_dataset_outputs(out, files)
+        return {}
+
+    return Work(report_inputs(out, files), {"files": files}, [out / f for f in DATASET_FILES], run)
+
+
+def _check_cameras(spec):
+    raise InputError("check-cameras is not available in this installation")
+
+
+_STEPS = {"detect": _detect, "reconstruct": _reconstruct, "qa": _qa, "check-cameras": _check_cameras,
+          "stats": _stats, plan.REPORT: _report}
+
+
+def qa_options(*, thresholds=None, resample_markers=False, strip_prefix=True, max_lag=10):
+    """The ``qa`` options of a batch, as the spec carries them."""
+    from sportspose.qa.validation.report import Thresholds
+
+    return {"thresholds": asdict(thresholds or Thresholds()), "resample_markers": bool(resample_markers),
+            "strip_prefix": bool(strip_prefix), "max_lag": int(max_lag)}
