@@ -5,7 +5,7 @@ One record per task key (``reconstruct/S01/tennis_01``)::
     {"step": "reconstruct", "session": "S01", "trial": "tennis_01",
      "status": "done" | "failed", "action": "ran" | "skipped", "message": "...",
      "params": {...},                       # everything but files that decides the result
-     "inputs": {"/abs/path": {"sha256": ..., "size": ..., "mtime_ns": ...}},
+     "inputs": {"dataset:S01/trials/tennis_01/keypoints2d.npz": {"sha256": ..., "size": ..., "mtime_ns": ...}},
      "outputs": {"sessions/S01/poses3d/tennis_01/poses3d.npz": {"sha256": ..., "size": ...}},
      "summary": {...}, "seconds": 1.2}
 
@@ -13,7 +13,9 @@ A task is skipped when its record says ``done``, its parameters are equal,
 every input has the same sha256, and every output is still there. A file
 whose size and modification time equal the record's is not read again (its
 recorded hash is taken), so a rerun over gigabytes of video costs a ``stat``
-per file. Output paths are relative to DIR; inputs are absolute.
+per file. Output paths are relative to DIR; inputs are named relative to DIR
+(``out:``) or to the dataset's folder (``dataset:``) where they lie inside
+them (:func:`input_key`), so that the two can move together.
 
 The runner rewrites the file atomically after every finished task, so a run
 killed at any moment loses at most the tasks that were running.
@@ -49,14 +51,28 @@ def file_state(path, previous=None):
     return {"sha256": sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
-def input_states(paths, previous=None):
-    """States of the input files, keyed by absolute path (missing files: ``None``)."""
-    previous = previous or {}
+def input_key(path, roots):
+    """A manifest's name for an input: ``out:<rel>`` under DIR, ``dataset:<rel>`` under the dataset, else absolute.
+
+    Relative names keep the manifest valid when DATASET and DIR are moved or
+    copied together (``shutil.copytree`` / ``cp -a`` keep the mtimes too).
+    """
+    real = Path(path).resolve()
+    for label in ("out", "dataset"):
+        root = roots.get(label)
+        if root is not None and Path(root) in real.parents:
+            return f"{label}:{real.relative_to(root).as_posix()}"
+    return str(real)
+
+
+def input_states(paths, previous=None, roots=None):
+    """States of the input files, keyed by :func:`input_key` (missing files: ``None``)."""
+    previous, roots = previous or {}, roots or {}
     out = {}
     for p in paths:
-        key = str(Path(p).resolve())
+        key = input_key(p, roots)
         try:
-            out[key] = file_state(key, previous.get(key))
+            out[key] = file_state(p, previous.get(key))
         except FileNotFoundError:
             out[key] = None
     return out

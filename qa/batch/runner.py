@@ -24,6 +24,7 @@ import importlib.util
 import io
 import logging
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -157,7 +158,10 @@ def _connect(client, scheduler, workers, echo):
             remote.close()
         return
     has_bokeh = importlib.util.find_spec("bokeh") is not None
-    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_WORKER_DEATHS}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_WORKER_DEATHS}), \
+            warnings.catch_warnings():
+        # 8787 taken (another cluster): distributed serves the dashboard on a free port and says so
+        warnings.filterwarnings("ignore", message="Port 8787 is already in use")
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=":8787" if has_bokeh else None, silence_logs=logging.ERROR)
     try:
@@ -190,6 +194,8 @@ class _Driver:
         self.failures = []
         self.counts = {"ran": 0, "skipped": 0, "failed": 0}
         self.token = uuid.uuid4().hex[:8]
+        root = ds.source.parent if ds.source.is_file() else ds.source
+        self.roots = {"out": str(out), "dataset": str(Path(root).resolve())}
         for e in ds.sessions:
             if e.session is None:
                 self.failures.append((e.name, "", "session", e.error))
@@ -295,7 +301,7 @@ class _Driver:
         entry = self.entries.get(task.session)
         spec = {"key": task.key, "step": task.step, "session": task.session, "trial": task.trial,
                 "session_path": str(entry.session.source) if entry else None, "out": str(self.out),
-                "options": self.options, "force": self.force,
+                "options": self.options, "force": self.force, "roots": self.roots,
                 "previous": None if self.force else self.previous.get(task.key), "files": {}}
         if task.step == "reconstruct" and task.deps:
             outs = self._outputs(task.deps[0])

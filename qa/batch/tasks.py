@@ -69,14 +69,14 @@ def execute(spec):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
             work = _STEPS[spec["step"]](spec)
-            inputs = input_states(work.inputs, (previous or {}).get("inputs"))
+            inputs = input_states(work.inputs, (previous or {}).get("inputs"), spec.get("roots"))
             record.update(params=work.params, inputs=inputs)
             if not spec.get("force") and up_to_date(previous, work.params, inputs, spec["out"]):
                 record.update(status="done", action="skipped", outputs=previous["outputs"],
                               summary=previous.get("summary", {}), message="")
                 record["seconds"] = round(time.perf_counter() - start, 3)
                 return record
-            missing = sorted(p for p, v in inputs.items() if v is None)
+            missing = [p for p in work.inputs if not Path(p).is_file()]
             if missing:
                 raise InputError(f"input not found: {missing[0]}")
             summary = work.run() or {}
