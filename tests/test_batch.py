@@ -314,10 +314,8 @@ def test_dataset_report_has_every_subject_and_renders_in_chromium(batch_out, tmp
     worst = totals[(totals["row"] == "subject") & (totals["activity"] == "Total")].sort_values(
         "mean_error_mm", ascending=False)["subject"].iloc[0]
     assert text.index(f'>{worst}</a></td><td>') < text.index("joint (worst first)")
-    from test_report import _chromium
-    browser = _chromium()
-    if browser is None:
-        pytest.skip("no chromium on PATH (Debian: apt-get install chromium; .ci/run installs it)")
+    from test_report import _chromium_or_skip
+    browser = _chromium_or_skip()
     import cv2
     shot = tmp_path / "dataset.png"
     cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

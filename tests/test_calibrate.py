@@ -12,14 +12,15 @@ from sportspose.pipeline.calibration.board_detection import (
 )
 from sportspose.pipeline.calibration.board_print import board_image
 from sportspose.pipeline.calibration.bundle_adjust import (
+    LOSSES,
     _residuals_and_jacobian,
-    _rodrigues_derivatives,
+    _rho,
     bundle_adjust,
     reprojection_residuals,
 )
 from sportspose.pipeline.calibration.rig import calibrate_rig
 from sportspose.pipeline.camera.group import CameraGroup
-from sportspose.pipeline.camera.rotation import rodrigues_to_matrix
+from sportspose.pipeline.camera.rotation import rodrigues_to_matrix, rodrigues_with_jacobian
 from sportspose.protocols.board import default_board
 from sportspose.protocols.errors import InputError
 from sportspose.qa.cli import main
@@ -116,6 +117,36 @@ def test_stats_agree_with_residuals(calibrated):
     assert len(res.spanning_tree) == len(res.cameras) - 1
 
 
+def test_rig_figure_shows_the_calibrated_cameras(calibrated, capture):
+    # The report's picture, checked on its data: every camera at its centre in both views,
+    # an arrow along its optical axis, its name and error, the volume of the board poses.
+    from matplotlib.patches import Rectangle
+
+    from sportspose.qa.validation.calibration_report import rig_figure
+    res = calibrated
+    fig = rig_figure(res, board=capture["board"])
+    C = res.cameras.centers
+    assert len(fig.axes) == 2
+    for ax, (i, j) in zip(fig.axes, ((0, 1), (0, 2))):
+        np.testing.assert_allclose(ax.collections[1].get_offsets(), C[:, [i, j]])
+        arrows = [a for a in ax.texts if a.arrow_patch is not None]
+        labels = [a.get_text() for a in ax.texts if a.arrow_patch is None]
+        assert labels == [f"{c.name}\n{s.mean_px:.2f} px" for c, s in zip(res.cameras, res.stats)]
+        assert len(arrows) == len(res.cameras)
+        for a, cam, c in zip(arrows, res.cameras, C):
+            d = np.subtract(a.xy, a.xyann)
+            np.testing.assert_allclose(a.xyann, c[[i, j]])
+            axis = cam.R[2, [i, j]]
+            assert abs(d[0] * axis[1] - d[1] * axis[0]) < 1e-6 * np.linalg.norm(d) * (np.linalg.norm(axis) + 1e-12) + 1e-9
+            assert d @ axis >= 0
+        box = next(p for p in ax.patches if isinstance(p, Rectangle))
+        centres = res.board_translations + np.einsum("nij,j->ni", rodrigues_to_matrix(res.board_rotations),
+                                                     capture["board"].center_3d)
+        ok = np.isfinite(centres).all(axis=1)
+        np.testing.assert_allclose(box.get_xy(), centres[ok].min(axis=0)[[i, j]])
+    assert f"mean reprojection error {res.mean_error_px:.3f} px" in fig._suptitle.get_text()
+
+
 def test_floor_world_frame(capture):
     rig, board = capture["rig"], capture["board"]
     res = calibrate_rig(capture["obs"], board, world="floor", floor_frame=0)
@@ -140,7 +171,7 @@ def _corner_problem(n_views=25, noise=0.2, seed=3):
     rng = np.random.default_rng(seed)
     R, T = sample_board_poses(rig, board, n_views, rng=rng)
     W = np.einsum("fij,pj->fpi", rodrigues_to_matrix(R), board.points_3d) + T[:, None]
-    px = rig.project(W)
+    px = np.stack([cam.project(W) for cam in rig])         # (cams, views, points, 2): the observation order
     seen = np.stack([cam.in_image(px[c]) & _faces_all(cam, board, R, T)[:, None] for c, cam in enumerate(rig)])
     return rig, board, R, T, px, seen, rng.normal(0, noise, px.shape)
 
@@ -195,11 +226,34 @@ def test_jacobian_matches_finite_differences():
 
 def test_rodrigues_derivatives_match_opencv():
     r = np.vstack([np.random.default_rng(1).normal(size=(5, 3)), np.zeros(3)])
-    R, dR = _rodrigues_derivatives(r)
+    R, dR = rodrigues_with_jacobian(r)
     for i in range(len(r)):
         Rc, Jc = cv2.Rodrigues(r[i])
         np.testing.assert_allclose(R[i], Rc, atol=1e-12)
         np.testing.assert_allclose(dR[i], Jc.reshape(3, 3, 3), atol=1e-12)
+
+
+def _scipy_rho(s, loss):
+    """rho(s) as scipy.optimize.least_squares defines it, read from its public cost.
+
+    With a zero Jacobian the solver stops at x0, where ``cost = 0.5 * sum(rho(f**2))``
+    (f_scale 1): one residual of value sqrt(s) gives rho(s) = 2 * cost.
+    """
+    from scipy.optimize import least_squares
+    return np.array([2 * least_squares(lambda x, r=np.sqrt(v): np.array([r]), [0.0], jac=lambda x: np.zeros((1, 1)),
+                                       loss=loss).cost for v in np.ravel(s)])
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_robust_loss_is_scipys(loss):
+    # The Schur solver applies rho itself (cost and IRLS weight rho'): both must be scipy's loss,
+    # so that solver="schur" and solver="scipy" minimise the same thing.
+    s = np.r_[0.0, 0.01, 0.3, 0.999, 1.001, 1.7, 4.0, 25.0, 400.0]
+    rho, weight = _rho(s, loss)
+    np.testing.assert_allclose(rho, _scipy_rho(s, loss), rtol=1e-12, atol=1e-15)
+    h = 1e-6 * np.maximum(s, 1e-3)
+    numeric = (_scipy_rho(s + h, loss) - _scipy_rho(np.maximum(s - h, 0.0), loss)) / (s + h - np.maximum(s - h, 0.0))
+    np.testing.assert_allclose(weight, numeric, rtol=1e-5)
 
 
 # ---------------------------------------------------------------------------
@@ -303,9 +357,24 @@ def test_cli_calibrates_image_folders(capture, tmp_path):
     group = CameraGroup.from_toml(out)
     assert group.names == ("cam_01", "cam_02", "cam_03")
     assert group.metadata["error"] < 0.6
-    table = (tmp_path / "calibration_report.csv").read_text().splitlines()
-    assert table[0] == "camera,n_views,n_points,mean_px,median_px,p95_px" and len(table) == 5
-    assert (tmp_path / "calibration_cameras.png").stat().st_size > 10_000
+    import csv
+    with open(tmp_path / "calibration_report.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["camera", "n_views", "n_points", "mean_px", "median_px", "p95_px"]
+    assert [r["camera"] for r in rows] == ["cam_01", "cam_02", "cam_03", "all"]
+    # The "all" row is every corner: the cameras' counts add up, its mean is the file's error.
+    assert int(rows[3]["n_points"]) == sum(int(r["n_points"]) for r in rows[:3])
+    assert float(rows[3]["mean_px"]) == pytest.approx(group.metadata["error"], abs=1e-4)
+    for r in rows:
+        assert 0 < float(r["median_px"]) <= float(r["p95_px"]) < 3.0
+    report = (tmp_path / "calibration_report.txt").read_text()
+    assert all(name in report for name in group.names) and "converged" in report
+    # The PNG decodes to the figure's size (12 x 5.5 in at 110 dpi) and shows the cameras
+    # (matplotlib's tab:blue markers), not a blank page.
+    img = cv2.imread(str(tmp_path / "calibration_cameras.png"))
+    assert img is not None and img.shape == (605, 1320, 3)
+    blue = np.abs(img.astype(int) - [180, 119, 31]).max(axis=-1) < 30          # BGR
+    assert blue.sum() > 200 and (img < 128).any(axis=-1).mean() > 0.005
     assert board.n_markers == 6
 
 
