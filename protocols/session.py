@@ -80,8 +80,13 @@ class Session:
             missing = sorted(set(by_trial) - names)
             if missing:
                 raise InputError(f"{self.source}: no trial named {missing[0]!r} ({key})")
-        trials = tuple(replace(t, **{k: Path(v[t.name]) for k, v in files.items() if t.name in v})
-                       for t in self.trials)
+        def pick(key: str, trial: Trial, current: Path | None) -> Path | None:
+            by_trial = files.get(key, {})
+            return Path(by_trial[trial.name]) if trial.name in by_trial else current
+
+        trials = tuple(replace(t, keypoints2d=pick("keypoints2d", t, t.keypoints2d),
+                               poses3d=pick("poses3d", t, t.poses3d), markers=pick("markers", t, t.markers),
+                               videos=pick("videos", t, t.videos)) for t in self.trials)
         return replace(self, trials=trials)
 
     def trials_of_kind(self, kind: str) -> tuple[Trial, ...]:

@@ -379,7 +379,7 @@ def test_synth_subjects_writes_a_dataset_of_one_rig(tmp_path, capsys):
         evaluation = [t.activity for t in s.trials if t.kind == "evaluation"]
         assert evaluation == list(acts)
         assert f"seed = {seed}" in (out / name / "session.toml").read_text()
-        with np.load(out / name / "ground_truth.npz") as truth:
+        with np.load(out / name / "ground_truth.npz", allow_pickle=False) as truth:
             statures.add(float(np.nanmax(truth["static_01/keypoints3d"][..., 2])))
     assert len(statures) == 3                                     # bodies differ
     assert main(["synth", str(out), "--subjects", "2"]) == 2       # not empty
