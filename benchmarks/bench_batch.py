@@ -18,6 +18,8 @@ report) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
     .venv/bin/python benchmarks/bench_batch.py [--subjects 4] [--runs 3] [--frames N]
 """
 import argparse
+import contextlib
+import io
 import os
 import pickle
 import resource
@@ -30,6 +32,11 @@ from pathlib import Path
 
 def _peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _cpu_seconds():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _timed(fn):
@@ -87,11 +94,13 @@ def main():
             try:
                 # Warm the workers (imports) so that the timings are of the work.
                 client.run(lambda: __import__("sportspose.qa.validation.workbench"))
-                times = []
+                times, cores = [], []
                 for r in range(args.runs):
                     out = tmp / f"out_{n_workers}_{r}"
+                    cpu0 = sum(client.run(_cpu_seconds).values())
                     wall, result = _timed(lambda: run_batch(dataset, out, steps=steps, client=client,
                                                             progress=False, echo=lambda _: None))
+                    cores.append((sum(client.run(_cpu_seconds).values()) - cpu0) / wall)
                     assert result.exit_code == 0, result.failures
                     times.append(wall)
                 walls[n_workers] = times
@@ -109,7 +118,8 @@ def main():
                 client.close()
                 cluster.close()
             print(f"--workers {n_workers}: median {statistics.median(times):.2f} s over {len(times)} runs "
-                  f"({', '.join(f'{t:.2f}' for t in times)}), {frames / statistics.median(times):,.0f} frames/s")
+                  f"({', '.join(f'{t:.2f}' for t in times)}), {frames / statistics.median(times):,.0f} frames/s, "
+                  f"workers busy {statistics.median(cores):.2f} CPUs on average (CPU s / wall s)")
 
         speedup = statistics.median(walls[1]) / statistics.median(walls[2])
         print(f"speed-up of 2 workers over 1: {speedup:.2f}x (target >= 1.7x on 2 cores)")
@@ -121,14 +131,12 @@ def main():
 
         print("per step (the last 2-worker run): tasks, median / largest task s, pickled spec + record bytes, "
               "file MB read / written per task")
-        from sportspose.qa.batch.manifest import load_manifest
-        records = load_manifest(out)
         by_step = {}
         for key, rec in result.records.items():
             spec_bytes = len(pickle.dumps(rec.get("params"))) + len(pickle.dumps(rec))
             read = sum(v["size"] for v in rec["inputs"].values() if v)
             written = sum(v["size"] for v in rec["outputs"].values())
-            by_step.setdefault(rec["step"], []).append((records[key]["seconds"], spec_bytes, read, written, key))
+            by_step.setdefault(rec["step"], []).append((rec["seconds"], spec_bytes, read, written, key))
         for step, rows in by_step.items():
             secs = [r[0] for r in rows]
             big = max(rows)
@@ -139,7 +147,8 @@ def main():
         print(f"tasks: {n_tasks}; peak RSS per worker: {', '.join(f'{v:.0f} MB' for v in worker_rss.values())}")
 
         if not args.no_peer:
-            peer, _ = _timed(lambda: _one_by_one(dataset, tmp / "peer"))
+            with contextlib.redirect_stdout(io.StringIO()):
+                peer, _ = _timed(lambda: _one_by_one(dataset, tmp / "peer"))
             print(f"peer, the commands one by one in one process: {peer:.2f} s; batch --workers 2 is "
                   f"{peer / statistics.median(walls[2]):.2f}x faster, --workers 1 "
                   f"{peer / statistics.median(walls[1]):.2f}x")

@@ -383,3 +383,16 @@ def test_synth_subjects_writes_a_dataset_of_one_rig(tmp_path, capsys):
             statures.add(float(np.nanmax(truth["static_01/keypoints3d"][..., 2])))
     assert len(statures) == 3                                     # bodies differ
     assert main(["synth", str(out), "--subjects", "2"]) == 2       # not empty
+
+
+def test_thread_budget_is_set_per_process(monkeypatch):
+    from sportspose.pipeline.reconstruction import temporal_path, triangulation
+    from sportspose.pipeline.threads import THREADS_ENV, thread_budget
+
+    monkeypatch.setenv(THREADS_ENV, "1")
+    assert thread_budget() == 1 and temporal_path._workers(17) == 1 and triangulation._chunk_workers(16) == 1
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert thread_budget() == 3 and temporal_path._workers(17) == min(3, temporal_path._MAX_THREADS)
+    for bad in ("0", "-2", "many", ""):
+        monkeypatch.setenv(THREADS_ENV, bad)
+        assert thread_budget() == len(os.sched_getaffinity(0))

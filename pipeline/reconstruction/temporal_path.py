@@ -17,11 +17,11 @@ takes them a block at a time and keeps only one small predecessor index per
 candidate (1 byte for up to 255 candidates), with the same result, so that a
 long trial's candidates never have to be held together.
 """
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from sportspose.pipeline.threads import thread_budget
 from sportspose.protocols.errors import InputError
 
 _CHUNK = 64  # frames prepared together before their sequential steps
@@ -48,7 +48,7 @@ def _augment(points, valid, order, last_pts, last_ok, aug_prev, aug_now):
 
 
 def _workers(n_items):
-    return max(1, min(n_items, os.cpu_count() or 1, _MAX_THREADS))
+    return max(1, min(n_items, thread_budget(), _MAX_THREADS))
 
 
 def shortest_path(points, valid, *, node_cost=None):

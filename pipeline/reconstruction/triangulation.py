@@ -15,7 +15,6 @@ Subsets of a camera set are rows of a boolean matrix, shape (n_subsets, n_cams);
 the sum of the per-camera normal-matrix terms over a subset is one matrix
 product with it, which is what makes all 120 subsets of 7 cameras cheap.
 """
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import combinations
@@ -23,6 +22,7 @@ from itertools import combinations
 import numpy as np
 
 from sportspose.pipeline.linalg import solve_symmetric3
+from sportspose.pipeline.threads import thread_budget
 
 # Per-camera normal-equation terms, flattened: the 6 unique entries of the
 # symmetric 3x3 matrix M (xx, xy, xz, yy, yz, zz), the 3 of g, and h.
@@ -331,7 +331,7 @@ def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=No
 
 
 def _chunk_workers(n_chunks):
-    return max(1, min(n_chunks, os.cpu_count() or 1, 4))
+    return max(1, min(n_chunks, thread_budget(), 4))
 
 
 def iter_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chunk_frames=32,

@@ -18,6 +18,7 @@ record with a one-line message; it is not retried. Any other exception
 propagates, so that Dask retries the task (``retries=`` on submit).
 """
 import json
+import os
 import time
 import warnings
 from dataclasses import asdict
@@ -62,9 +63,14 @@ def execute(spec):
     dict
         The record of :mod:`.manifest`.
     """
+    from sportspose.pipeline.threads import THREADS_ENV
+
     start = time.perf_counter()
     record = {"step": spec["step"], "session": spec.get("session"), "trial": spec.get("trial")}
     previous = spec.get("previous")
+    # One task per worker thread: the pipeline's own thread pools would only contend with the
+    # other workers (the results do not depend on it).
+    os.environ[THREADS_ENV] = "1"
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
