@@ -11,7 +11,8 @@ report) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
   driver's whole round trip: spec, submit, the worker's hash check, the
   record, the manifest write), and a no-op task through Dask alone;
 - per step: tasks, median and largest task time, bytes moved between client
-  and worker (pickled spec + record) and file bytes read and written;
+  and worker (the pickled record; the spec is of its size) and file bytes read
+  and written;
 - peak resident memory of the workers and of this process, the load average
   before and after.
 
@@ -129,11 +130,11 @@ def main():
               f"(rerun of {len(skipped.records)} tasks in {skip_wall:.2f} s); "
               f"{1000 * statistics.median(noop):.2f} ms for a no-op task through Dask alone")
 
-        print("per step (the last 2-worker run): tasks, median / largest task s, pickled spec + record bytes, "
-              "file MB read / written per task")
+        print("per step (the last 2-worker run): tasks, median / largest task s, pickled record sent back (the "
+              "spec sent out is of its size: paths, parameters, the last record), file MB read / written per task")
         by_step = {}
         for key, rec in result.records.items():
-            spec_bytes = len(pickle.dumps(rec.get("params"))) + len(pickle.dumps(rec))
+            spec_bytes = len(pickle.dumps(rec))
             read = sum(v["size"] for v in rec["inputs"].values() if v)
             written = sum(v["size"] for v in rec["outputs"].values())
             by_step.setdefault(rec["step"], []).append((rec["seconds"], spec_bytes, read, written, key))

@@ -159,9 +159,9 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
     edited = run_batch(lab, copy, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
     killer.join()
     assert killed, "no worker was killed"
-    assert edited.counts["failed"] == 0
+    assert edited.counts["failed"] == 0, edited.failures
     ran = sorted(k for k, r in _manifest(copy).items() if r["action"] == "ran")
-    assert ran == ["qa/S01", "qa/S03", "reconstruct/S01/jump_01", "report", "stats"]
+    assert ran == ["qa/S01", "qa/S03", "reconstruct/S01/jump_01", "report", "stats"], (ran, edited.counts)
     assert lost.read_bytes() == (out / "sessions" / "S03" / "qa" / "per_joint.csv").read_bytes()
     client.wait_for_workers(2, timeout=60)                              # the nanny restarted it
     # --force redoes all.
@@ -396,3 +396,29 @@ def test_thread_budget_is_set_per_process(monkeypatch):
     for bad in ("0", "-2", "many", ""):
         monkeypatch.setenv(THREADS_ENV, bad)
         assert thread_budget() == len(os.sched_getaffinity(0))
+
+
+def test_a_hostile_or_broken_manifest_never_skips_work(tmp_path):
+    from sportspose.qa.batch.manifest import MANIFEST, load_manifest, up_to_date
+
+    good = {"step": "stats", "status": "done", "params": {"a": 1}, "summary": {},
+            "inputs": {"dataset:x": {"sha256": "ab", "size": 1, "mtime_ns": 5}},
+            "outputs": {"stats/kinematics.csv": {"sha256": "cd", "size": 3}}}
+    bad = {"escape": dict(good, outputs={"../../etc/passwd": {"sha256": "cd", "size": 3}}),
+           "absolute": dict(good, outputs={"/etc/passwd": {"sha256": "cd", "size": 3}}),
+           "no-hash": dict(good, inputs={"dataset:x": {"size": 1, "mtime_ns": 5}}),
+           "list": ["not", "a", "record"], "status": dict(good, status="perhaps")}
+    (tmp_path / MANIFEST).write_text(json.dumps({"version": 1, "dataset": "x", "tasks": {"good": good, **bad}}))
+    assert list(load_manifest(tmp_path)) == ["good"]
+    (tmp_path / "stats").mkdir()
+    (tmp_path / "stats" / "kinematics.csv").write_text("abc")
+    inputs = {"dataset:x": {"sha256": "ab", "size": 1, "mtime_ns": 5}}
+    assert up_to_date(good, {"a": 1}, inputs, tmp_path)
+    assert not up_to_date(good, {"a": 2}, inputs, tmp_path)                       # other parameters
+    assert not up_to_date(good, {"a": 1}, {"dataset:x": dict(inputs["dataset:x"], sha256="ff")}, tmp_path)
+    assert not up_to_date(good, {"a": 1}, {**inputs, "dataset:y": inputs["dataset:x"]}, tmp_path)
+    (tmp_path / "stats" / "kinematics.csv").unlink()
+    assert not up_to_date(good, {"a": 1}, inputs, tmp_path)                       # output gone
+    (tmp_path / MANIFEST).write_text("{not json")
+    with pytest.raises(InputError, match="not a batch manifest.*--force"):
+        load_manifest(tmp_path)

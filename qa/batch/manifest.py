@@ -109,7 +109,31 @@ def load_manifest(out_root):
         raise InputError(f"{path}: not a batch manifest ({exc}); remove it or pass --force") from None
     if not isinstance(data, dict) or data.get("version") != VERSION or not isinstance(data.get("tasks"), dict):
         raise InputError(f"{path}: not a version-{VERSION} batch manifest; remove it or pass --force")
-    return {k: v for k, v in data["tasks"].items() if isinstance(v, dict)}
+    return {k: v for k, v in data["tasks"].items() if isinstance(k, str) and _well_formed(v)}
+
+
+def _is_state(value, keys):
+    return isinstance(value, dict) and isinstance(value.get("sha256"), str) and all(
+        isinstance(value.get(k), int) and not isinstance(value.get(k), bool) for k in keys)
+
+
+def _inside(rel):
+    parts = Path(rel).parts
+    return bool(parts) and not Path(rel).is_absolute() and ".." not in parts
+
+
+def _well_formed(record):
+    """A record this module could have written; any other (a hand-edited or hostile file) is ignored,
+    so that its task runs again: outputs are plain paths inside DIR, states have their types."""
+    if not isinstance(record, dict) or record.get("status") not in ("done", "failed"):
+        return False
+    inputs, outputs = record.get("inputs"), record.get("outputs")
+    if not isinstance(record.get("params"), dict) or not isinstance(inputs, dict) or not isinstance(outputs, dict):
+        return False
+    if not all(v is None or _is_state(v, ("size", "mtime_ns")) for v in inputs.values()):
+        return False
+    return all(isinstance(k, str) and _inside(k) and _is_state(v, ("size",)) for k, v in outputs.items()) \
+        and isinstance(record.get("summary", {}), dict)
 
 
 def write_manifest(out_root, dataset, tasks):

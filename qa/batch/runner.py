@@ -33,7 +33,7 @@ from sportspose.protocols.files import check_output_dir, write_text_atomic
 from sportspose.qa.batch import plan
 from sportspose.qa.batch.dataset import load_batch_dataset
 from sportspose.qa.batch.manifest import MANIFEST, load_manifest, write_manifest
-from sportspose.qa.batch.tasks import execute, one_line, qa_options
+from sportspose.qa.batch.tasks import available_steps, execute, one_line, qa_options
 
 ERRORS = "batch_errors.csv"
 ERROR_COLUMNS = ("session", "trial", "step", "message")
@@ -83,7 +83,7 @@ class BatchResult:
         return 1 if self.failures else 0
 
 
-def run_batch(dataset, out, *, steps=plan.STEPS, workers=None, scheduler=None, client=None, force=False,
+def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=None, force=False,
               options=None, progress=True, echo=print):
     """Run ``steps`` over every session of ``dataset`` on Dask; write DIR's files.
 
@@ -93,8 +93,8 @@ def run_batch(dataset, out, *, steps=plan.STEPS, workers=None, scheduler=None, c
         A folder of session folders, or a dataset.toml (:mod:`.dataset`).
     out : path
         DIR; may not be, hold or lie inside a session (or any file it declares).
-    steps : sequence of str
-        Among :data:`.plan.STEPS`.
+    steps : sequence of str, optional
+        Among :data:`.plan.STEPS`; default every step this installation has.
     workers : int, optional
         Worker processes of the LocalCluster (default: one per CPU).
     scheduler : str, optional
@@ -116,8 +116,13 @@ def run_batch(dataset, out, *, steps=plan.STEPS, workers=None, scheduler=None, c
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
     check_output_dir(out, ds.inputs)
-    tasks = plan.plan_tasks(ds, tuple(steps))
-    manifest = load_manifest(out)
+    tasks = plan.plan_tasks(ds, tuple(steps) if steps is not None else available_steps())
+    try:
+        manifest = load_manifest(out)
+    except InputError:
+        if not force:
+            raise
+        manifest = {}                              # --force: an unreadable manifest is replaced
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
     driver = _Driver(ds, out, tasks, manifest, options or BatchOptions(), force=force)

@@ -252,6 +252,11 @@ def _check_cameras(spec):
     raise InputError("check-cameras is not available in this installation")
 
 
+def available_steps():
+    """The steps of :data:`.plan.STEPS` whose command this installation has."""
+    return tuple(s for s in plan.STEPS if s != "check-cameras")
+
+
 _STEPS = {"detect": _detect, "reconstruct": _reconstruct, "qa": _qa, "check-cameras": _check_cameras,
           "stats": _stats, plan.REPORT: _report}
 

@@ -21,8 +21,8 @@ def add_parser(subparsers):
                     "DIR/batch_errors.csv and the others go on; the exit status is then 1.")
     p.add_argument("dataset", metavar="DATASET", help="folder of session folders, or a dataset.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside every session)")
-    p.add_argument("--steps", default=_STEPS, metavar="LIST",
-                   help=f"comma-separated steps to run (default: {_STEPS})")
+    p.add_argument("--steps", default=None, metavar="LIST",
+                   help=f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
     p.add_argument("--workers", type=number(lo=1, hi=4096, integer=True), default=None, metavar="N",
                    help=f"worker processes of the local Dask cluster (default: one per CPU, here {os.cpu_count()})")
     p.add_argument("--scheduler", metavar="ADDRESS",
@@ -48,7 +48,9 @@ def run(args):
     if args.workers is not None and args.scheduler is not None:
         from sportspose.protocols.errors import InputError
         raise InputError("--workers sizes the local cluster; a running cluster (--scheduler) has its own workers")
-    steps = parse_steps(args.steps)
+    from sportspose.qa.batch.tasks import available_steps
+
+    steps = parse_steps(args.steps, available_steps()) if args.steps is not None else available_steps()
     options = BatchOptions(model=args.model, max_frames=args.max_frames,
                            qa=qa_options(resample_markers=args.resample, strip_prefix=not args.keep_prefix))
     result = run_batch(args.dataset, args.out, steps=steps, workers=args.workers, scheduler=args.scheduler,
