@@ -12,7 +12,24 @@ from scipy.ndimage import map_coordinates
 
 from sportspose.pipeline.calibration.board_print import board_image
 from sportspose.pipeline.camera.rotation import rodrigues_to_matrix
+from sportspose.protocols.board import CharucoBoard, ChessBoard, default_board
 from sportspose.protocols.errors import InputError
+
+
+def lab_board(kind):
+    """A board of each type sized for the synthetic 7-camera lab (about the paper's 800 x 550 mm).
+
+    "aruco": the paper's six markers; "charuco": 7 x 5 squares of 100 mm with
+    75 mm DICT_4X4_50 markers; "chessboard": 9 x 6 inner corners, 80 mm squares.
+    """
+    if kind == "charuco":
+        return CharucoBoard(dictionary="DICT_4X4_50", squares_x=7, squares_y=5, square_length_mm=100.0,
+                            marker_length_mm=75.0)
+    if kind == "chessboard":
+        return ChessBoard(inner_corners_x=9, inner_corners_y=6, square_length_mm=80.0)
+    if kind == "aruco":
+        return default_board()
+    raise InputError(f"board kind is {kind!r} but expected 'aruco', 'charuco' or 'chessboard'")
 
 
 def board_to_camera(camera, board_rotation, board_translation):
@@ -90,8 +107,9 @@ def render_board_view(camera, board, board_rotation, board_translation, *, textu
         X = (Hinv[0, 0] * xn + Hinv[0, 1] * yn + Hinv[0, 2]) / den
         Y = (Hinv[1, 0] * xn + Hinv[1, 1] * yn + Hinv[1, 2]) / den
         ppm = texture.shape[1] / board.size_mm[0]
-        mapx = (X * ppm - 0.5).astype(np.float32)
-        mapy = (Y * ppm - 0.5).astype(np.float32)
+        sx, sy = board.sheet_origin_mm                  # the sheet's top-left on the board plane
+        mapx = ((X - sx) * ppm - 0.5).astype(np.float32)
+        mapy = ((Y - sy) * ppm - 0.5).astype(np.float32)
         patch = cv2.remap(texture.astype(np.float32), mapx, mapy, cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
         inside = (patch >= 0) & (den > 0)
@@ -115,6 +133,7 @@ def _board_bbox(camera, board, R, t, *, pad):
     s = np.linspace(0.0, 1.0, 41)
     edge = np.concatenate([np.stack([s * W, 0 * s], -1), np.stack([W + 0 * s, s * H], -1),
                            np.stack([s * W, H + 0 * s], -1), np.stack([0 * s, s * H], -1)])
+    edge = edge + np.asarray(board.sheet_origin_mm, float)
     cam = np.column_stack([edge, np.zeros(len(edge))]) @ R.T + t
     if (cam[:, 2] <= 1.0).any():
         return None
