@@ -232,6 +232,11 @@ def test_bad_datasets_and_options_exit_2_naming_them(dataset, tmp_path, capsys):
     assert "is a session folder" in capsys.readouterr().err
     assert main(["batch", str(dataset), "--out", str(tmp_path / "o"), "--steps", "reconstruct,fly"]) == 2
     assert "unknown step 'fly'" in capsys.readouterr().err
+    assert main(["batch", str(dataset), "--out", str(tmp_path / "o"), "--model", str(tmp_path / "none.onnx")]) == 2
+    assert f"--model {tmp_path / 'none.onnx'}: file not found" in capsys.readouterr().err
+    assert main(["batch", str(dataset), "--out", str(tmp_path / "o"), "--workers", "2", "--scheduler",
+                 "tcp://127.0.0.1:1"]) == 2
+    assert "--workers sizes the local cluster" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
     assert "Traceback" not in capsys.readouterr().err
     with pytest.raises(InputError, match="no step"):

@@ -115,7 +115,10 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
-    check_output_dir(out, ds.inputs)
+    options = options or BatchOptions()
+    if options.model is not None and not Path(options.model).is_file():
+        raise InputError(f"--model {options.model}: file not found")
+    check_output_dir(out, ds.inputs + ((Path(options.model),) if options.model else ()))
     tasks = plan.plan_tasks(ds, tuple(steps) if steps is not None else available_steps())
     try:
         manifest = load_manifest(out)
@@ -125,7 +128,7 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
         manifest = {}                              # --force: an unreadable manifest is replaced
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
-    driver = _Driver(ds, out, tasks, manifest, options or BatchOptions(), force=force)
+    driver = _Driver(ds, out, tasks, manifest, options, force=force)
     with _connect(client, scheduler, workers, echo) as dask_client:
         driver.run(dask_client, progress=progress)
     result = BatchResult(out, driver.records, driver.failures, driver.counts)
