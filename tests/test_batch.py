@@ -31,7 +31,7 @@ from sportspose.qa.synth import subject_plan, write_dataset
 
 distributed = pytest.importorskip("distributed")
 
-STEPS_NO_DETECT = ("reconstruct", "qa", "stats")
+STEPS_NO_DETECT = ("reconstruct", "qa", "check-cameras", "stats")
 N_FRAMES = 30
 ACTS = ("tennis", "jump")
 
@@ -75,7 +75,10 @@ def test_results_are_byte_identical_to_the_commands_one_by_one(dataset, batch_ou
     ref = tmp_path / "ref"
     for name in names:
         assert main(["reconstruct", str(dataset / name), "--out", str(ref / name / "poses3d"), "--no-progress"]) == 0
-        assert main(["qa", str(dataset / name), "--out", str(ref / name / "qa")]) == 0
+        # with a check-cameras step, qa leaves the rig check to it
+        assert main(["qa", str(dataset / name), "--out", str(ref / name / "qa"), "--no-camera-check"]) == 0
+        assert main(["check-cameras", str(dataset / name), "--out", str(ref / name / "camera_check"),
+                     "--no-progress"]) == 0
     args = ["stats", *(str(ref / n / "poses3d") for n in names)]
     for n in names:
         args += ["--name", n]
@@ -87,12 +90,14 @@ def test_results_are_byte_identical_to_the_commands_one_by_one(dataset, batch_ou
         # qa alone reconstructed into qa/poses3d; the batch's qa scores the batch's own reconstruction
         theirs = {k: v for k, v in theirs.items() if not k.startswith("poses3d/")}
         assert _files(out / "sessions" / name / "qa") == theirs, name
+        checked = _files(out / "sessions" / name / "camera_check")
+        assert "camera_check.csv" in checked and checked == _files(ref / name / "camera_check"), name
     assert _files(out / "stats") == _files(ref / "stats")
     # Every task ran once, on the cluster's worker processes (not in the test process).
     tasks = _manifest(out)
     assert {r["action"] for r in tasks.values()} == {"ran"} and {r["status"] for r in tasks.values()} == {"done"}
     n_trials = sum(2 + len(acts) for _, _, acts in subject_plan(3, seed=3, activities=ACTS))
-    assert len(tasks) == n_trials + 3 + 1 + 1           # reconstructions, qa per subject, stats, report
+    assert len(tasks) == n_trials + 3 + 3 + 1 + 1       # reconstructions, qa and check-cameras per subject, ...
     assert result.counts == {"ran": len(tasks), "skipped": 0, "failed": 0}
     # The manifest's hashes are the files' sha256.
     rec = tasks["reconstruct/S02/tennis_01"]
@@ -161,7 +166,8 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
     assert killed, "no worker was killed"
     assert edited.counts["failed"] == 0, edited.failures
     ran = sorted(k for k, r in _manifest(copy).items() if r["action"] == "ran")
-    assert ran == ["qa/S01", "qa/S03", "reconstruct/S01/jump_01", "report", "stats"], (ran, edited.counts)
+    assert ran == ["check-cameras/S01", "qa/S01", "qa/S03", "reconstruct/S01/jump_01", "report", "stats"], \
+        (ran, edited.counts)
     assert lost.read_bytes() == (out / "sessions" / "S03" / "qa" / "per_joint.csv").read_bytes()
     client.wait_for_workers(2, timeout=60)                              # the nanny restarted it
     # --force redoes all.
@@ -185,8 +191,7 @@ def test_one_broken_session_is_recorded_and_the_others_complete(dataset, client,
     _break_camera(lab / "S02")
     (lab / "S03" / "trials" / "jump_01" / "keypoints2d.npz").write_bytes(b"not an npz")
     out = tmp_path / "out"
-    code = main(["batch", str(lab), "--out", str(out), "--steps", "reconstruct,qa,stats", "--no-progress",
-                 "--scheduler", client.scheduler.address])
+    code = main(["batch", str(lab), "--out", str(out), "--no-progress", "--scheduler", client.scheduler.address])
     assert code == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err and "failures, one line each" in err
@@ -198,9 +203,12 @@ def test_one_broken_session_is_recorded_and_the_others_complete(dataset, client,
         assert "\n" not in r["message"] and "Traceback" not in r["message"]
     assert set(by_session) == {"S02", "S03"}
     s02 = by_session["S02"]
-    assert {r["step"] for r in s02} == {"reconstruct", "qa"}
+    assert {r["step"] for r in s02} == {"reconstruct", "qa", "check-cameras"}
     assert all("cam_04" in r["message"] for r in s02 if r["step"] == "reconstruct")
-    assert [r["trial"] for r in by_session["S03"] if r["step"] == "reconstruct"] == ["jump_01"]
+    assert [(r["step"], r["trial"]) for r in by_session["S03"]] == [("reconstruct", "jump_01")]
+    # S03's rig check ran on its other trials and says which it left out
+    check = _manifest(out)["check-cameras/S03"]
+    assert check["status"] == "done" and check["summary"]["left_out"] == ["jump_01"]
     assert "keypoints2d.npz" in by_session["S03"][0]["message"]
     # S01 is complete; S03's other trials too; stats ran on every trial that was reconstructed.
     assert (out / "sessions" / "S01" / "qa" / "report.html").is_file()
@@ -270,7 +278,7 @@ def test_a_killed_run_is_finished_by_the_next(dataset, batch_out, client, tmp_pa
     out, first = batch_out
     mine = tmp_path / "out"
     cmd = [sys.executable, "-c", "import sys; from sportspose.qa.cli import main; sys.exit(main(sys.argv[1:]))",
-           "batch", str(dataset), "--out", str(mine), "--steps", "reconstruct,qa", "--workers", "1",
+           "batch", str(dataset), "--out", str(mine), "--steps", ",".join(STEPS_NO_DETECT), "--workers", "1",
            "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     manifest = mine / "batch_manifest.json"
@@ -292,10 +300,9 @@ def test_a_killed_run_is_finished_by_the_next(dataset, batch_out, client, tmp_pa
         proc.wait()
     assert proc.returncode == -signal.SIGKILL, f"the run ended by itself (exit {proc.returncode})"
     done_before = json.loads(manifest.read_text())["tasks"]
-    total = first.counts["ran"] - 1                  # no stats
+    total = first.counts["ran"]
     assert 3 <= len(done_before) < total, "the run was not killed mid-way"
-    result = run_batch(dataset, mine, steps=("reconstruct", "qa"), client=client, progress=False,
-                       echo=lambda _: None)
+    result = run_batch(dataset, mine, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
     tasks = _manifest(mine)
     assert sorted(k for k, r in tasks.items() if r["action"] == "skipped") == sorted(done_before)
     assert result.counts == {"ran": total - len(done_before), "skipped": len(done_before), "failed": 0}

@@ -25,11 +25,14 @@ def _mean_error(rec, truth):
 
 @pytest.fixture(scope="module")
 def accuracy():
-    """Mean 3D error (mm) per activity and method, with detector errors on and off."""
-    methods = {"full": {}, "paper": {"path_cost": "distance"}, "all": {"method": "all"},
-               "best": {"method": "best-subset"}, "floor": {"method": "all", "refine": False}}
+    """Mean 3D error (mm) per activity and method: the harsh detector profile, the one measured on real
+    detections (the default), and errors off."""
+    methods = {"full": {}, "paper": {"path_cost": "distance", "confidence_threshold": 0.5}, "all": {"method": "all"},
+               "best": {"method": "best-subset"}, "floor": {"method": "all", "refine": False},
+               "old": {"path_cost": "distance+reprojection", "confidence_threshold": 0.5}}
     out = {}
-    for errors_name, errors in (("on", DetectorErrors()), ("off", DetectorErrors.off())):
+    for errors_name, errors in (("on", DetectorErrors.harsh()), ("real", DetectorErrors()),
+                                ("off", DetectorErrors.off())):
         for act in ACCURACY_ACTIVITIES:
             tr = synth_trial(act, seed=3, errors=errors)
             for name, kw in methods.items():
@@ -48,6 +51,17 @@ def test_full_method_beats_baselines_with_detector_errors(accuracy, activity):
 
 
 @pytest.mark.parametrize("activity", ACCURACY_ACTIVITIES)
+def test_full_method_beats_all_cameras_with_real_detector_errors(accuracy, activity):
+    # The profile fitted to real OpenPose detections: constant offsets dominate and gross errors are
+    # rare, so the gain is small (3-4 %), and the former hand-set node cost (old) is worse than all
+    # cameras there, as on the real footage (issue #10).
+    full, all_, old = (accuracy["real", activity, k] for k in ("full", "all", "old"))
+    assert full <= 0.98 * all_, (full, all_)
+    assert old > 1.1 * all_, (old, all_)
+    assert full < accuracy["real", activity, "best"]
+
+
+@pytest.mark.parametrize("activity", ACCURACY_ACTIVITIES)
 def test_full_method_reaches_noise_floor_without_errors(accuracy, activity):
     # Noise floor: weighted DLT on all cameras of the noise-only detections + the same smoothing.
     full, floor = accuracy["off", activity, "full"], accuracy["off", activity, "floor"]
@@ -56,7 +70,7 @@ def test_full_method_reaches_noise_floor_without_errors(accuracy, activity):
 
 @pytest.fixture(scope="module")
 def small():
-    return synth_trial("jump", seed=5, n_frames=60, errors=DetectorErrors())
+    return synth_trial("jump", seed=5, n_frames=60, errors=DetectorErrors.harsh())
 
 
 def test_provenance_fields(small):
@@ -281,12 +295,14 @@ def test_reconstruction_refinement_lowers_reprojection_error(small):
     assert np.nanmedian(np.linalg.norm(on.unsmoothed - off.unsmoothed, axis=-1)) > 0.1    # mm: it does move
 
 
-def test_chosen_subsets_never_use_a_dropped_camera(small):
-    # Fig. 2 wired into the trial: per frame and joint, the up to two least
-    # confident cameras below the threshold are out of every candidate.
+@pytest.mark.parametrize("path_cost", ["distance", "distance+reprojection"])
+def test_chosen_subsets_never_use_a_dropped_camera(small, path_cost):
+    # Fig. 2 wired into the trial (the paper's rule, threshold 0.5): per frame and
+    # joint, the up to two least confident cameras below it are out of every candidate.
     from sportspose.pipeline.reconstruction.triangulation import select_cameras
     kp = small.keypoints2d
-    rec = reconstruct_trial(kp, small.rig, fps=small.fps)
+    rec = reconstruct_trial(kp, small.rig, fps=small.fps,
+                            params=ReconstructionParams(confidence_threshold=0.5, path_cost=path_cost))
     conf = np.moveaxis(kp[..., 2], 1, 2)                                          # (F, J, C)
     seen = np.isfinite(np.moveaxis(kp[..., 0], 1, 2)) & (conf > 0)
     kept = select_cameras(conf, seen, threshold=0.5)
@@ -296,15 +312,54 @@ def test_chosen_subsets_never_use_a_dropped_camera(small):
     assert not (bits & dropped).any()
 
 
+def test_robust_cost_leaves_out_exactly_the_outlier_cameras(small):
+    # The default: the cameras used at each point are the seen ones within tau sigma of it
+    # (residuals computed here with OpenCV), so every camera left out is an outlier there.
+    # Where no two cameras agree, the path's chosen subset stays: rare.
+    import cv2
+    from sportspose.pipeline.reconstruction.path_cost import outlier_threshold
+    kp = small.keypoints2d
+    params = ReconstructionParams(refine=False, smooth=False)
+    rec = reconstruct_trial(kp, small.rig, fps=small.fps, params=params)
+    sigma, tau = rec.noise.sigma_px, outlier_threshold(params.outlier_significance)
+    assert 1.8 < sigma < 2.8                             # the synthetic detector's 2 px, from the trial alone
+    used = (rec.subsets[..., None] >> np.arange(7)) & 1 == 1                      # (F, J, C)
+    seen = np.moveaxis(np.isfinite(kp[..., 0]) & (kp[..., 2] > 0), 1, 2)
+    has = rec.subsets > 0
+    r = np.empty(used.shape)
+    for c, cam in enumerate(small.rig):
+        pts = np.where(has[..., None], rec.unsmoothed, 0.0).reshape(-1, 3)
+        K, D = np.asarray(cam.matrix), np.asarray(cam.distortion)
+        proj = cv2.projectPoints(pts, cam.rotation, cam.translation, K, D)[0].reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(proj, K, D, P=K).reshape(rec.subsets.shape + (2,))
+        obs = cv2.undistortPoints(np.nan_to_num(kp[:, c, :, :2]).reshape(-1, 1, 2), K, D, P=K)
+        r[..., c] = np.linalg.norm(ideal - obs.reshape(ideal.shape), axis=-1)      # ideal-image px
+    agree = seen & (r <= tau * sigma)
+    settled = has & (agree.sum(axis=-1) >= 2)
+    assert (has & ~settled).sum() <= 0.005 * has.sum()
+    np.testing.assert_array_equal(used[settled], agree[settled])
+    left_out = (seen & ~used)[settled].sum()
+    assert left_out > 0.02 * seen[settled].sum()        # the swaps, strays and occluded points are left out
+
+
 def _whole_trial_choice(xy, conf, active, cameras, params):
-    """Reference: the path over every frame's candidates held at once (before streaming)."""
+    """Reference: the path over every frame's candidates held at once (before streaming).
+
+    Returns the choice, its points, the subsets, and each joint's total path cost
+    of a choice (float64, Eq. 1 edges + node costs) to tell float32 ties apart.
+    """
+    from sportspose.pipeline.reconstruction.path_cost import estimate_noise, msac_node_cost, outlier_threshold
     from sportspose.pipeline.reconstruction.reconstruct import _focal
-    from sportspose.pipeline.reconstruction.temporal_path import shortest_path
+    from sportspose.pipeline.reconstruction.temporal_path import path_cost, shortest_path
     from sportspose.pipeline.reconstruction.triangulation import camera_subsets, triangulate_candidates
     subsets = camera_subsets(xy.shape[2], min_size=params.min_cameras)
-    cand = triangulate_candidates(xy, conf, active, cameras.extrinsics, _focal(cameras),
-                                  subsets=subsets, chunk_frames=params.chunk_frames)
+    P, focal = cameras.extrinsics, _focal(cameras)
+    cand = triangulate_candidates(xy, conf, active, P, focal, subsets=subsets, chunk_frames=params.chunk_frames)
     node = None
+    if params.path_cost == "robust":
+        noise = estimate_noise(xy, conf, active, P, focal, significance=params.outlier_significance)
+        node = msac_node_cost(cand.points, cand.valid, xy, active, P, focal, noise,
+                              outlier_threshold(params.outlier_significance))
     if params.path_cost == "distance+reprojection":
         left_out = active.sum(axis=2)[..., None] - subsets.sum(axis=1)
         node = params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
@@ -312,17 +367,20 @@ def _whole_trial_choice(xy, conf, active, cameras, params):
     choice = shortest_path(cand.points, cand.valid, node_cost=node)
     has = choice >= 0
     pts = np.take_along_axis(cand.points, np.where(has, choice, 0)[..., None, None], axis=2)[:, :, 0]
-    return choice, np.where(has[..., None], pts, np.nan), subsets
+    return choice, np.where(has[..., None], pts, np.nan), subsets, lambda c: path_cost(cand.points, c, node_cost=node)
 
 
-@pytest.mark.parametrize("kw", [{}, {"path_cost": "distance"}, {"chunk_frames": 5, "min_cameras": 3}])
+@pytest.mark.parametrize("kw", [{}, {"path_cost": "distance", "confidence_threshold": 0.5},
+                                {"chunk_frames": 5, "min_cameras": 3, "path_cost": "distance+reprojection",
+                                 "confidence_threshold": 0.5}])
 def test_streamed_path_equals_whole_trial_path(kw):
     # 300 frames = several streamed blocks; a joint unseen for a while splits its
     # path into segments; the streamed choice and recomputed points must be the
-    # whole-trial ones exactly.
+    # whole-trial ones exactly, but for float32 ties: joints whose two paths cost
+    # the same to 2e-5 (relative: float32 sums over 300 frames) are both shortest paths.
     from sportspose.pipeline.reconstruction import reconstruct as rc
     from sportspose.pipeline.reconstruction.triangulation import select_cameras
-    tr = synth_trial("tennis", seed=7, n_frames=300, errors=DetectorErrors())
+    tr = synth_trial("tennis", seed=7, n_frames=300, errors=DetectorErrors.harsh())
     kp = tr.keypoints2d.copy()
     kp[100:130, 2:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 2 cameras: a 2-camera segment
     kp[150:170, 1:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 1: no candidate, a break
@@ -334,13 +392,21 @@ def test_streamed_path_equals_whole_trial_path(kw):
     xy = tr.rig.undistort(np.where(seen[..., None], per_point[..., :2], np.nan))
     active = select_cameras(conf, seen, threshold=params.confidence_threshold,
                             max_dropped=params.max_dropped_cameras, min_cameras=params.min_cameras)
-    choice_ref, pts_ref, subsets = _whole_trial_choice(xy, conf, active, tr.rig, params)
-    pts, used = rc._choose("subsets", xy, conf, seen, tr.rig, params)
+    choice_ref, pts_ref, subsets, total = _whole_trial_choice(xy, conf, active, tr.rig, params)
+    choice, _ = rc._path_choice(xy, conf, active, tr.rig, subsets, params)
+    np.testing.assert_array_equal(choice >= 0, choice_ref >= 0)
+    differ = (choice != choice_ref).any(axis=0)                                     # joints
+    assert differ.sum() <= 3 and (choice != choice_ref).mean() < 1e-3
+    np.testing.assert_allclose(total(choice)[differ], total(choice_ref)[differ], rtol=2e-5)   # float32 sums
+    choice_ref = np.where(differ, choice, choice_ref)          # a tie: both are shortest paths
     has = choice_ref >= 0
     assert not has[150:170, JOINT_INDEX["left_wrist"]].any() and has.mean() > 0.95
-    np.testing.assert_array_equal(used, subsets[np.where(has, choice_ref, 0)] & has[..., None])
-    np.testing.assert_array_equal(np.isnan(pts), np.isnan(pts_ref))
-    np.testing.assert_allclose(pts[has], pts_ref[has], rtol=0, atol=1e-9)
+    if params.path_cost != "robust":        # robust re-solves over the consensus (its own test)
+        pts, used, _ = rc._choose("subsets", xy, conf, seen, tr.rig, params)
+        np.testing.assert_array_equal(used, subsets[np.where(has, choice_ref, 0)] & has[..., None])
+        np.testing.assert_array_equal(np.isnan(pts), np.isnan(pts_ref))
+        same = has & ~differ[None, :]
+        np.testing.assert_allclose(pts[same], pts_ref[same], rtol=0, atol=1e-9)
     # The whole reconstruction then follows from those points: spot-check it.
     rec = reconstruct_trial(kp, tr.rig, fps=tr.fps, params=params)
     np.testing.assert_array_equal(rec.subsets > 0, has)

@@ -31,6 +31,7 @@ from sportspose.protocols.activities import activity_label
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
+from sportspose.qa.validation.camera_check import ALL_TRIALS
 from sportspose.qa.validation.report import _img  # the QA report's embedded PNG, shared
 from sportspose.qa.validation.tables import METRICS, PER_ACTIVITY_COLUMNS, PER_JOINT_COLUMNS, TOTAL
 
@@ -382,6 +383,8 @@ def _camera_section(sessions, cameras):
     flagged = np.zeros_like(mean, dtype=bool)
     for i, n in enumerate(names):
         t = cameras[n]
+        pooled = t[t["trial"].astype(str) == ALL_TRIALS]
+        t = pooled if len(pooled) else t            # check-cameras pools every trial in rows of its own
         for j, c in enumerate(cams):
             rows = t[t["camera"].astype(str) == c]
             w, v = rows["points"].to_numpy(dtype=float), rows["mean_px"].to_numpy(dtype=float)
@@ -393,8 +396,8 @@ def _camera_section(sessions, cameras):
             for i, n in enumerate(names)]
     classes = [[None, *("bad" if flagged[i, j] else None for j in range(len(cams)))] for i in range(len(names))]
     text = _table(["subject", *map(html.escape, cams)], rows, cell_classes=classes)
-    text += ('<p class="note">Mean held-out reprojection error (px) of each camera, every trial reconstructed '
-             "without it (points-weighted over trials); a camera flagged an outlier by check-cameras in any "
-             "trial is marked.</p>")
+    text += ('<p class="note">Mean held-out reprojection error (px) of each camera over every trial, each '
+             "reconstructed without it (camera_check.csv); a camera that check-cameras flags is marked "
+             "outlier.</p>")
     return text + _img(_heatmap(mean, names, cams, title="Held-out reprojection error per subject and camera",
                                 unit="mean px", flagged=flagged), "camera check per subject")

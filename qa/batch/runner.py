@@ -51,8 +51,10 @@ class BatchOptions:
     reconstruction: object = None
     qa: dict = field(default_factory=qa_options)
     stats: dict = field(default_factory=dict)
+    check_cameras: dict = field(default_factory=dict)
 
-    def per_step(self):
+    def per_step(self, steps=()):
+        """Options per step; with a check-cameras step, qa leaves the rig check to it (run once per session)."""
         from dataclasses import asdict
 
         from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams
@@ -63,10 +65,13 @@ class BatchOptions:
         stats = {"n_poses": DEFAULT_N_POSES, "seed": 0, "subsample": True, "n_sides": DEFAULT_N_SIDES,
                  "cutoff_hz": DEFAULT_CUTOFF_HZ}
         stats.update(self.stats)
+        check = {"min_confidence": None, "ablation": True}
+        check.update(self.check_cameras)
+        qa = dict(self.qa, camera_check=False) if "check-cameras" in steps else dict(self.qa)
         return {"detect": {"model": str(Path(self.model).resolve()) if self.model else None,
                            "max_frames": self.max_frames},
                 "reconstruct": asdict(self.reconstruction or ReconstructionParams()),
-                "qa": self.qa, "stats": stats}
+                "qa": qa, "check-cameras": check, "stats": stats}
 
 
 @dataclass
@@ -119,7 +124,8 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
     if options.model is not None and not Path(options.model).is_file():
         raise InputError(f"--model {options.model}: file not found")
     check_output_dir(out, ds.inputs + ((Path(options.model),) if options.model else ()))
-    tasks = plan.plan_tasks(ds, tuple(steps) if steps is not None else available_steps())
+    steps = tuple(steps) if steps is not None else available_steps()
+    tasks = plan.plan_tasks(ds, steps)
     try:
         manifest = load_manifest(out)
     except InputError:
@@ -128,7 +134,7 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
         manifest = {}                              # --force: an unreadable manifest is replaced
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
-    driver = _Driver(ds, out, tasks, manifest, options, force=force)
+    driver = _Driver(ds, out, tasks, manifest, options, steps=steps, force=force)
     with _connect(client, scheduler, workers, echo) as dask_client:
         driver.run(dask_client, progress=progress)
     result = BatchResult(out, driver.records, driver.failures, driver.counts)
@@ -191,13 +197,13 @@ def _connect(client, scheduler, workers, echo):
 class _Driver:
     """The client's walk over the graph: readiness, specs, records, the manifest and the error list."""
 
-    def __init__(self, ds, out, tasks, manifest, options, *, force):
+    def __init__(self, ds, out, tasks, manifest, options, *, steps, force):
         self.ds, self.out, self.tasks, self.force = ds, out, tasks, force
         self.by_key = {t.key: t for t in tasks}
         self.entries = {e.name: e for e in ds.sessions}
         self.manifest = dict(manifest)       # every record, this run's replacing the last run's
         self.previous = manifest
-        self.options = options.per_step()
+        self.options = options.per_step(steps)
         self.records = {}                     # this run's
         self.failures = []
         self.counts = {"ran": 0, "skipped": 0, "failed": 0}
@@ -354,6 +360,9 @@ class _Driver:
                 item[label] = "none" if rec is None else rec["status"]
                 if step == "qa" and rec is not None:
                     item["summary"] = rec.get("summary", {})
+            if item["camera_check"] == "none" and item["qa"] == "done" \
+                    and (self.out / item["qa_dir"] / "camera_check.csv").is_file():
+                item["camera_check"], item["camera_check_dir"] = "done", item["qa_dir"]   # qa's own rig check
             sessions.append(item)
         stats = self.records.get("stats")
         return {"title": self.ds.title, "sessions": sessions,

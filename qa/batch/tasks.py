@@ -203,6 +203,7 @@ def _qa(spec):
 
     def run():
         result = run_qa(session, out, thresholds=thresholds, progress=False, **opts)
+        outputs.extend(Path(p) for p in result.files.values() if Path(p) not in outputs)
         outputs.extend(p for p in sorted((out / "poses3d").rglob("poses3d.npz")) if p not in outputs)
         v = result.verdict
         return {"subject": session.subject, "verdict": v.status, "line": v.line(),
@@ -249,21 +250,44 @@ def _report(spec):
 
 
 def _check_cameras(spec):
-    raise InputError("check-cameras is not available in this installation")
+    from sportspose.qa.validation.camera_report import check_session_cameras
+
+    session = _session(spec)
+    files = spec.get("files") or {}
+    failed = set(files.get("failed", ()))
+    session = session.with_trial_files(keypoints2d=files.get("keypoints2d", {}))
+    trials = [t for t in session.trials if t.keypoints2d is not None and t.name not in failed]
+    if not trials:
+        raise InputError(f"{session.source}: no trial has keypoints2d to check the cameras on"
+                         + (f" (the detection of {', '.join(sorted(failed))} failed)" if failed else ""))
+    opts = spec["options"]["check-cameras"]
+    out = plan.camera_check_dir(spec["out"], spec["session"])
+    names = [t.name for t in trials]
+    outputs = [out / f for f in ("camera_check.csv", "camera_check_joints.csv", "report.html")]
+
+    def run():
+        # every trial with keypoints2d, as the command does; named only when some are left out
+        check, _, written = check_session_cameras(session, out, trials=names if failed else None, progress=False,
+                                                  **opts)
+        outputs.extend(p for p in written.values() if p not in outputs)
+        return {"flagged": list(check.flagged), "left_out": sorted(failed), "notes": list(check.notes)}
+
+    inputs = [session.calibration] + [t.keypoints2d for t in trials]
+    return Work(inputs, {"check": opts, "trials": names}, outputs, run)
 
 
 def available_steps():
-    """The steps of :data:`.plan.STEPS` whose command this installation has."""
-    return tuple(s for s in plan.STEPS if s != "check-cameras")
+    """The steps of :data:`.plan.STEPS` (each has its command in this installation)."""
+    return plan.STEPS
 
 
 _STEPS = {"detect": _detect, "reconstruct": _reconstruct, "qa": _qa, "check-cameras": _check_cameras,
           "stats": _stats, plan.REPORT: _report}
 
 
-def qa_options(*, thresholds=None, resample_markers=False, strip_prefix=True, max_lag=10):
-    """The ``qa`` options of a batch, as the spec carries them."""
+def qa_options(*, thresholds=None, resample_markers=False, strip_prefix=True, max_lag=10, camera_check=True):
+    """The ``qa`` options of a batch, as the spec carries them (``camera_check``: ``qa``'s own rig check)."""
     from sportspose.qa.validation.report import Thresholds
 
     return {"thresholds": asdict(thresholds or Thresholds()), "resample_markers": bool(resample_markers),
-            "strip_prefix": bool(strip_prefix), "max_lag": int(max_lag)}
+            "strip_prefix": bool(strip_prefix), "max_lag": int(max_lag), "camera_check": bool(camera_check)}
