@@ -205,7 +205,8 @@ def test_one_broken_session_is_recorded_and_the_others_complete(dataset, client,
     s02 = by_session["S02"]
     assert {r["step"] for r in s02} == {"reconstruct", "qa", "check-cameras"}
     assert all("cam_04" in r["message"] for r in s02 if r["step"] == "reconstruct")
-    assert [(r["step"], r["trial"]) for r in by_session["S03"]] == [("reconstruct", "jump_01")]
+    assert [(r["step"], r["trial"]) for r in by_session["S03"]] == [("reconstruct", "jump_01"), ("qa", "")]
+    assert "not run: the earlier steps of trial(s) jump_01 failed" in by_session["S03"][1]["message"]
     # S03's rig check ran on its other trials and says which it left out
     check = _manifest(out)["check-cameras/S03"]
     assert check["status"] == "done" and check["summary"]["left_out"] == ["jump_01"]
@@ -321,7 +322,14 @@ def test_dataset_report_has_every_subject_and_renders_in_chromium(batch_out, tmp
     assert {"sessions/S01/qa/report.html", "sessions/S02/qa/report.html", "sessions/S03/qa/report.html"} <= set(links)
     assert all((out / link).is_file() for link in links)
     assert not re.search(r"(src|href)=\"(https?:)?//", text)
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 3     # errors, subject x joint, cameras
+    assert "sessions/S02/camera_check/report.html" in links
+    # The camera table holds each subject's pooled held-out error of camera_check.csv; no camera is flagged.
+    check = pd.read_csv(out / "sessions" / "S02" / "camera_check" / "camera_check.csv")
+    pooled = check[check["trial"] == "all"].set_index("camera")
+    row = re.search(r'camera_check/report.html">S02</a></td>(.*?)</tr>', text).group(1)
+    cells = re.findall(r"<td[^>]*>([^<]*)</td>", row)
+    assert cells == [f"{pooled.loc[c, 'mean_px']:.2f}" for c in pooled.index] and len(cells) == 7
     totals = pd.read_csv(out / "dataset_table.csv", keep_default_na=False)
     worst = totals[(totals["row"] == "subject") & (totals["activity"] == "Total")].sort_values(
         "mean_error_mm", ascending=False)["subject"].iloc[0]

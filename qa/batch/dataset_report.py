@@ -392,7 +392,13 @@ def _camera_section(sessions, cameras):
             if ok.any():
                 mean[i, j] = float((v[ok] * w[ok]).sum() / w[ok].sum())
             flagged[i, j] = bool((rows["flag"].astype(str) == "outlier").any())
-    rows = [[html.escape(n), *(_f(mean[i, j], 2) + (" outlier" if flagged[i, j] else "") for j in range(len(cams)))]
+    dirs = {s["name"]: s.get("camera_check_dir") for s in sessions}
+
+    def link(n):
+        report = dirs.get(n) and f"{dirs[n]}/report.html"
+        return f'<a href="{html.escape(report)}">{html.escape(n)}</a>' if report else html.escape(n)
+
+    rows = [[link(n), *(_f(mean[i, j], 2) + (" outlier" if flagged[i, j] else "") for j in range(len(cams)))]
             for i, n in enumerate(names)]
     classes = [[None, *("bad" if flagged[i, j] else None for j in range(len(cams)))] for i in range(len(names))]
     text = _table(["subject", *map(html.escape, cams)], rows, cell_classes=classes)

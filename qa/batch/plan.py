@@ -2,7 +2,8 @@
 
 Per trial: ``detect`` (trials with videos) and ``reconstruct`` (trials with
 keypoints2d or videos). Per session: ``qa`` (sessions with markers) and
-``check-cameras``, each after that session's trials. Once: ``stats`` after
+``check-cameras``, each after that session's trials (check-cameras leaves out
+a trial whose detection or reconstruction failed, and says so). Once: ``stats`` after
 every reconstruction, and ``report`` (``dataset_table.csv``,
 ``dataset_report.html``) after everything else.
 
@@ -108,8 +109,8 @@ def plan_tasks(dataset, steps):
             session_keys.append(key)
         if "check-cameras" in steps:
             key = f"check-cameras/{entry.name}"
-            tasks.append(Task(key, "check-cameras", entry.name,
-                              deps=tuple(k for k in trial_keys if k.startswith("detect/"))))
+            # after the trials too: a trial whose detection or reconstruction failed is left out of the check
+            tasks.append(Task(key, "check-cameras", entry.name, deps=tuple(trial_keys)))
             session_keys.append(key)
     if "stats" in steps and recon_keys:
         tasks.append(Task("stats", "stats", deps=tuple(recon_keys)))

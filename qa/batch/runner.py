@@ -332,7 +332,7 @@ class _Driver:
                                         if d.startswith("reconstruct/") and self._outputs(d)}
         elif task.step == "check-cameras":
             spec["files"]["keypoints2d"] = {self.by_key[d].trial: self._outputs(d)[0] for d in task.deps
-                                            if self._outputs(d)}
+                                            if d.startswith("detect/") and self._outputs(d)}
             spec["files"]["failed"] = self._failed_trials(task.session)
         elif task.step == "stats":
             datasets, failed = {}, []
