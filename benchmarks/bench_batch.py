@@ -2,8 +2,8 @@
 
 Writes a synthetic dataset (``--subjects`` subjects, the natural trial lengths
 unless ``--frames``), then, on a LocalCluster of worker processes started
-outside the timings, runs the batch (reconstruct, qa, stats and the dataset
-report) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
+outside the timings, runs the batch (reconstruct, qa, check-cameras, stats and
+the dataset report) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
 
 - the median wall time per worker count, frames per second, the speed-up;
 - the same work as the commands one by one in this process (the peer);
@@ -48,13 +48,16 @@ def _timed(fn):
 
 def _one_by_one(dataset, out):
     """The same work as commands, in this process, subject after subject: qa (which reconstructs
-    every trial into --poses3d-dir), then stats over those reconstructions."""
+    every trial into --poses3d-dir) without its rig check, check-cameras, then stats over the
+    reconstructions."""
     from sportspose.qa.cli import main
 
     names = sorted(p.name for p in dataset.iterdir() if (p / "session.toml").is_file())
     for n in names:
         assert main(["qa", str(dataset / n), "--out", str(out / n / "qa"), "--poses3d-dir",
-                     str(out / n / "poses3d")]) == 0
+                     str(out / n / "poses3d"), "--no-camera-check"]) == 0
+        assert main(["check-cameras", str(dataset / n), "--out", str(out / n / "camera_check"),
+                     "--no-progress"]) == 0
     args = ["stats", *(str(out / n / "poses3d") for n in names)]
     for n in names:
         args += ["--name", n]
@@ -74,7 +77,7 @@ def main():
     from sportspose.qa.batch.runner import run_batch
     from sportspose.qa.synth import write_dataset
 
-    steps = ("reconstruct", "qa", "stats")
+    steps = ("reconstruct", "qa", "check-cameras", "stats")      # the default without videos
     load_before = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:
