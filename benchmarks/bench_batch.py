@@ -2,8 +2,8 @@
 
 Writes a synthetic dataset (``--subjects`` subjects, the natural trial lengths
 unless ``--frames``), then, on a LocalCluster of worker processes started
-outside the timings, runs the batch (reconstruct, qa, check-cameras, stats and
-the dataset report) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
+outside the timings, runs the batch (reconstruct, qa without its rig check,
+stats and the dataset report; ``--check-cameras`` adds that step) ``--runs`` times into fresh folders with 1 and with 2 workers. Prints
 
 - the median wall time per worker count, frames per second, the speed-up;
 - the same work as the commands one by one in this process (the peer);
@@ -46,18 +46,18 @@ def _timed(fn):
     return time.perf_counter() - t0, out
 
 
-def _one_by_one(dataset, out):
+def _one_by_one(dataset, out, check_cameras):
     """The same work as commands, in this process, subject after subject: qa (which reconstructs
-    every trial into --poses3d-dir) without its rig check, check-cameras, then stats over the
-    reconstructions."""
+    every trial into --poses3d-dir) without its rig check, check-cameras if asked, then stats."""
     from sportspose.qa.cli import main
 
     names = sorted(p.name for p in dataset.iterdir() if (p / "session.toml").is_file())
     for n in names:
         assert main(["qa", str(dataset / n), "--out", str(out / n / "qa"), "--poses3d-dir",
                      str(out / n / "poses3d"), "--no-camera-check"]) == 0
-        assert main(["check-cameras", str(dataset / n), "--out", str(out / n / "camera_check"),
-                     "--no-progress"]) == 0
+        if check_cameras:
+            assert main(["check-cameras", str(dataset / n), "--out", str(out / n / "camera_check"),
+                         "--no-progress"]) == 0
     args = ["stats", *(str(out / n / "poses3d") for n in names)]
     for n in names:
         args += ["--name", n]
@@ -70,14 +70,19 @@ def main():
     ap.add_argument("--runs", type=int, default=3, help="runs per worker count (default 3)")
     ap.add_argument("--frames", type=int, default=None, help="frames per trial (default: natural lengths)")
     ap.add_argument("--no-peer", action="store_true", help="skip the commands-one-by-one baseline")
+    ap.add_argument("--check-cameras", action="store_true",
+                    help="also the check-cameras step (7 held-out reconstructions per trial and the ablation: "
+                         "about 8x the reconstruction work)")
     args = ap.parse_args()
 
     import distributed
 
-    from sportspose.qa.batch.runner import run_batch
+    from sportspose.qa.batch.runner import BatchOptions, run_batch
+    from sportspose.qa.batch.tasks import qa_options
     from sportspose.qa.synth import write_dataset
 
-    steps = ("reconstruct", "qa", "check-cameras", "stats")      # the default without videos
+    steps = ("reconstruct", "qa", "check-cameras", "stats") if args.check_cameras else ("reconstruct", "qa", "stats")
+    options = BatchOptions(qa=qa_options(camera_check=False))        # qa --no-camera-check
     load_before = os.getloadavg()
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:
@@ -103,7 +108,7 @@ def main():
                     out = tmp / f"out_{n_workers}_{r}"
                     cpu0 = sum(client.run(_cpu_seconds).values())
                     wall, result = _timed(lambda: run_batch(dataset, out, steps=steps, client=client,
-                                                            progress=False, echo=lambda _: None))
+                                                            options=options, progress=False, echo=lambda _: None))
                     cores.append((sum(client.run(_cpu_seconds).values()) - cpu0) / wall)
                     assert result.exit_code == 0, result.failures
                     times.append(wall)
@@ -111,7 +116,8 @@ def main():
                 if n_workers == 2:
                     last = (out, result)
                     skip_wall, skipped = _timed(lambda: run_batch(dataset, out, steps=steps, client=client,
-                                                                  progress=False, echo=lambda _: None))
+                                                                  options=options, progress=False,
+                                                                  echo=lambda _: None))
                     assert skipped.counts["skipped"] == len(skipped.records)
                     noop = []
                     for _ in range(3):
@@ -152,7 +158,7 @@ def main():
 
         if not args.no_peer:
             with contextlib.redirect_stdout(io.StringIO()):
-                peer, _ = _timed(lambda: _one_by_one(dataset, tmp / "peer"))
+                peer, _ = _timed(lambda: _one_by_one(dataset, tmp / "peer", args.check_cameras))
             print(f"peer, the commands one by one in one process: {peer:.2f} s; batch --workers 2 is "
                   f"{peer / statistics.median(walls[2]):.2f}x faster, --workers 1 "
                   f"{peer / statistics.median(walls[1]):.2f}x")

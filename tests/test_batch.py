@@ -170,6 +170,14 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
         (ran, edited.counts)
     assert lost.read_bytes() == (out / "sessions" / "S03" / "qa" / "per_joint.csv").read_bytes()
     client.wait_for_workers(2, timeout=60)                              # the nanny restarted it
+    # Other reconstruction parameters redo every reconstruction and what reads poses3d; not the rig check.
+    from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams
+    from sportspose.qa.batch.runner import BatchOptions
+    run_batch(lab, copy, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
+              options=BatchOptions(reconstruction=ReconstructionParams(cutoff_hz=5.0)))
+    ran = {k.split("/")[0] for k, r in _manifest(copy).items() if r["action"] == "ran"}
+    skipped = {k.split("/")[0] for k, r in _manifest(copy).items() if r["action"] == "skipped"}
+    assert ran == {"reconstruct", "qa", "stats", "report"} and skipped == {"check-cameras"}
     # --force redoes all.
     forced = run_batch(lab, copy, steps=("reconstruct",), client=client, force=True, progress=False,
                        echo=lambda _: None)

@@ -175,13 +175,6 @@ def _reconstruct(spec):
                 [out / trial.name / "poses3d.npz"], run)
 
 
-def _not_run_after(spec, needed):
-    failed = sorted(set((spec.get("files") or {}).get("failed", ())) & set(needed))
-    if failed:
-        raise InputError(f"not run: the earlier steps of trial(s) {', '.join(failed)} failed "
-                         "(see their lines in batch_errors.csv)")
-
-
 def _qa(spec):
     from sportspose.qa.validation.report import Thresholds
     from sportspose.qa.validation.workbench import run_qa
@@ -189,15 +182,16 @@ def _qa(spec):
     session = _session(spec)
     opts = dict(spec["options"]["qa"])
     thresholds = Thresholds(**opts.pop("thresholds", {}))
-    used = [t for t in session.trials if t.markers is not None and t.kind in ("calibration", "evaluation")]
-    _not_run_after(spec, [t.name for t in used])
-    poses = {k: v for k, v in (spec.get("files") or {}).get("poses3d", {}).items()}
+    poses = dict((spec.get("files") or {}).get("poses3d", {}))
     session = session.with_trial_files(poses3d=poses)
+    used = [t for t in session.trials if t.markers is not None and t.kind in ("calibration", "evaluation")]
     out = plan.qa_dir(spec["out"], spec["session"])
     inputs = [session.source] + ([session.markerset] if session.markerset else [])
     for t in used:
         inputs.append(t.markers)
         inputs += [t.poses3d] if t.poses3d is not None else [t.keypoints2d, session.calibration]
+    if opts.get("camera_check"):          # qa's own rig check reads every trial's keypoints2d
+        inputs += [session.calibration] + [t.keypoints2d for t in session.trials]
     inputs = [p for p in dict.fromkeys(inputs) if p is not None]
     outputs = [out / name for name in ("per_activity.csv", "per_joint.csv", "protocol_fit.csv", "report.html")]
 
