@@ -25,13 +25,14 @@ import pytest
 from sportspose.protocols.errors import InputError
 from sportspose.qa.batch.dataset import load_batch_dataset
 from sportspose.qa.batch.plan import STEPS, parse_steps
-from sportspose.qa.batch.runner import run_batch
+from sportspose.qa.batch.runner import BatchOptions, run_batch
 from sportspose.qa.cli import main
 from sportspose.qa.synth import subject_plan, write_dataset
 
 distributed = pytest.importorskip("distributed")
 
 STEPS_NO_DETECT = ("reconstruct", "qa", "check-cameras", "stats")
+NO_ABLATION = {"ablation": False}          # the rig check without the ablation: shorter tests
 N_FRAMES = 30
 ACTS = ("tennis", "jump")
 
@@ -56,7 +57,8 @@ def dataset(tmp_path_factory):
 @pytest.fixture(scope="module")
 def batch_out(dataset, client, tmp_path_factory):
     out = tmp_path_factory.mktemp("batch") / "out"
-    result = run_batch(dataset, out, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
+    result = run_batch(dataset, out, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
+                       options=BatchOptions(check_cameras=NO_ABLATION))
     assert result.exit_code == 0, result.failures
     return out, result
 
@@ -78,7 +80,7 @@ def test_results_are_byte_identical_to_the_commands_one_by_one(dataset, batch_ou
         # with a check-cameras step, qa leaves the rig check to it
         assert main(["qa", str(dataset / name), "--out", str(ref / name / "qa"), "--no-camera-check"]) == 0
         assert main(["check-cameras", str(dataset / name), "--out", str(ref / name / "camera_check"),
-                     "--no-progress"]) == 0
+                     "--no-progress", "--no-ablation"]) == 0
     args = ["stats", *(str(ref / n / "poses3d") for n in names)]
     for n in names:
         args += ["--name", n]
@@ -132,7 +134,8 @@ def test_dataset_table_is_each_subjects_table2_then_mean_and_sd(batch_out):
 def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, batch_out, client, tmp_path):
     out, first = batch_out
     before = _files(out / "sessions")
-    again = run_batch(dataset, out, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
+    again = run_batch(dataset, out, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
+                       options=BatchOptions(check_cameras=NO_ABLATION))
     tasks = _manifest(out)
     assert {r["action"] for r in tasks.values()} == {"skipped"} and len(tasks) == first.counts["ran"]
     assert again.counts == {"ran": 0, "skipped": len(tasks), "failed": 0}
@@ -161,7 +164,8 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
 
     killer = threading.Thread(target=kill_a_busy_worker)
     killer.start()
-    edited = run_batch(lab, copy, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
+    edited = run_batch(lab, copy, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
+                       options=BatchOptions(check_cameras=NO_ABLATION))
     killer.join()
     assert killed, "no worker was killed"
     assert edited.counts["failed"] == 0, edited.failures
@@ -172,9 +176,8 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
     client.wait_for_workers(2, timeout=60)                              # the nanny restarted it
     # Other reconstruction parameters redo every reconstruction and what reads poses3d; not the rig check.
     from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams
-    from sportspose.qa.batch.runner import BatchOptions
     run_batch(lab, copy, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
-              options=BatchOptions(reconstruction=ReconstructionParams(cutoff_hz=5.0)))
+              options=BatchOptions(reconstruction=ReconstructionParams(cutoff_hz=5.0), check_cameras=NO_ABLATION))
     ran = {k.split("/")[0] for k, r in _manifest(copy).items() if r["action"] == "ran"}
     skipped = {k.split("/")[0] for k, r in _manifest(copy).items() if r["action"] == "skipped"}
     assert ran == {"reconstruct", "qa", "stats", "report"} and skipped == {"check-cameras"}
@@ -199,7 +202,8 @@ def test_one_broken_session_is_recorded_and_the_others_complete(dataset, client,
     _break_camera(lab / "S02")
     (lab / "S03" / "trials" / "jump_01" / "keypoints2d.npz").write_bytes(b"not an npz")
     out = tmp_path / "out"
-    code = main(["batch", str(lab), "--out", str(out), "--no-progress", "--scheduler", client.scheduler.address])
+    code = main(["batch", str(lab), "--out", str(out), "--no-progress", "--no-ablation", "--scheduler",
+                 client.scheduler.address])
     assert code == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err and "failures, one line each" in err
@@ -288,7 +292,7 @@ def test_a_killed_run_is_finished_by_the_next(dataset, batch_out, client, tmp_pa
     mine = tmp_path / "out"
     cmd = [sys.executable, "-c", "import sys; from sportspose.qa.cli import main; sys.exit(main(sys.argv[1:]))",
            "batch", str(dataset), "--out", str(mine), "--steps", ",".join(STEPS_NO_DETECT), "--workers", "1",
-           "--no-progress"]
+           "--no-progress", "--no-ablation"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     manifest = mine / "batch_manifest.json"
     deadline = time.monotonic() + 120
@@ -311,7 +315,8 @@ def test_a_killed_run_is_finished_by_the_next(dataset, batch_out, client, tmp_pa
     done_before = json.loads(manifest.read_text())["tasks"]
     total = first.counts["ran"]
     assert 3 <= len(done_before) < total, "the run was not killed mid-way"
-    result = run_batch(dataset, mine, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None)
+    result = run_batch(dataset, mine, steps=STEPS_NO_DETECT, client=client, progress=False, echo=lambda _: None,
+                       options=BatchOptions(check_cameras=NO_ABLATION))
     tasks = _manifest(mine)
     assert sorted(k for k, r in tasks.items() if r["action"] == "skipped") == sorted(done_before)
     assert result.counts == {"ran": total - len(done_before), "skipped": len(done_before), "failed": 0}

@@ -35,6 +35,7 @@ def add_parser(subparsers):
     p.add_argument("--resample", action="store_true",
                    help="qa: resample markers to the session fps when the C3D rate differs")
     p.add_argument("--keep-prefix", action="store_true", help="qa: keep subject prefixes of C3D labels")
+    p.add_argument("--no-ablation", action="store_true", help="check-cameras: skip the camera ablation")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -52,7 +53,8 @@ def run(args):
 
     steps = parse_steps(args.steps, available_steps()) if args.steps is not None else available_steps()
     options = BatchOptions(model=args.model, max_frames=args.max_frames,
-                           qa=qa_options(resample_markers=args.resample, strip_prefix=not args.keep_prefix))
+                           qa=qa_options(resample_markers=args.resample, strip_prefix=not args.keep_prefix),
+                           check_cameras={"ablation": not args.no_ablation})
     result = run_batch(args.dataset, args.out, steps=steps, workers=args.workers, scheduler=args.scheduler,
                        force=args.force, options=options, progress=not args.no_progress,
                        echo=lambda line: print(line, file=sys.stderr))
