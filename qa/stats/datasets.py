@@ -52,9 +52,9 @@ Human3.6M to COCO-17
 """
 import re
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Iterable
 from typing import Literal
 
 import numpy as np
