@@ -4,7 +4,7 @@ Paths in the file are relative to session.toml and are resolved here; nothing
 downstream sees a config dict.
 """
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import EllipsisType
 from typing import Any, overload
@@ -63,6 +63,31 @@ class Session:
         for t in self.trials:
             paths += [t.keypoints2d, t.poses3d, t.markers, t.videos]
         return tuple(dict.fromkeys(p for p in paths if p is not None))
+
+    def with_trial_files(self, **files: Mapping[str, "str | Path"]) -> "Session":
+        """A copy whose trials read other files, e.g. ``with_trial_files(poses3d={"tennis_01": path})``.
+
+        Keys are the path fields of :class:`Trial` (``keypoints2d``, ``poses3d``,
+        ``markers``, ``videos``), each mapping trial names to paths; used to run a
+        step on the outputs of an earlier one (``sportspose batch``). The
+        session folder and session.toml are unchanged.
+        """
+        unknown = sorted(set(files) - set(_PATH_KEYS))
+        if unknown:
+            raise ValueError(f"not trial file fields: {', '.join(unknown)}; expected some of {', '.join(_PATH_KEYS)}")
+        names = {t.name for t in self.trials}
+        for key, by_trial in files.items():
+            missing = sorted(set(by_trial) - names)
+            if missing:
+                raise InputError(f"{self.source}: no trial named {missing[0]!r} ({key})")
+        def pick(key: str, trial: Trial, current: Path | None) -> Path | None:
+            by_trial = files.get(key, {})
+            return Path(by_trial[trial.name]) if trial.name in by_trial else current
+
+        trials = tuple(replace(t, keypoints2d=pick("keypoints2d", t, t.keypoints2d),
+                               poses3d=pick("poses3d", t, t.poses3d), markers=pick("markers", t, t.markers),
+                               videos=pick("videos", t, t.videos)) for t in self.trials)
+        return replace(self, trials=trials)
 
     def trials_of_kind(self, kind: str) -> tuple[Trial, ...]:
         if kind not in TRIAL_KINDS:

@@ -221,3 +221,17 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
             result = run_ablation(judged, fps=session.fps, params=params, references=references,
                                   min_confidence=min_confidence, progress=progress)
     return check, result, write_files(check, result, Path(out_dir))
+
+
+def check_session_cameras(session, out_dir, *, trials=None, min_confidence=None, ablation=True, progress=True):
+    """Everything ``sportspose check-cameras`` writes: :func:`run_camera_check`'s files and report.html.
+
+    The command and ``sportspose batch`` both call this. Returns ``(check, ablation, files)``.
+    """
+    from pathlib import Path
+
+    check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
+                                            ablation=ablation, progress=progress)
+    files["report"] = write_report(check, result, Path(out_dir) / "report.html",
+                                   title=f"Camera check: subject {session.subject}")
+    return check, result, files
