@@ -16,7 +16,9 @@ and of each stage:
     load          poses3d.npz and markers.c3d of every trial, synchronised
     protocol fit  the joint-protocol weights (paper Eq. 5)
     scoring       reference joints, errors, sync check (shown on its own too), coverage, tables
-    figures       each figure type of the report (its savefig share too), then the HTML around them
+    figures       each figure type of the report, then the HTML around them; "draw + PNG" is the
+                  time in plots._png (main: savefig of every figure; here: the single-panel
+                  figures, as error_over_time draws and encodes its stacked panels itself)
     csv           per_activity.csv, per_joint.csv, protocol_fit.csv
 
 plus the peak resident memory of a run and the load average before and after.
@@ -39,7 +41,7 @@ import time
 from pathlib import Path
 
 STAGES = ("imports", "load", "protocol fit", "scoring", "  sync check", "joint_bars", "error_over_time",
-          "error_distributions", "bland_altman", "marker_gaps", "protocol_fit_bars", "  savefig (all figures)",
+          "error_distributions", "bland_altman", "marker_gaps", "protocol_fit_bars", "  draw + PNG of figures",
           "html", "csv", "camera check")
 FIGURES = ("joint_bars", "error_over_time", "error_distributions", "bland_altman", "marker_gaps",
            "protocol_fit_bars")
@@ -112,7 +114,7 @@ def child(session, out, camera_check):
     wrap(tables, "write_csv", "csv")
     for name in FIGURES:
         wrap(plots, name, name)
-    wrap(plots, "_png", "  savefig (all figures)")
+    wrap(plots, "_png", "  draw + PNG of figures")
     wrap(workbench, "run_qa", "run_qa")
 
     args = ["qa", str(session), "--out", str(out)] + ([] if camera_check else ["--no-camera-check"])
