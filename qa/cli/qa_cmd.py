@@ -9,7 +9,7 @@ _MM = number(lo=0, unit="mm")
 
 
 def add_parser(subparsers):
-    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.thresholds import Thresholds
 
     d = Thresholds()
     p = subparsers.add_parser(
@@ -61,7 +61,7 @@ def add_parser(subparsers):
 
 
 def thresholds_from_args(args):
-    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.thresholds import Thresholds
 
     try:
         return Thresholds(max_mean_error_mm=args.max_mean_error_mm, max_mpjpe_mm=args.max_mpjpe_mm,
@@ -80,11 +80,13 @@ def print_result(result, *, stream=None):
         print(f"warning: not scored: {warning}", file=stream)
     for note in result.warnings:
         print(f"note: {note}", file=stream)
+    for part in getattr(result, "skipped", ()):
+        print(f"note: skipped: {part}", file=stream)
     check = getattr(result, "camera_check", None)
     if check is not None:
         flagged = ", ".join(check.flagged) or "none"
         print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
-    elif getattr(result, "camera_check_skipped", None):
+    elif getattr(result, "camera_check_skipped", None) and not getattr(result, "skipped", ()):
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)
     print(f"report: {result.files['report']}", file=stream)
 

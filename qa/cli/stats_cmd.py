@@ -6,16 +6,14 @@ from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.protocols.session import MAX_FPS
 from sportspose.qa.cli.options import number
-from sportspose.qa.stats.compute import (
+from sportspose.qa.stats.options import (
+    DEFAULT_CUTOFF_HZ,
     DEFAULT_MAX_SIZE_RATIO,
     DEFAULT_N_POSES,
-    compute_stats,
-    write_sequence_movement,
-    write_stats,
+    DEFAULT_N_SIDES,
+    LAYOUTS,
+    UNITS,
 )
-from sportspose.qa.stats.datasets import LAYOUTS, UNITS, load_dataset
-from sportspose.qa.stats.local_movement import DEFAULT_N_SIDES
-from sportspose.qa.stats.speed import DEFAULT_CUTOFF_HZ
 
 
 def add_parser(subparsers):
@@ -74,6 +72,9 @@ def _declared_inputs(inputs):
 
 
 def run(args):
+    from sportspose.qa.stats.compute import compute_stats, write_sequence_movement, write_stats
+    from sportspose.qa.stats.datasets import load_dataset
+
     names = args.name or []
     if names and len(names) != len(args.inputs):
         raise InputError(f"--name given {len(names)} times but there are {len(args.inputs)} inputs; "

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import write_text_atomic
 from sportspose.qa.stats.local_movement import DEFAULT_N_SIDES, PARTS, REQUIRED_JOINTS, local_movement
+from sportspose.qa.stats.options import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES
 from sportspose.qa.stats.speed import (
     CDF_LEVELS,
     DEFAULT_CUTOFF_HZ,
@@ -37,8 +38,6 @@ from sportspose.qa.stats.speed import (
     summary,
 )
 
-DEFAULT_N_POSES = 50_000
-DEFAULT_MAX_SIZE_RATIO = 2.0
 
 KINEMATICS_COLUMNS = ("dataset", "joint", "n_samples", "mean_speed_m_s", "median_speed_m_s", "p95_speed_m_s",
                       "mean_acceleration_m_s2", "median_acceleration_m_s2", "p95_acceleration_m_s2")

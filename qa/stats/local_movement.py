@@ -37,8 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sportspose.protocols.skeleton import JOINT_INDEX
+from sportspose.qa.stats.options import DEFAULT_N_SIDES
 
-DEFAULT_N_SIDES = 50
 _EPS_MM = 1e-6
 
 

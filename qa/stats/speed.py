@@ -28,8 +28,8 @@ import numpy as np
 from sportspose.pipeline.reconstruction.filtering import butterworth_filter
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_INDEX
+from sportspose.qa.stats.options import DEFAULT_CUTOFF_HZ
 
-DEFAULT_CUTOFF_HZ = 6.0
 DEFAULT_ORDER = 4
 
 # Joint group -> (left, right) COCO-17 indices, the order of the output tables.

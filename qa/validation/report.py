@@ -16,29 +16,9 @@ from sportspose.protocols.files import write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.metrics import ALIGNMENTS, frame_means, nan_mean
 from sportspose.qa.validation.tables import METRICS, TOTAL
+from sportspose.qa.validation.thresholds import Thresholds
 
 BLAND_ALTMAN_JOINTS = ("left_shoulder", "right_wrist", "left_hip", "right_ankle")
-
-
-@dataclass(frozen=True)
-class Thresholds:
-    """Pass/fail limits for a new rig install (all on the ``Total`` row, mm).
-
-    The defaults leave headroom above the paper's Table 2 (34.5 / 38.9 / 29.1 mm).
-    """
-
-    max_mean_error_mm: float = 50.0
-    max_mpjpe_mm: float = 55.0
-    max_pa_mpjpe_mm: float = 40.0
-    max_fit_rms_mm: float = 30.0
-    max_sync_lag_frames: int = 1
-
-    def __post_init__(self):
-        for name in ("max_mean_error_mm", "max_mpjpe_mm", "max_pa_mpjpe_mm", "max_fit_rms_mm",
-                     "max_sync_lag_frames"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"threshold {name} is {value!r}; expected a non-negative number")
 
 
 @dataclass(frozen=True)
@@ -153,6 +133,10 @@ def build_html(result):
              f'<p class="note">Session {html.escape(str(s.source))}; markerless rate {s.fps:g} Hz; '
              f"{len(result.calibration)} calibration and {len(ev)} evaluation trials. All errors in mm.</p>"]
 
+    skipped = getattr(result, "skipped", ())
+    if skipped:
+        parts.append('<ul class="notes skipped">' + "".join(f"<li>skipped: {html.escape(p)}</li>" for p in skipped)
+                     + "</ul>")
     v = result.verdict
     cls = {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete"}[v.status]
     parts.append(f'<h2>Verdict</h2><div class="verdict {cls}">{html.escape(v.line())}</div>')
