@@ -36,15 +36,28 @@ class Trial:
 
 @dataclass(frozen=True)
 class Session:
-    """A session folder: one subject, one calibration, several trials."""
+    """A session folder: one subject, one calibration, several trials.
+
+    ``calibration`` is None where session.toml gives none, which it may only
+    when every trial gives poses3d (reconstructed elsewhere): then whatever
+    needs the cameras (reconstruction, detection, the rig check) is refused or
+    skipped by name (:meth:`require_calibration`).
+    """
 
     root: Path
     subject: str
     fps: float
-    calibration: Path
+    calibration: Path | None
     markerset: Path | None = None
     trials: tuple[Trial, ...] = field(default_factory=tuple)
     source: Path | None = None
+
+    def require_calibration(self, what: str) -> Path:
+        """The calibration file, or InputError saying that ``what`` needs one and the session gives none."""
+        if self.calibration is None:
+            raise InputError(f"{self.source}: {what} needs the cameras' calibration, but session.toml gives no "
+                             "'calibration' (its trials give poses3d, reconstructed elsewhere)")
+        return self.calibration
 
     def trial(self, name: str) -> Trial:
         for t in self.trials:
@@ -83,7 +96,9 @@ def load_session(path: StrPath) -> Session:
     Raises InputError naming the file and key for a missing file, a missing or
     mistyped key, an fps that is not a finite rate in (0, 100 kHz], an unknown
     trial kind, a duplicate trial name, a trial name that is not a plain name
-    (it names the output folder ``--out/<trial>``), or a trial without any input.
+    (it names the output folder ``--out/<trial>``), a trial without any input,
+    or no ``calibration`` while a trial gives no poses3d (FORMATS.md: it is
+    optional only when every trial gives poses3d).
     """
     path = Path(path)
     source = path / "session.toml" if path.is_dir() else path
@@ -93,7 +108,8 @@ def load_session(path: StrPath) -> Session:
     subject = get_key(data, "subject", (str, int), source=source, default="unknown")
     subject = check_text("key 'subject'", str(subject), source=source, max_length=200)
     fps = get_number(data, "fps", source=source, lo=0.0, lo_open=True, hi=MAX_FPS)
-    calibration = root / _path(data, "calibration", source, "")
+    calibration_rel = _path(data, "calibration", source, "", default=None)
+    calibration = root / calibration_rel if calibration_rel is not None else None
     markerset_rel = _path(data, "markerset", source, "", default=None)
     markerset = root / markerset_rel if markerset_rel is not None else None
 
@@ -122,6 +138,12 @@ def load_session(path: StrPath) -> Session:
         offset = get_number(t, "marker_frame_offset", source=source, where=where, default=0, integer=True,
                             lo=-MAX_FRAME_OFFSET, hi=MAX_FRAME_OFFSET)
         trials.append(Trial(name=name, kind=kind, activity=activity, marker_frame_offset=offset, **paths))
+    if calibration is None:
+        lacking = [t.name for t in trials if t.poses3d is None]
+        if lacking:
+            raise InputError(f"{source}: missing key 'calibration': it may be left out only when every trial "
+                             f"gives poses3d, and {', '.join(lacking)} give none (to be reconstructed, they need "
+                             "the cameras)")
     return Session(root=root, subject=subject, fps=fps, calibration=calibration,
                    markerset=markerset, trials=tuple(trials), source=source)
 

@@ -97,7 +97,7 @@ def detect_session(session_path, out_dir, *, trial=None, model=None, max_frames=
         trials = [t for t in session.trials if t.videos is not None]
         if not trials:
             raise InputError(f"{session.source}: no trial has a 'videos' folder; nothing to detect")
-    cameras = CameraGroup.from_toml(session.calibration).names
+    cameras = CameraGroup.from_toml(session.require_calibration("detection (the camera names)")).names
     plan = [(t, find_camera_videos(t.videos, cameras)) for t in trials]   # fail before any work
     detector = detector if detector is not None else load_detector(model)
     written = []

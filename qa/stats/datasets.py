@@ -65,6 +65,7 @@ from sportspose.pipeline.reconstruction.reconstruct import reconstruct_trial
 from sportspose.protocols.errors import InputError, check_finite, check_number
 from sportspose.protocols.session import MAX_FPS, load_session
 from sportspose.protocols.skeleton import JOINT_INDEX, JOINT_NAMES, N_JOINTS
+from sportspose.qa.stats.options import LAYOUTS, UNITS
 
 _VP3D_PREFIX = "positions_3d/"
 VIDEOPOSE3D_CONVERSION = (
@@ -74,8 +75,6 @@ VIDEOPOSE3D_CONVERSION = (
     "for s in d for a, v in d[s].items()})\" and give data_3d_h36m_arrays.npz")
 SPORTSPOSE_FPS = 90.0
 H36M_FPS = 50.0
-LAYOUTS = ("auto", "coco17", "h36m17", "h36m32")
-UNITS = {"mm": 1.0, "m": 1000.0}
 
 # COCO-17 joint name -> index in the Human3.6M 32-joint and 17-joint arrays.
 _H36M_TO_COCO = {
@@ -296,7 +295,8 @@ def load_session_folder(path, *, name=None, progress=False):
                 raise InputError(f"{trial.poses3d}: fps {poses.fps} Hz but {session.source} says fps = {session.fps}")
             sequences.append(make_sequence(trial.name, poses.joints, session.fps, source=trial.poses3d))
         elif trial.keypoints2d is not None:
-            calibration = calibration or CameraGroup.from_toml(session.calibration)
+            calibration = calibration or CameraGroup.from_toml(
+                session.require_calibration(f"reconstructing trial {trial.name}"))
             kp = load_keypoints2d(trial.keypoints2d)
             rec = reconstruct_trial(kp.keypoints, calibration.subset(kp.cameras, source=trial.keypoints2d),
                                     fps=session.fps, progress=progress, source=trial.keypoints2d, desc=trial.name)

@@ -171,9 +171,7 @@ def session_trials(session, *, trials=None):
         raise InputError(f"{session.source}: trials {', '.join(lacking)} have no keypoints2d to check the cameras on")
     if not chosen:
         raise InputError(f"{session.source}: no trial has keypoints2d to check the cameras on")
-    if session.calibration is None:
-        raise InputError(f"{session.source}: no calibration; the rig check needs calibration.toml")
-    calibration = CameraGroup.from_toml(session.calibration)
+    calibration = CameraGroup.from_toml(session.require_calibration("the rig check"))
     out = []
     for t in chosen:
         kp = load_keypoints2d(t.keypoints2d)

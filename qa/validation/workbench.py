@@ -91,6 +91,7 @@ class QAResult:
     camera_check: object = None
     camera_ablation: object = None
     camera_check_skipped: str | None = None
+    skipped: tuple = ()
 
 
 def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, resample_markers=False,
@@ -208,12 +209,20 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cameras, skipped, camera_files = None, "not asked for (camera_check=False)", {}
-    if camera_check:
+    parts_skipped = []
+    if session.calibration is None:
+        parts_skipped.append("reconstruction: session.toml gives no calibration, so every trial's poses3d "
+                             "(reconstructed elsewhere) is scored as given")
+        if camera_check:
+            skipped = ("session.toml gives no calibration: the rig check and the camera ablation need the "
+                       "cameras")
+            parts_skipped.append(f"camera check: {skipped}")
+    elif camera_check:
         cameras, skipped, camera_files = _camera_check(session, out_dir, eval_qa, reconstruction_params, progress)
     result = QAResult(session, out_dir, fit, eval_qa, calib_qa, per_activity, per_joint, protocol_table,
                       tables.format_table2(per_activity), verdict, thresholds, tuple(notes),
                       camera_check=cameras[0] if cameras else None, camera_ablation=cameras[1] if cameras else None,
-                      camera_check_skipped=skipped)
+                      camera_check_skipped=skipped, skipped=tuple(parts_skipped))
     result.files.update(camera_files)
 
     files = {
