@@ -1,16 +1,17 @@
 """``sportspose synth OUT``: write a synthetic session folder with its ground truth."""
 from pathlib import Path
 
-from tqdm import tqdm
-
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.qa.cli.options import number
+
+MIN_CAMERAS, MAX_CAMERAS = 4, 16
 
 
 def add_parser(subparsers):
     p = subparsers.add_parser(
         "synth", help="write a synthetic session (rig, subject, markers, 2D detections) with ground truth",
-        description="Simulate the paper's lab: 7 cameras (1920x1200, lens distortion) around a 2 x 2 m volume, "
+        description="Simulate the paper's lab: 7 cameras (1920x1200, lens distortion; --cameras N for 4 to 16) "
+                    "around a 2 x 2 m volume, "
                     "a subject doing calibration trials (static, range of motion) and the sports at 90 Hz, "
                     "markers (C3D, soft-tissue noise, gaps) and 2D detections with the errors measured on real "
                     "OpenPose detections (noise, occlusion, left/right swaps, outliers, misses; --detector harsh "
@@ -24,6 +25,9 @@ def add_parser(subparsers):
                    help="markerless frames per trial at 90 Hz (default: each activity's natural length, "
                         "about 2-3 s; range of motion 10 s)")
     p.add_argument("--reps", type=number(lo=1, hi=100, integer=True), default=1, metavar="N", help="repetitions of each activity (default: 1)")
+    p.add_argument("--cameras", type=number(lo=MIN_CAMERAS, hi=MAX_CAMERAS, integer=True), default=7, metavar="N",
+                   help=f"cameras of the rig, {MIN_CAMERAS} to {MAX_CAMERAS} (default: 7, the paper's lab; other counts are "
+                        "spread around the volume on its pattern, alternately at chest height and on the ceiling)")
     p.add_argument("--activities", nargs="+", default=list(ACTIVITIES), metavar="ACTIVITY",
                    choices=list(ACTIVITIES + CALIBRATION_ACTIVITIES),
                    help=f"evaluation activities (default: all of {', '.join(ACTIVITIES)})")
@@ -44,6 +48,8 @@ def add_parser(subparsers):
 
 
 def run(args):
+    from tqdm import tqdm
+
     from sportspose.qa.synth import DetectorErrors, write_session
 
     if args.no_errors:
@@ -53,7 +59,7 @@ def run(args):
         if args.pixel_sigma is not None:
             errors = errors.replace(pixel_sigma=args.pixel_sigma)
     path = write_session(args.out, seed=args.seed, activities=tuple(args.activities), reps=args.reps,
-                         n_frames=args.frames, errors=errors, subject_prefix=args.subject_prefix,
+                         n_frames=args.frames, errors=errors, subject_prefix=args.subject_prefix, cameras=args.cameras,
                          overwrite=args.overwrite,
                          progress=lambda items: tqdm(items, desc="synth trials", unit="trial", disable=None))
     files = sorted(p for p in path.rglob("*") if p.is_file())

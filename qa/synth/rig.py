@@ -1,5 +1,6 @@
 """The paper's rig: 7 hardware-synced 1920x1200 cameras around a 2 x 2 m volume,
-some on the ceiling, some at chest height, with real lens distortion."""
+some on the ceiling, some at chest height, with real lens distortion; and rigs of
+other sizes on the same pattern (``sportspose synth --cameras N``)."""
 import numpy as np
 
 from sportspose.pipeline.camera.group import CameraGroup
@@ -45,19 +46,53 @@ def look_at(center, target, *, up=(0.0, 0.0, 1.0)):
     return np.stack([x, y, z])
 
 
-def make_rig(*, seed=0, n_cams=7, target=(0.0, 0.0, 1000.0)):
+MAX_CAMERAS = 32
+LAYOUTS = ("paper", "ring")
+
+
+def ring_layout(n_cams):
+    """(azimuth deg, radius mm, height mm) of ``n_cams`` cameras around the volume, as the paper's
+    7 are: spread around it a little unevenly, alternately at chest height and on the ceiling."""
+    out = []
+    for i in range(n_cams):
+        az = 360.0 * i / n_cams + 6.0 * np.sin(2.7 * i)                 # not quite even, as installed
+        radius = 3500.0 + 200.0 * np.cos(1.9 * i)
+        height = (2900.0 if i % 2 else 1400.0) + 50.0 * np.sin(3.1 * i)
+        out.append((float(az), float(radius), float(height)))
+    return tuple(out)
+
+
+def make_rig(*, seed=0, n_cams=7, target=(0.0, 0.0, 1000.0), layout=None):
     """The synthetic rig as a :class:`CameraGroup` (mm), reproducible by ``seed``.
 
-    Cameras are named ``cam_01`` ... ``cam_07``; each has its own focal length
+    Cameras are named ``cam_01``, ``cam_02``, ...; each has its own focal length
     (about 1200 px), principal point near the image centre and barrel
     distortion (k1, k2, p1, p2, k3).
+
+    Parameters
+    ----------
+    seed : int
+    n_cams : int
+        2 to :data:`MAX_CAMERAS`.
+    target : sequence of 3 floats
+        The point the cameras aim at (with a few cm of scatter), mm.
+    layout : {"paper", "ring"}, optional
+        "paper": the 7 cameras of the paper's lab (fewer: the first ``n_cams``
+        of them); "ring": ``n_cams`` spread around the volume on the same
+        pattern (:func:`ring_layout`). Default: "paper" up to 7 cameras, "ring"
+        beyond.
     """
-    if not 2 <= n_cams <= len(_LAYOUT):
-        raise ValueError(f"n_cams must be between 2 and {len(_LAYOUT)}, got {n_cams}")
+    layout = layout or ("paper" if n_cams <= len(_LAYOUT) else "ring")
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout is {layout!r} but expected one of {', '.join(LAYOUTS)}")
+    top = len(_LAYOUT) if layout == "paper" else MAX_CAMERAS
+    if not 2 <= n_cams <= top:
+        raise ValueError(f"n_cams must be between 2 and {top} for the {layout} layout, got {n_cams}")
+    places = _LAYOUT[:n_cams] if layout == "paper" else ring_layout(n_cams)
     rng = np.random.default_rng(seed)
     w, h = IMAGE_SIZE
     cams = []
-    for i, (az, radius, height) in enumerate(_LAYOUT[:n_cams]):
+    for i, (az, radius, height) in enumerate(places):
         a = np.deg2rad(az + rng.normal(0, 2))
         center = np.array([radius * np.cos(a), radius * np.sin(a), height + rng.normal(0, 30)])
         aim = np.asarray(target, dtype=float) + rng.normal(0, 80, 3)

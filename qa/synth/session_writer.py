@@ -19,7 +19,7 @@ from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.protocols.tomlfile import toml_string
 from sportspose.qa.synth.body import make_subject
 from sportspose.qa.synth.detector import ERROR_KINDS, DetectorErrors
-from sportspose.qa.synth.rig import make_rig
+from sportspose.qa.synth.rig import MAX_CAMERAS, make_rig
 from sportspose.qa.synth.trial import synth_trial, true_protocol_weights
 
 CALIBRATION_TRIALS = (("static_01", "static"), ("rom_01", "range_of_motion"))
@@ -43,7 +43,7 @@ def _check_out_dir(out_dir, overwrite):
 
 
 def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
-                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None):
+                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None, cameras=7):
     """Write a synthetic session folder and ground_truth.npz.
 
     Parameters
@@ -64,6 +64,9 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         Marker frames before the first markerless frame (``marker_frame_offset``).
     progress : callable, optional
         Wraps the iterable of trials (e.g. ``tqdm``).
+    cameras : int
+        Cameras of the rig: 7 is the paper's lab; another count is spread
+        around the volume on its pattern (``make_rig(layout="ring")``).
 
     Returns
     -------
@@ -76,8 +79,10 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         raise InputError(f"unknown activities {', '.join(map(repr, unknown))}; expected some of {', '.join(ACTIVITIES)}")
     if int(reps) < 1:
         raise InputError(f"reps is {reps} but expected at least 1")
+    if isinstance(cameras, bool) or not isinstance(cameras, (int, np.integer)) or not 2 <= cameras <= MAX_CAMERAS:
+        raise InputError(f"cameras is {cameras!r} but expected a whole number of cameras in 2..{MAX_CAMERAS}")
     out.mkdir(parents=True, exist_ok=True)
-    rig = make_rig(seed=seed)
+    rig = make_rig(seed=seed, n_cams=int(cameras), layout="paper" if cameras == 7 else "ring")
     subject = make_subject(seed=seed, name=subject_name)
     ms = default_markerset()
     rig.to_toml(out / "calibration.toml")
