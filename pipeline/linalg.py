@@ -2,12 +2,17 @@
 import numpy as np
 
 
-def solve_symmetric3(m00, m01, m02, m11, m12, m22, b0, b1, b2, *, rcond=1e-9):
+def solve_symmetric3(m00, m01, m02, m11, m12, m22, b0, b1, b2, *, rcond=1e-9, out=None):
     """Closed-form solve of batched symmetric 3x3 systems M x = b (adjugate / det).
 
     Each argument is an array of the same (broadcastable) shape (...): the six
     upper-triangle entries of M and the three entries of b. Far faster than
     ``np.linalg.solve`` on millions of tiny systems.
+
+    Parameters
+    ----------
+    out : ndarray, shape (..., 3), optional
+        Written in place of a new array.
 
     Returns
     -------
@@ -24,6 +29,9 @@ def solve_symmetric3(m00, m01, m02, m11, m12, m22, b0, b1, b2, *, rcond=1e-9):
     scale = (m00 + m11 + m22) / 3.0
     good = np.abs(det) > rcond * np.abs(scale) ** 3
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
-    return np.stack([(c00 * b0 + c01 * b1 + c02 * b2) * inv,
-                     (c01 * b0 + c11 * b1 + c12 * b2) * inv,
-                     (c02 * b0 + c12 * b1 + c22 * b2) * inv], axis=-1)
+    rows = ((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))
+    if out is None:
+        return np.stack([(a * b0 + b * b1 + c * b2) * inv for a, b, c in rows], axis=-1)
+    for k, (a, b, c) in enumerate(rows):
+        np.multiply(a * b0 + b * b1 + c * b2, inv, out=out[..., k])
+    return out

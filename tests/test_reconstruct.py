@@ -342,71 +342,60 @@ def test_robust_cost_leaves_out_exactly_the_outlier_cameras(small):
     assert left_out > 0.02 * seen[settled].sum()        # the swaps, strays and occluded points are left out
 
 
-def _whole_trial_choice(xy, conf, active, cameras, params):
-    """Reference: the path over every frame's candidates held at once (before streaming).
+def _reference_choice(kp, cameras, params):
+    """The same candidates in one block, their node costs, and the independent float64 path (tests/path_reference).
 
-    Returns the choice, its points, the subsets, and each joint's total path cost
-    of a choice (float64, Eq. 1 edges + node costs) to tell float32 ties apart.
+    Returns the reference choice, each joint's reference cost, the candidates and the node costs.
     """
-    from sportspose.pipeline.reconstruction.path_cost import estimate_noise, msac_node_cost, outlier_threshold
-    from sportspose.pipeline.reconstruction.reconstruct import _focal
-    from sportspose.pipeline.reconstruction.temporal_path import path_cost, shortest_path
-    from sportspose.pipeline.reconstruction.triangulation import camera_subsets, triangulate_candidates
-    subsets = camera_subsets(xy.shape[2], min_size=params.min_cameras)
-    P, focal = cameras.extrinsics, _focal(cameras)
-    cand = triangulate_candidates(xy, conf, active, P, focal, subsets=subsets, chunk_frames=params.chunk_frames)
-    node = None
-    if params.path_cost == "robust":
-        noise = estimate_noise(xy, conf, active, P, focal, significance=params.outlier_significance)
-        node = msac_node_cost(cand.points, cand.valid, xy, active, P, focal, noise,
-                              outlier_threshold(params.outlier_significance))
-    if params.path_cost == "distance+reprojection":
-        left_out = active.sum(axis=2)[..., None] - subsets.sum(axis=1)
-        node = params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
-            + params.missing_view_cost * left_out
-    choice = shortest_path(cand.points, cand.valid, node_cost=node)
-    has = choice >= 0
-    pts = np.take_along_axis(cand.points, np.where(has, choice, 0)[..., None, None], axis=2)[:, :, 0]
-    return choice, np.where(has[..., None], pts, np.nan), subsets, lambda c: path_cost(cand.points, c, node_cost=node)
+    from path_reference import reference_path
+
+    from sportspose.pipeline.reconstruction import reconstruct as rc
+    from sportspose.pipeline.reconstruction.triangulation import candidate_generator, iter_candidates
+    trial = rc._Trial(kp, cameras, params)
+    conf, _, _, xy, active = trial.observe(slice(None))
+    gen = candidate_generator(len(cameras), min_size=params.min_cameras)
+    noise = trial.noise() if params.path_cost == "robust" else None
+    (_, cand), = iter_candidates(xy, conf, active, trial.P, trial.focal, generator=gen, block_frames=len(kp),
+                                 error=params.path_cost == "distance+reprojection")
+    valid, node = rc.path_vertices(cand, xy, active, trial.P, trial.focal, params, noise)
+    choice, cost = reference_path(cand.points, valid, node)
+    return choice, cost, cand, node
 
 
 @pytest.mark.parametrize("kw", [{}, {"path_cost": "distance", "confidence_threshold": 0.5},
                                 {"chunk_frames": 5, "min_cameras": 3, "path_cost": "distance+reprojection",
                                  "confidence_threshold": 0.5}])
 def test_streamed_path_equals_whole_trial_path(kw):
-    # 300 frames = several streamed blocks; a joint unseen for a while splits its
-    # path into segments; the streamed choice and recomputed points must be the
-    # whole-trial ones exactly, but for float32 ties: joints whose two paths cost
-    # the same to 2e-5 (relative: float32 sums over 300 frames) are both shortest paths.
+    # 300 frames = several streamed blocks; a joint unseen for a while splits its path into
+    # segments. The streamed path (float32 distances, compaction, blocks, frames decided as the
+    # survivors meet) against a plain float64 Viterbi on the same candidates: the same optimum
+    # for every joint (to float32 rounding), the same choices but where two paths cost the same.
     from sportspose.pipeline.reconstruction import reconstruct as rc
-    from sportspose.pipeline.reconstruction.triangulation import select_cameras
+    from sportspose.pipeline.reconstruction.temporal_path import path_cost
+    from sportspose.pipeline.reconstruction.triangulation import candidate_generator
     tr = synth_trial("tennis", seed=7, n_frames=300, errors=DetectorErrors.harsh())
     kp = tr.keypoints2d.copy()
     kp[100:130, 2:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 2 cameras: a 2-camera segment
     kp[150:170, 1:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 1: no candidate, a break
     params = ReconstructionParams(**kw)
-    per_point = kp.transpose(0, 2, 1, 3)                        # (F, J, C, 3)
-    conf = per_point[..., 2]
-    seen = np.isfinite(per_point[..., :2]).all(axis=-1) & (conf > 0)
-    conf = np.where(seen, conf, 0.0)
-    xy = tr.rig.undistort(np.where(seen[..., None], per_point[..., :2], np.nan))
-    active = select_cameras(conf, seen, threshold=params.confidence_threshold,
-                            max_dropped=params.max_dropped_cameras, min_cameras=params.min_cameras)
-    choice_ref, pts_ref, subsets, total = _whole_trial_choice(xy, conf, active, tr.rig, params)
-    choice, _ = rc._path_choice(xy, conf, active, tr.rig, subsets, params)
+    choice_ref, cost_ref, cand, node = _reference_choice(kp, tr.rig, params)
+    trial = rc._Trial(kp, tr.rig, params)
+    gen = candidate_generator(7, min_size=params.min_cameras)
+    noise = trial.noise() if params.path_cost == "robust" else None
+    block = min(params.chunk_frames, 64)
+    choice = rc._choices(trial, gen, params, noise, block)
     np.testing.assert_array_equal(choice >= 0, choice_ref >= 0)
-    differ = (choice != choice_ref).any(axis=0)                                     # joints
-    assert differ.sum() <= 3 and (choice != choice_ref).mean() < 1e-3
-    np.testing.assert_allclose(total(choice)[differ], total(choice_ref)[differ], rtol=2e-5)   # float32 sums
-    choice_ref = np.where(differ, choice, choice_ref)          # a tie: both are shortest paths
-    has = choice_ref >= 0
+    np.testing.assert_allclose(path_cost(cand.points, choice, node_cost=node), cost_ref, rtol=2e-5)
+    assert (choice != choice_ref).mean() < 0.02
+    has = choice >= 0
     assert not has[150:170, JOINT_INDEX["left_wrist"]].any() and has.mean() > 0.95
     if params.path_cost != "robust":        # robust re-solves over the consensus (its own test)
-        pts, used, _ = rc._choose("subsets", xy, conf, seen, tr.rig, params)
-        np.testing.assert_array_equal(used, subsets[np.where(has, choice_ref, 0)] & has[..., None])
-        np.testing.assert_array_equal(np.isnan(pts), np.isnan(pts_ref))
-        same = has & ~differ[None, :]
-        np.testing.assert_allclose(pts[same], pts_ref[same], rtol=0, atol=1e-9)
+        conf, seen, _, xy, active = trial.observe(slice(None))
+        pts, used = rc._chosen(trial, gen, choice, conf, seen, xy, active, params, noise)
+        np.testing.assert_array_equal(used, cand.cameras_of(choice))
+        chosen = np.take_along_axis(cand.points, np.where(has, choice, 0)[..., None, None], axis=2)[:, :, 0]
+        np.testing.assert_array_equal(np.isnan(pts), ~has[..., None].repeat(3, -1))
+        np.testing.assert_allclose(pts[has], chosen[has], rtol=0, atol=1e-9)
     # The whole reconstruction then follows from those points: spot-check it.
     rec = reconstruct_trial(kp, tr.rig, fps=tr.fps, params=params)
     np.testing.assert_array_equal(rec.subsets > 0, has)

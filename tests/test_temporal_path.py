@@ -1,11 +1,23 @@
-"""The temporal shortest path (paper Eq. 1) against brute force, segments and node costs."""
+"""The temporal shortest path (paper Eq. 1) against brute force and a plain float64 Viterbi, segments,
+node costs, blocks, and the frames it lets go of."""
 import itertools
 
 import numpy as np
 import pytest
+from path_reference import reference_path
 
-from sportspose.pipeline.reconstruction.temporal_path import PathStream, path_cost, shortest_path
+from sportspose.pipeline.reconstruction.temporal_path import PathStream, path_cost
 from sportspose.protocols.errors import InputError
+
+
+def shortest_path(points, valid, *, node_cost=None, block=None):
+    """The streamed path fed ``block`` frames at a time (default: all at once)."""
+    stream = PathStream(*np.shape(valid))
+    block = block or max(len(points), 1)
+    for b in range(0, len(points), block):
+        stream.advance(points[b:b + block], valid[b:b + block],
+                       node_cost=None if node_cost is None else node_cost[b:b + block])
+    return stream.finish()
 
 
 def _brute(points, valid, node_cost=None):
@@ -84,36 +96,10 @@ def test_node_cost_pulls_the_path():
 
 
 def test_shape_errors_are_named():
-    from sportspose.protocols.errors import InputError
     with pytest.raises(InputError, match=r"points has shape \(3, 2, 3\)"):
-        shortest_path(np.zeros((3, 2, 3)), np.zeros((3, 2), bool))
+        PathStream(3, 2, 3).advance(np.zeros((3, 2, 3)), np.zeros((3, 2), bool))
     with pytest.raises(InputError, match="node_cost has shape"):
         shortest_path(np.zeros((3, 1, 2, 3)), np.ones((3, 1, 2), bool), node_cost=np.zeros((3, 2)))
-
-
-def _viterbi(points, valid, node_cost):
-    """Least total cost per joint, summed over segments: a plain float64 DP, one joint and frame at a time."""
-    n_frames, n_joints = valid.shape[:2]
-    total = np.zeros(n_joints)
-    for j in range(n_joints):
-        acc = None
-        for t in range(n_frames):
-            idx = np.flatnonzero(valid[t, j])
-            if idx.size == 0:
-                if acc is not None:
-                    total[j] += acc.min()
-                acc = None
-                continue
-            here = node_cost[t, j, idx]
-            if acc is None:
-                acc = here
-            else:
-                d = np.linalg.norm(prev_pts[:, None] - points[t, j, idx][None], axis=-1)
-                acc = here + (acc[:, None] + d).min(axis=0)
-            prev_pts = points[t, j, idx]
-        if acc is not None:
-            total[j] += acc.min()
-    return total
 
 
 def test_long_sequence_with_gaps_matches_plain_dp():
@@ -134,23 +120,27 @@ def test_long_sequence_with_gaps_matches_plain_dp():
         has = valid.any(axis=2)
         np.testing.assert_array_equal(choice >= 0, has)
         assert valid[np.nonzero(has) + (choice[has],)].all()
-        ref = _viterbi(pts, valid, np.zeros(valid.shape) if cost is None else cost)
+        _, ref = reference_path(pts, valid, cost)
         np.testing.assert_allclose(path_cost(pts, choice, node_cost=cost), ref, rtol=1e-6)
 
 
-def _streamed(points, valid, node_cost, block):
-    stream = PathStream(*points.shape[:3])
-    for b in range(0, points.shape[0], block):
-        stream.advance(points[b:b + block], valid[b:b + block],
-                       node_cost=None if node_cost is None else node_cost[b:b + block])
-    return stream.finish()
+def test_reference_is_the_optimum():
+    # The float64 reference the other tests compare against, itself against brute force.
+    for seed in range(4):
+        rng = np.random.default_rng(100 + seed)
+        pts = rng.normal(0, 50, (5, 2, 4, 3))
+        valid = rng.random((5, 2, 4)) > 0.3
+        valid[:, :, 0] = True
+        node = rng.uniform(0, 30, valid.shape)
+        choice, cost = reference_path(pts, valid, node)
+        np.testing.assert_allclose(cost, _brute(pts, valid, node), rtol=1e-12)
+        np.testing.assert_allclose(path_cost(pts, choice, node_cost=node), cost, rtol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(8))
-def test_streamed_path_equals_whole_trial_path(seed):
-    # Segments (frames without candidates), varying counts of valid candidates
-    # (so the compaction width grows between blocks), node costs or none, blocks
-    # of 1 frame to all; the larger trials use shortest_path's joint threads.
+def test_streamed_path_matches_the_reference(seed):
+    # Segments (frames without candidates), varying counts of valid candidates (so the
+    # compaction width grows between blocks), node costs or none, blocks of 1 frame to all.
     rng = np.random.default_rng(seed)
     n_frames = int(rng.integers(2, 400))
     n_joints, n_cand = int(rng.integers(1, 7)), int(rng.integers(1, 60))
@@ -159,16 +149,62 @@ def test_streamed_path_equals_whole_trial_path(seed):
     valid = rng.random(pts.shape[:-1]) > rng.uniform(0.0, 0.9)
     valid[rng.random((n_frames, n_joints)) < 0.05] = False
     valid[: n_frames // 2, :, n_cand // 2:] = False       # fewer candidates in the first half
+    pts[~valid] = np.nan                                   # invalid candidates may be NaN
     node = rng.uniform(0, 20, valid.shape) if seed % 2 else None
-    ref = shortest_path(pts, valid, node_cost=node)
+    ref, ref_cost = reference_path(pts, valid, node)
     for block in (1, 13, 128, n_frames):
-        np.testing.assert_array_equal(_streamed(pts, valid, node, block), ref)
+        choice = shortest_path(pts, valid, node_cost=node, block=block)
+        np.testing.assert_array_equal(choice >= 0, ref >= 0)
+        assert valid[np.nonzero(choice >= 0) + (choice[choice >= 0],)].all()
+        # The same optimum (float32 distances: 1e-5); the same choices but where two paths tie.
+        np.testing.assert_allclose(path_cost(pts, choice, node_cost=node), ref_cost, rtol=1e-5)
+        assert (choice != ref).mean() < 0.01
+
+
+def test_decided_frames_are_let_go():
+    # A long trial whose candidates follow one motion: the survivors meet within a few frames,
+    # so the stream holds the back-pointers of about one block, not of the trial.
+    rng = np.random.default_rng(3)
+    n_frames, n_joints, n_cand = 3000, 3, 20
+    walk = np.cumsum(rng.normal(0, 5, (n_frames, n_joints, 1, 3)), axis=0)
+    pts = walk + rng.normal(0, 20, (n_frames, n_joints, n_cand, 3))
+    valid = rng.random(pts.shape[:-1]) > 0.2
+    node = rng.uniform(0, 30, valid.shape)
+    stream = PathStream(n_frames, n_joints, n_cand)
+    for b in range(0, n_frames, 100):
+        stream.advance(pts[b:b + 100], valid[b:b + 100], node_cost=node[b:b + 100])
+        assert len(stream._blocks) <= 2
+    choice = stream.finish()
+    assert stream.peak_frames <= 200
+    _, ref_cost = reference_path(pts, valid, node)
+    np.testing.assert_allclose(path_cost(pts, choice, node_cost=node), ref_cost, rtol=1e-5)
+
+
+def test_survivors_that_never_meet_keep_every_frame():
+    # Two equally good tracks 1 m apart: each candidate's best predecessor is on its own track,
+    # so nothing can be decided before the end; the stream keeps everything and still finds the
+    # best path (the track whose node costs sum lower, decided only by the last frames).
+    n_frames = 600
+    pts = np.zeros((n_frames, 1, 2, 3))
+    pts[:, 0, 1, 0] = 1000.0
+    node = np.zeros((n_frames, 1, 2))
+    node[-5:, 0, 0] = 1.0                                  # track 1 wins, but only at the end
+    choice = shortest_path(pts, np.ones((n_frames, 1, 2), bool), node_cost=node, block=50)
+    np.testing.assert_array_equal(choice[:, 0], 1)
+    stream = PathStream(n_frames, 1, 2)
+    for b in range(0, n_frames, 50):
+        stream.advance(pts[b:b + 50], np.ones((50, 1, 2), bool), node_cost=node[b:b + 50])
+    assert stream.peak_frames == n_frames
+    np.testing.assert_array_equal(stream.finish()[:, 0], 1)
 
 
 def test_streamed_path_stores_small_predecessors():
-    stream = PathStream(10, 2, 120)
-    assert stream._pred.dtype == np.uint8 and stream._pred.shape == (10, 2, 120)
-    assert PathStream(10, 2, 300)._pred.dtype == np.int16
+    rng = np.random.default_rng(0)
+    for n_cand, dtype in ((120, np.uint8), (300, np.int16)):
+        stream = PathStream(10, 2, n_cand)
+        stream.advance(rng.normal(size=(4, 2, n_cand, 3)), np.ones((4, 2, n_cand), bool))
+        pred = stream._blocks[0][1]
+        assert pred.dtype == dtype and pred.shape == (4, 2, n_cand)
 
 
 def test_streamed_path_bad_input():

@@ -8,18 +8,33 @@ import pytest
 from sportspose.pipeline.reconstruction.triangulation import (
     bitmask_cameras,
     camera_subsets,
+    candidate_generator,
     iter_candidates,
+    normal_terms,
     select_cameras,
     subset_bitmasks,
-    triangulate_candidates,
+    triangulate_masked,
     triangulate_weighted,
 )
+from sportspose.protocols.errors import InputError
 from sportspose.qa.synth import make_rig
 
 
 @pytest.fixture(scope="module")
 def rig():
     return make_rig(seed=3)
+
+
+def triangulate_candidates(xy, conf, active, extrinsics, focal, *, block_frames=None, kind="auto",
+                           inlier_px=None, error=True):
+    """Every frame's candidates, from one pass of the generator over the trial."""
+    gen = candidate_generator(xy.shape[2], kind=kind, max_candidates=10**6)
+    if gen.kind == "consensus":
+        gen = gen.with_threshold(inlier_px, focal)
+    blocks = list(iter_candidates(xy, conf, active, extrinsics, focal, generator=gen,
+                                  block_frames=block_frames or xy.shape[0], error=error))
+    assert len(blocks) == 1
+    return blocks[0][1]
 
 
 def _scene(rig, n=50, seed=0):
@@ -116,9 +131,9 @@ def test_candidates_exact_and_invalid_where_camera_dropped(rig):
     active = np.ones((1, 6, n_c), dtype=bool)
     active[0, 0, 2] = False
     focal = np.array([c.matrix[0, 0] for c in rig])
-    cand = triangulate_candidates(xy_f, conf, active, rig.extrinsics, focal, chunk_frames=1)
+    cand = triangulate_candidates(xy_f, conf, active, rig.extrinsics, focal)
     assert cand.points.shape == (1, 6, 120, 3)
-    uses2 = cand.subsets[:, 2]
+    uses2 = cand.members[:, 2]
     assert not cand.valid[0, 0, uses2].any() and cand.valid[0, 0, ~uses2].all() and cand.valid[0, 1:].all()
     ok = cand.valid[0]
     assert np.abs(cand.points[0][ok] - np.repeat(X[:, None], 120, 1)[ok]).max() < 1e-6
@@ -137,30 +152,124 @@ def test_candidate_error_is_mean_pixel_distance(rig):
     focal = np.full(len(rig), f0)
     cand = triangulate_candidates(xy_f, np.ones((1, 1, len(rig))), np.ones((1, 1, len(rig)), bool),
                                   rig.extrinsics, focal)
-    without0 = ~cand.subsets[:, 0]
+    without0 = ~cand.members[:, 0]
     assert cand.error[0, 0, without0].max() < 1e-3
     assert (cand.error[0, 0, ~without0] > 0.1).all() and (cand.error[0, 0, ~without0] < 5.0).all()
 
 
-def test_candidate_blocks_are_the_whole_trials_candidates(rig):
-    # 23 frames of 5 joints, some cameras unseen or dropped: blocks of 2 chunks of
-    # 3 frames (the last block short) hold exactly the values of one whole-trial call.
-    rng = np.random.default_rng(8)
-    X = rng.uniform([-800, -800, 100], [800, 800, 1900], (23 * 5, 3))
-    xy = rig.undistort(rig.project(X)).reshape(23, 5, len(rig), 2)
+def _noisy_trial(rig, n_frames=23, seed=8):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-800, -800, 100], [800, 800, 1900], (n_frames * 5, 3))
+    xy = rig.undistort(rig.project(X)).reshape(n_frames, 5, len(rig), 2)
     xy = xy + rng.normal(0, 1e-3, xy.shape)
-    conf = rng.uniform(0.2, 1.0, (23, 5, len(rig)))
+    conf = rng.uniform(0.2, 1.0, (n_frames, 5, len(rig)))
     active = rng.random(conf.shape) > 0.3
     xy[~active & (rng.random(conf.shape) > 0.5)] = np.nan
-    focal = np.array([c.matrix[0, 0] for c in rig])
-    whole = triangulate_candidates(xy, conf, active, rig.extrinsics, focal, chunk_frames=3)
+    return xy, conf, active, np.array([c.matrix[0, 0] for c in rig])
+
+
+@pytest.mark.parametrize("kind", ["exhaustive", "consensus"])
+def test_candidate_blocks_are_the_whole_trials_candidates(rig, kind):
+    # 23 frames of 5 joints, some cameras unseen or dropped: blocks of 6 frames (the last
+    # short) hold exactly the values of one whole-trial call.
+    xy, conf, active, focal = _noisy_trial(rig)
+    whole = triangulate_candidates(xy, conf, active, rig.extrinsics, focal, kind=kind, inlier_px=4.0)
+    gen = candidate_generator(len(rig), kind=kind, max_candidates=1000)
+    if kind == "consensus":
+        gen = gen.with_threshold(4.0, focal)
     seen = []
-    for start, cand in iter_candidates(xy, conf, active, rig.extrinsics, focal, chunk_frames=3,
-                                       block_chunks=2):
+    for start, cand in iter_candidates(xy, conf, active, rig.extrinsics, focal, generator=gen, block_frames=6,
+                                       error=True):
         seen.append(start)
         n = cand.points.shape[0]
         np.testing.assert_array_equal(cand.valid, whole.valid[start:start + n])
         np.testing.assert_array_equal(cand.points, whole.points[start:start + n])
         np.testing.assert_array_equal(cand.error, whole.error[start:start + n])
+        if kind == "consensus":
+            np.testing.assert_array_equal(cand.members, whole.members[start:start + n])
     assert seen == list(range(0, 23, 6))
     assert whole.valid.any() and not whole.valid.all()
+    # Candidates never use an inactive camera.
+    members = np.broadcast_to(whole.members, whole.valid.shape + (len(rig),))
+    assert not (members & ~active[:, :, None])[whole.valid].any()
+
+
+def test_masked_dlt_is_the_weighted_dlt_of_those_cameras(rig):
+    xy, conf, active, _ = _noisy_trial(rig, n_frames=4)
+    terms = normal_terms(xy, np.where(active, conf, 0.0), rig.extrinsics)
+    mask = active & (np.random.default_rng(1).random(active.shape) > 0.3)
+    ours = triangulate_masked(terms, mask)
+    ref = triangulate_weighted(xy, np.where(mask, conf, 0.0), rig.extrinsics)
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9, equal_nan=True)
+    assert np.isnan(ours[mask.sum(axis=-1) < 2]).all()
+
+
+def _big_rig(n_cams):
+    return make_rig(seed=2, n_cams=n_cams)
+
+
+def test_consensus_candidates_of_an_exact_scene():
+    # Exact detections in 12 cameras: every pair's point is the truth and every camera agrees
+    # with it, so each pair grows into the set of all 12, which is kept once.
+    rig = _big_rig(12)
+    X, _, xy = _scene(rig, n=3, seed=11)
+    focal = np.array([c.matrix[0, 0] for c in rig])
+    ones = np.ones((1, 3, 12))
+    cand = triangulate_candidates(xy[None], ones, ones > 0, rig.extrinsics, focal, inlier_px=2.0)
+    assert cand.points.shape == (1, 3, 2 * 66, 3) and cand.members.shape == (1, 3, 132, 12)
+    grown = cand.valid[0, :, 66:]
+    assert (grown.sum(axis=1) == 1).all()                       # one distinct consensus set per point
+    assert cand.members[0, :, 66:][grown].all()                 # of every camera
+    assert cand.valid[0, :, :66].all()                          # and every pair
+    assert np.abs(cand.points[0][cand.valid[0]] - np.repeat(X[:, None], 132, 1)[cand.valid[0]]).max() < 1e-6
+
+
+def test_consensus_sets_leave_out_a_wrong_camera():
+    # Camera 4 sees the point 60 px away: the pairs without it grow into the 9 others (which
+    # agree within 2 px), the pairs with it disagree with everyone and stay pairs.
+    rig = _big_rig(10)
+    X, _, xy = _scene(rig, n=1, seed=12)
+    focal = np.array([c.matrix[0, 0] for c in rig])
+    xy = xy.copy()
+    xy[0, 4, 0] += 60.0 / focal[4]
+    ones = np.ones((1, 1, 10))
+    cand = triangulate_candidates(xy[None], ones, ones > 0, rig.extrinsics, focal, inlier_px=2.0)
+    pairs = camera_subsets(10, min_size=2, max_size=2)
+    grown_ok = cand.valid[0, 0, 45:]
+    sets = cand.members[0, 0, 45:][grown_ok]
+    expect = np.ones(10, bool)
+    expect[4] = False
+    assert any((row == expect).all() for row in sets)
+    best = [i for i in range(45) if grown_ok[i] and (cand.members[0, 0, 45 + i] == expect).all()]
+    np.testing.assert_allclose(cand.points[0, 0, 45 + best[0]], X[0], atol=1e-6)
+    # No consensus set holds camera 4 with another camera beyond its pair, and there are no repeats.
+    assert not (sets[:, 4] & (sets.sum(axis=1) > 2)).any()
+    assert len({tuple(r) for r in sets}) == len(sets)
+    # The camera masks recomputed for chosen candidates are the candidates' own.
+    terms = normal_terms(xy[None], ones, rig.extrinsics)
+    gen = candidate_generator(10).with_threshold(2.0, focal)
+    for idx in [0, 44, 45 + best[0]] + [45 + i for i in range(45) if not grown_ok[i]][:3]:
+        got = gen.cameras_of(np.array([[idx]]), terms, xy[None], ones > 0, rig.extrinsics)
+        want = cand.members[0, 0, idx] if idx >= 45 else pairs[idx]
+        if idx < 45 or grown_ok[idx - 45]:
+            np.testing.assert_array_equal(got[0, 0], want)
+
+
+def test_candidate_counts_and_the_cap():
+    assert candidate_generator(7).n_candidates == 120 and candidate_generator(7).kind == "exhaustive"
+    assert candidate_generator(8).n_candidates == 247
+    nine = candidate_generator(9)
+    assert nine.kind == "consensus" and nine.n_candidates == 72
+    assert candidate_generator(16).n_candidates == 240                   # N (N - 1), not 2^N - N - 1
+    assert candidate_generator(10, kind="exhaustive", max_candidates=1013).n_candidates == 1013
+    with pytest.raises(InputError, match=r"every subset of >= 2 of 10 cameras gives 1013 candidates per joint "
+                                         r"and frame, more than max_candidates 256 \(--max-candidates\); the "
+                                         r"consensus generator gives 90"):
+        candidate_generator(10, kind="exhaustive")
+    with pytest.raises(InputError, match=r"every camera pair of 17 cameras and its consensus set gives 272 "
+                                         "candidates per joint and frame, more than max_candidates 256"):
+        candidate_generator(17)
+    with pytest.raises(InputError, match="max_candidates is 0 but must be at least 1"):
+        candidate_generator(7, max_candidates=0)
+    with pytest.raises(InputError, match="candidates is 'all' but expected one of auto, exhaustive, consensus"):
+        candidate_generator(7, kind="all")

@@ -113,12 +113,14 @@ class Camera:
                              f"but its norm is the rotation angle in radians (at most 2 pi)")
         set_(self, "translation", _frozen_array(np.ravel(self.translation), (3,), f"{what}: translation"))
         check_finite(f"{what}: translation (mm)", self.translation, limit=MAX_TRANSLATION_MM, allow_nan=False)
+        # The rotation matrix, once: every projection needs it.
+        set_(self, "_R", _frozen_array(rodrigues_to_matrix(self.rotation), (3, 3), f"{what}: rotation matrix"))
 
     # -- derived geometry -------------------------------------------------
     @property
     def R(self):
-        """Rotation matrix world -> camera, shape (3, 3)."""
-        return rodrigues_to_matrix(self.rotation)
+        """Rotation matrix world -> camera, shape (3, 3) (read-only)."""
+        return self._R
 
     @property
     def center(self):

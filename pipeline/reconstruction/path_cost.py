@@ -40,8 +40,6 @@ OpenPose errors (P2: 28.1 px against 27.8 px); without it 27.3 px.
 The former hand-set constants (2 mm per px of the mean member residual, 5 mm
 per camera left out) remain as ``path_cost="distance+reprojection"``.
 """
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,8 +47,7 @@ import numpy as np
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
-_CHUNK = 64                         # frames of candidates scored together (bounds memory)
-_MAX_THREADS = 4
+_CHUNK = 64                         # frames of candidates scored together (bounds memory, stays in cache)
 
 
 @dataclass(frozen=True)
@@ -228,25 +225,15 @@ def _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
 
 
 def _in_chunks(score, points, valid, xy, focal, noise, tau):
-    """Run ``score(sl, X, obs, scale, cap)`` over chunks of frames, in threads (numpy releases the GIL)."""
+    """Run ``score(sl, X, obs, scale, cap)`` over chunks of frames (small enough to stay in cache)."""
     n = points.shape[0]
     scale = np.asarray(focal, dtype=np.float32) ** 2 / np.float32(noise.sigma_px ** 2)
     cap = np.float32(tau * tau)
-
-    def run(c0):
+    for c0 in range(0, n, _CHUNK):
         sl = slice(c0, min(c0 + _CHUNK, n))
         X = np.where(valid[sl][..., None], points[sl], 0.0).astype(np.float32).reshape(-1, 3)
         obs = xy[sl].astype(np.float32).reshape(-1, 1, len(focal), 2)                   # (f J, 1, C, 2)
         score(sl, X, obs, scale, cap)
-
-    starts = range(0, n, _CHUNK)
-    workers = max(1, min(len(starts), os.cpu_count() or 1, _MAX_THREADS))
-    if workers > 1:                     # chunks fill disjoint slices
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(run, starts))
-    else:
-        for c0 in starts:
-            run(c0)
 
 
 def consensus(points, xy, seen, extrinsics, focal, noise, tau, *, fallback):

@@ -9,20 +9,26 @@ Steps of the full method (``method="subsets"``), per frame and joint:
    below ``min_cameras``;
 3. triangulate every subset of at least ``min_cameras`` kept cameras by
    confidence-weighted linear DLT (:mod:`.triangulation`): 120 candidates for
-   7 cameras;
+   7 cameras; beyond 8 cameras, every camera pair and its RANSAC consensus
+   set instead (``N (N - 1)`` candidates, 240 for 16 cameras);
 4. per joint, choose one candidate per frame by the shortest path over
    frames (:mod:`.temporal_path`): edge weight = 3D distance (Eq. 1), plus a
    node cost (default ``path_cost="robust"``: the truncated least-squares
    score of the candidate over every active camera, residuals in multiples of
-   the trial's own detector noise, :mod:`.path_cost`), and the chosen point
-   re-solved over the cameras that agree with it; the candidates are
-   streamed through the path ``4 * chunk_frames`` frames at a time and only
-   the chosen ones are recomputed, so memory does not grow with all of them;
-5. refine the chosen points non-linearly over the cameras of their subset
-   with the full distortion model (:mod:`.refine`);
+   the trial's own detector noise, :mod:`.path_cost`);
+5. re-solve the chosen point (for the robust cost over the cameras that agree
+   with it) and refine it non-linearly over those cameras with the full
+   distortion model (:mod:`.refine`);
 6. fill gaps of at most ``max_gap_frames`` frames, and smooth with the
    zero-lag Butterworth filter (4th order overall, 6 Hz;
    :mod:`.filtering`). Longer gaps stay NaN.
+
+Steps 1-4 stream through the trial a block of frames at a time
+(:func:`block_frames`), and step 5 a second time, recomputing only the chosen
+candidates; the path decides frames as soon as every survivor path agrees on
+them. So one block's candidates are held at once and little else grows with
+the trial (:func:`memory_estimate`; a trial the machine cannot hold is refused
+up front, before any work).
 
 Baselines in the same API, so that the gain of the full method can be measured:
 ``method="all"`` triangulates every camera that saw the joint (weighted DLT,
@@ -30,14 +36,16 @@ no dropping, no path); ``method="best-subset"`` takes, per point, the subset of
 the seen cameras with the lowest reprojection error (as aniposelib's
 ``triangulate_ransac``). Both then share steps 5 and 6.
 """
-import json
-from dataclasses import asdict, dataclass, field, fields
+import os
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import check_pixels_in_images, load_keypoints2d, save_poses3d, validate_keypoints
+from sportspose.pipeline.io.npz import NpzReader
 from sportspose.pipeline.reconstruction.filtering import butterworth_filter, fill_short_gaps, min_filter_length
+from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
 from sportspose.pipeline.reconstruction.path_cost import (
     NoiseEstimate,
     consensus,
@@ -48,137 +56,18 @@ from sportspose.pipeline.reconstruction.path_cost import (
 from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
 from sportspose.pipeline.reconstruction.triangulation import (
-    camera_subsets,
-    iter_candidates,
+    candidate_generator,
     normal_terms,
     select_cameras,
-    solve_normal,
     subset_bitmasks,
-    triangulate_candidates,
-    triangulate_weighted,
+    triangulate_masked,
 )
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir, output_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
 
-METHODS = ("subsets", "all", "best-subset")
-PATH_COSTS = ("robust", "distance", "distance+reprojection")
-
-
-@dataclass(frozen=True)
-class ReconstructionParams:
-    """Every setting of the reconstruction, with its default (the one place defaults live).
-
-    Attributes
-    ----------
-    method : {"subsets", "all", "best-subset"}
-        "subsets": the paper's method (all camera subsets + temporal path).
-        "all": weighted DLT on every camera that saw the joint. "best-subset":
-        per point the subset with the lowest reprojection error.
-    path_cost : {"robust", "distance", "distance+reprojection"}
-        "robust" (default): Eq. 1 plus a node cost in the units of the data
-        (:mod:`.path_cost`): each active camera costs its squared residual at
-        the candidate point in units of sigma (the trial's detector noise,
-        estimated robustly), capped at tau^2 (tau: the outlier threshold at
-        ``outlier_significance``), scaled to mm by the trial's mm per px; the
-        chosen point is then re-solved over the cameras within tau sigma of
-        it, so a camera is left out only when its residual is an outlier.
-        "distance": the paper's Eq. 1 alone (minimise 3D movement between
-        frames; a path that only minimises movement lags fast joints).
-        "distance+reprojection": the former hand-set constants, each candidate
-        costing ``reprojection_weight`` mm per px of its mean reprojection
-        error and ``missing_view_cost`` mm per kept camera it leaves out.
-    confidence_threshold : float
-        Detector confidence below which a camera may be dropped before the
-        subsets are formed (the paper's Fig. 2 rule uses 0.5), in [0, 1].
-        Default 0: no camera is dropped for its confidence, the ``robust``
-        path cost leaves out the ones whose residual is an outlier.
-    max_dropped_cameras : int
-        At most this many cameras dropped per frame and joint (paper: 2).
-    min_cameras : int
-        Fewest cameras in a subset (and fewest kept after dropping).
-    cutoff_hz : float
-        Butterworth cutoff, Hz (paper: 6 Hz at 90 Hz).
-    filter_order : int
-        Overall order of the zero-lag filter (a 2nd-order design run forward and backward = 4).
-    smooth : bool
-        Apply the Butterworth filter.
-    refine : bool
-        Refine each chosen point non-linearly over its subset's cameras.
-    refine_iterations : int
-        Levenberg-Marquardt iterations of the refinement.
-    max_gap_frames : int
-        Interior gaps (frames without a point) of at most this many frames are
-        interpolated and smoothed over; longer gaps stay NaN.
-    outlier_significance : float
-        ``robust``: the probability, under 2D Gaussian detector noise, that an
-        inlier's residual exceeds the threshold beyond which leaving its
-        camera out pays (0.001: 3.72 sigma).
-    noise_px : float or None
-        ``robust``: the detector noise, px per axis; None estimates it from
-        the trial (the median absolute residual of its all-camera DLT).
-    reprojection_weight : float
-        mm of path cost per px of mean reprojection error (``distance+reprojection`` only).
-    missing_view_cost : float
-        mm of path cost per kept camera left out of a subset (``distance+reprojection`` only).
-    chunk_frames : int
-        Frames triangulated together (memory bound, not a result setting); the
-        full method holds the candidates of 4 chunks at a time.
-    """
-
-    method: str = "subsets"
-    path_cost: str = "robust"
-    confidence_threshold: float = 0.0
-    max_dropped_cameras: int = 2
-    min_cameras: int = 2
-    cutoff_hz: float = 6.0
-    filter_order: int = 4
-    smooth: bool = True
-    refine: bool = True
-    refine_iterations: int = 3
-    max_gap_frames: int = 10
-    outlier_significance: float = 0.001
-    noise_px: float | None = None
-    reprojection_weight: float = 2.0
-    missing_view_cost: float = 5.0
-    chunk_frames: int = 32
-
-    def __post_init__(self):
-        if self.method not in METHODS:
-            raise InputError(f"method is {self.method!r} but expected one of {', '.join(METHODS)}")
-        if self.path_cost not in PATH_COSTS:
-            raise InputError(f"path_cost is {self.path_cost!r} but expected one of {', '.join(PATH_COSTS)}")
-        if not 0.0 <= self.confidence_threshold <= 1.0:
-            raise InputError(f"confidence_threshold is {self.confidence_threshold} but must lie in [0, 1]")
-        for name in ("max_dropped_cameras", "max_gap_frames", "refine_iterations"):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"{name} is {getattr(self, name)} but must be >= 0")
-        if self.min_cameras < 2:
-            raise InputError(f"min_cameras is {self.min_cameras} but triangulation needs at least 2")
-        if not 0 < self.cutoff_hz < float("inf"):
-            raise InputError(f"cutoff_hz is {self.cutoff_hz} but must be a positive number of Hz")
-        if self.filter_order < 2 or self.filter_order % 2:
-            raise InputError(f"filter_order is {self.filter_order} but must be even and >= 2 "
-                             "(the overall order of the forward-backward filter)")
-        if not 0.0 < self.outlier_significance < 1.0:
-            raise InputError(f"outlier_significance is {self.outlier_significance} but must lie in (0, 1)")
-        if self.noise_px is not None and not (np.isfinite(self.noise_px) and self.noise_px > 0):
-            raise InputError(f"noise_px is {self.noise_px} but must be a positive number of px (or None: estimated)")
-        if not (0 <= self.reprojection_weight < float("inf") and 0 <= self.missing_view_cost < float("inf")):
-            raise InputError("reprojection_weight and missing_view_cost must be finite and >= 0")
-        if self.chunk_frames < 1:
-            raise InputError(f"chunk_frames is {self.chunk_frames} but must be >= 1")
-
-    def to_json(self):
-        """The parameters as a JSON object string (stored in poses3d.npz as ``params``)."""
-        return json.dumps(asdict(self), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text):
-        data = json.loads(text)
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in known})
-
+__all__ = ["METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams", "memory_estimate",
+           "observations", "path_noise", "path_vertices", "reconstruct_session", "reconstruct_trial", "smooth_points"]
 
 @dataclass(frozen=True, eq=False)
 class Reconstruction:
@@ -205,7 +94,8 @@ class Reconstruction:
     log : list of str
         Findings worth a user's attention.
     noise : NoiseEstimate or None
-        The detector noise and mm per px the ``robust`` path cost used.
+        The detector noise and mm per px the ``robust`` path cost (and the
+        consensus sets' inlier threshold) used.
     """
 
     joints: np.ndarray
@@ -254,57 +144,111 @@ def _focal(cameras):
     return np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])
 
 
-def _choose(method, xy, conf, seen, cameras, params):
-    """Chosen points (F, J, 3), camera masks (F, J, C) and the path's noise estimate (or None) of a
-    method, before refinement.
+# The working set of one block of frames (its candidates, their node costs and the path's distance
+# rows) is kept under this; ``ReconstructionParams.chunk_frames`` caps the frames per block.
+BLOCK_BYTES = 96 * 2**20
+# The trial's noise is estimated from at most this many evenly spaced frames (all of a shorter
+# trial): its median of >= 2048 x 17 x 2 x (cameras) residual components has a relative standard
+# error below 0.5 %, and time and memory stop growing with the trial.
+NOISE_FRAMES = 2048
+_CONSENSUS_ROUNDS = 5
 
-    ``xy`` (F, J, C, 2) are normalised coordinates, ``conf`` and ``seen`` (F, J, C).
+
+def block_frames(n_joints, n_cams, n_candidates, kind, params):
+    """Frames per block of the streamed reconstruction: ``params.chunk_frames``, fewer where a
+    block of them would not fit :data:`BLOCK_BYTES`."""
+    return max(1, min(int(params.chunk_frames), BLOCK_BYTES // _block_bytes_per_frame(n_joints, n_cams,
+                                                                                       n_candidates, kind)))
+
+
+def _block_bytes_per_frame(n_joints, n_cams, n_candidates, kind):
+    # Per candidate: its point (float64) and validity, node costs (float64 and float32), the path's
+    # float32 distance rows and back-pointers, the node cost's float32 temporaries; per candidate
+    # and camera: its membership and, for consensus sets, the float32 projections of the pairs.
+    per_camera = 40 if kind == "consensus" else 2
+    return int(n_joints * n_candidates * (140 + per_camera * n_cams))
+
+
+def _frame_bytes(n_joints, n_cams):
+    """Bytes held per frame of the trial: the outputs, their smoothing, the noise sample's share."""
+    return int(n_joints * (30 * 8 + 4 * n_cams * 8))
+
+
+def memory_estimate(n_frames, n_cams, params=None, *, n_joints=N_JOINTS):
+    """Bytes the reconstruction of a trial needs at most (beyond its input), and the candidate count.
+
+    Parameters
+    ----------
+    n_frames, n_cams : int
+    params : ReconstructionParams, optional
+
+    Returns
+    -------
+    need : int
+        Bytes: one block's working set (:func:`block_frames`) plus what is kept per frame.
+    n_candidates : int
+        Candidates per joint and frame (0 for ``method="all"``).
     """
-    n_cams = xy.shape[2]
-    P = cameras.extrinsics
-    if method == "all":
-        pts = triangulate_weighted(xy, np.where(seen, conf, 0.0), P)
-        used = seen & (seen.sum(axis=2, keepdims=True) >= params.min_cameras)
-        pts = np.where(used.any(axis=2)[..., None], pts, np.nan)
-        return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True), None
-    subsets = camera_subsets(n_cams, min_size=params.min_cameras)
-    if method == "best-subset":
-        active = seen
-    else:
-        active = select_cameras(conf, seen, threshold=params.confidence_threshold,
-                                max_dropped=params.max_dropped_cameras, min_cameras=params.min_cameras)
-    if method == "subsets":
-        choice, noise = _path_choice(xy, conf, active, cameras, subsets, params)
-        block = params.chunk_frames * _BLOCK_CHUNKS
-        pts, used = _chosen_points(xy, conf, active, P, subsets, choice, block)
-        if params.path_cost == "robust":
-            pts, used = _consensus_points(xy, conf, seen, P, _focal(cameras), noise, params, pts, used, block)
-        return pts, used, noise
-    cand = triangulate_candidates(xy, conf, active, P, _focal(cameras), subsets=subsets,
-                                  chunk_frames=params.chunk_frames)
-    # best-subset: lowest error; among equal errors the larger subset (later index).
-    err = np.where(cand.valid, cand.error, np.inf)
-    choice = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
-    choice = np.where(cand.valid.any(axis=2), choice, -1)
-    has = choice >= 0
-    idx = np.where(has, choice, 0)
-    pts = np.take_along_axis(cand.points, idx[..., None, None], axis=2)[:, :, 0]
-    pts = np.where(has[..., None], pts, np.nan)
-    used = subsets[idx] & has[..., None]
-    return pts, used, None
+    params = params or ReconstructionParams()
+    per_frame = _frame_bytes(n_joints, n_cams)
+    if params.method == "all":
+        return int(min(n_frames, params.chunk_frames) * n_joints * n_cams * 200 + n_frames * per_frame), 0
+    gen = candidate_generator(n_cams, min_size=params.min_cameras, kind=params.candidates,
+                              max_candidates=params.max_candidates)
+    block = min(n_frames, block_frames(n_joints, n_cams, gen.n_candidates, gen.kind, params))
+    noise = min(n_frames, NOISE_FRAMES) * n_joints * n_cams * 200
+    work = block * _block_bytes_per_frame(n_joints, n_cams, gen.n_candidates, gen.kind)
+    return int(max(work, noise) + n_frames * per_frame), gen.n_candidates
 
 
-# Triangulation chunks per block of the streamed path: 16 x 32 = 512 frames of candidates
-# (~70 MiB) at a time. Smaller blocks save little memory and interleave the threaded
-# candidate and path stages less well (4 blocks: 0.93 s vs 0.82 s for 900 frames).
-_BLOCK_CHUNKS = 16
+def available_memory():
+    """Bytes this process may still allocate: MemAvailable of /proc/meminfo, or the physical
+    memory; None where neither can be read."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(n_frames, n_cams, params, source):
+    need, n_cand = memory_estimate(n_frames, n_cams, params)
+    have = available_memory()
+    if have is not None and need > have:
+        where = f"{source}: " if source else ""
+        cands = f" x {n_cand} candidates per joint and frame" if n_cand else ""
+        raise InputError(f"{where}reconstructing {n_frames} frames x {n_cams} cameras{cands} needs about "
+                         f"{_size(need)} but this machine has {_size(have)} available; "
+                         "lower --max-candidates or --chunk-frames, or split the trial")
+
+
+def _size(n_bytes):
+    return f"{n_bytes / 2**30:.2f} GiB" if n_bytes >= 2**30 else f"{n_bytes / 2**20:.1f} MiB"
+
+
+def noise_frames(n_frames):
+    """Indices of the frames the noise is estimated from (:data:`NOISE_FRAMES`), ascending."""
+    if n_frames <= NOISE_FRAMES:
+        return np.arange(n_frames)
+    return np.unique(np.linspace(0, n_frames - 1, NOISE_FRAMES).round().astype(np.int64))
 
 
 def path_noise(xy, conf, active, cameras, params):
-    """The :class:`NoiseEstimate` of the ``robust`` path cost (``params.noise_px`` fixes sigma).
+    """The :class:`NoiseEstimate` of the ``robust`` path cost and the consensus sets
+    (``params.noise_px`` fixes sigma).
 
-    ``xy`` (F, J, C, 2) normalised coordinates, ``conf`` and ``active`` (F, J, C).
+    ``xy`` (F, J, C, 2) normalised coordinates, ``conf`` and ``active`` (F, J, C); of a trial
+    longer than :data:`NOISE_FRAMES`, those frames evenly spaced are used.
     """
+    idx = noise_frames(xy.shape[0])
+    if idx.size < xy.shape[0]:
+        xy, conf, active = xy[idx], conf[idx], active[idx]
     noise = estimate_noise(xy, conf, active, cameras.extrinsics, _focal(cameras),
                            significance=params.outlier_significance)
     if params.noise_px is not None:
@@ -312,7 +256,7 @@ def path_noise(xy, conf, active, cameras, params):
     return noise
 
 
-def path_vertices(cand, xy, active, size, extrinsics, focal, params, noise):
+def path_vertices(cand, xy, active, extrinsics, focal, params, noise):
     """The path's vertices of a block of candidates: which may be chosen, and their node cost (mm).
 
     Parameters
@@ -323,8 +267,6 @@ def path_vertices(cand, xy, active, size, extrinsics, focal, params, noise):
         The observations of those frames, normalised coordinates.
     active : ndarray of bool, shape (n, n_joints, n_cams)
         Active cameras (seen and kept).
-    size : ndarray of int, shape (n_subsets,)
-        Cameras per subset.
     extrinsics : ndarray, shape (n_cams, 3, 4)
     focal : ndarray, shape (n_cams,)
     params : ReconstructionParams
@@ -333,74 +275,95 @@ def path_vertices(cand, xy, active, size, extrinsics, focal, params, noise):
 
     Returns
     -------
-    valid : ndarray of bool, shape (n, n_joints, n_subsets)
-    node : ndarray, shape (n, n_joints, n_subsets), or None for ``path_cost="distance"``
+    valid : ndarray of bool, shape (n, n_joints, n_candidates)
+    node : ndarray, shape (n, n_joints, n_candidates), or None for ``path_cost="distance"``
     """
     if params.path_cost == "robust":
         node = msac_node_cost(cand.points, cand.valid, xy, active, extrinsics, focal, noise,
                               outlier_threshold(params.outlier_significance))
         return cand.valid, node
     if params.path_cost == "distance+reprojection":
-        left_out = active.sum(axis=2)[..., None] - size                         # (n, J, S)
+        left_out = active.sum(axis=2)[..., None] - cand.size                    # (n, J, S)
         return cand.valid, params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
             + params.missing_view_cost * left_out
     return cand.valid, None
 
 
-def _path_choice(xy, conf, active, cameras, subsets, params):
-    """Chosen subset index (F, J) of the temporal path (-1 where none) and the noise estimate used.
+class _Trial:
+    """A trial's detections, turned into the reconstruction's observations a block of frames at a time."""
 
-    The candidates are streamed a block of frames at a time through the path's
-    forward sweep, so that those of the whole trial are never held at once.
-    """
-    n_frames, n_joints = xy.shape[:2]
-    stream = PathStream(n_frames, n_joints, subsets.shape[0])
-    size = subsets.sum(axis=1)
-    noise = path_noise(xy, conf, active, cameras, params) if params.path_cost == "robust" else None
-    P, focal = cameras.extrinsics, _focal(cameras)
-    blocks = iter_candidates(xy, conf, active, P, focal,
-                             subsets=subsets, chunk_frames=params.chunk_frames, block_chunks=_BLOCK_CHUNKS)
-    for start, cand in blocks:
-        sl = slice(start, start + cand.points.shape[0])
-        valid, node = path_vertices(cand, xy[sl], active[sl], size, P, focal, params, noise)
-        stream.advance(cand.points, valid, node_cost=node)
-    return stream.finish(), noise
+    def __init__(self, keypoints, cameras, params):
+        self.keypoints, self.cameras, self.params = keypoints, cameras, params
+        self.P, self.focal = cameras.extrinsics, _focal(cameras)
+        self.n_frames, self.n_cams = keypoints.shape[:2]
 
+    def observe(self, frames):
+        """conf, seen, pixels, xy (:func:`observations`) and the active cameras of ``frames``."""
+        conf, seen, pixels, xy = observations(self.keypoints[frames], self.cameras)
+        p = self.params
+        active = seen if p.method != "subsets" else select_cameras(
+            conf, seen, threshold=p.confidence_threshold, max_dropped=p.max_dropped_cameras,
+            min_cameras=p.min_cameras)
+        return conf, seen, pixels, xy, active
 
-def _chosen_points(xy, conf, active, P, subsets, choice, block):
-    """The weighted DLT of each chosen subset (the candidate chosen, recomputed):
-    points (F, J, 3), NaN where none, and camera masks (F, J, C)."""
-    has = choice >= 0
-    used = subsets[np.where(has, choice, 0)] & has[..., None]                  # (F, J, C)
-    return _solve_masked(xy, conf, active, P, used, block), used
+    def noise(self):
+        conf, _, _, xy, active = self.observe(noise_frames(self.n_frames))
+        return path_noise(xy, conf, active, self.cameras, self.params)
 
 
-_CONSENSUS_ROUNDS = 5
-
-
-def _consensus_points(xy, conf, seen, P, focal, noise, params, pts, used, block):
-    """The chosen points re-solved over the cameras that agree with them (within tau sigma),
-    repeated until those cameras no longer change (at most ``_CONSENSUS_ROUNDS`` times)."""
-    tau = outlier_threshold(params.outlier_significance)
-    for _ in range(_CONSENSUS_ROUNDS):
-        agree = consensus(pts, xy, seen, P, focal, noise, tau, fallback=used)
-        if np.array_equal(agree, used):
-            break
-        used = agree
-        pts = _solve_masked(xy, conf, seen, P, used, block)
-    return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
-
-
-def _solve_masked(xy, conf, active, P, used, block):
-    """Weighted DLT (F, J, 3) over the cameras of ``used`` (F, J, C); NaN where it has none."""
-    n_frames, n_joints = xy.shape[:2]
-    w = np.where(active, conf, 0.0)
-    pts = np.empty((n_frames, n_joints, 3))
+def _choices(trial, gen, params, noise, block, bar=None):
+    """The chosen candidate (F, J) of the temporal path or of the best subset (-1 where none)."""
+    n_frames = trial.n_frames
+    stream = PathStream(n_frames, N_JOINTS, gen.n_candidates) if params.method == "subsets" else None
+    best = None if stream else np.full((n_frames, N_JOINTS), -1, dtype=np.int64)
+    need_error = params.method == "best-subset" or params.path_cost == "distance+reprojection"
     for b0 in range(0, n_frames, block):
         sl = slice(b0, min(b0 + block, n_frames))
-        terms = np.moveaxis(normal_terms(xy[sl], w[sl], P), -1, 0)           # (10, f, J, C)
-        pts[sl] = solve_normal((terms * used[sl]).sum(axis=-1))
-    return np.where(used.any(axis=-1)[..., None], pts, np.nan)
+        conf, _, _, xy, active = trial.observe(sl)
+        terms = normal_terms(xy, np.where(active, conf, 0.0), trial.P)
+        cand = gen.solve(terms, xy, active, trial.P, trial.focal, error=need_error)
+        if stream is None:
+            # best-subset: lowest error; among equal errors the larger subset (later index).
+            err = np.where(cand.valid, cand.error, np.inf)
+            pick = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
+            best[sl] = np.where(cand.valid.any(axis=2), pick, -1)
+        else:
+            valid, node = path_vertices(cand, xy, active, trial.P, trial.focal, params, noise)
+            stream.advance(cand.points, valid, node_cost=node)
+        if bar is not None:
+            bar.update(sl.stop - sl.start)
+    return best if stream is None else stream.finish()
+
+
+def _chosen(trial, gen, choice, conf, seen, xy, active, params, noise):
+    """Points (n, J, 3) and camera masks (n, J, C) of a block: the chosen candidates re-solved, then for
+    the robust path over the cameras that agree with them (``method="all"``: every seen camera)."""
+    P = trial.P
+    if params.method == "all":
+        used = seen & (seen.sum(axis=2, keepdims=True) >= params.min_cameras)
+        pts = _solve(normal_terms(xy, np.where(seen, conf, 0.0), P), used)
+        return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
+    terms = normal_terms(xy, np.where(active, conf, 0.0), P)
+    used = gen.cameras_of(choice, terms, xy, active, P)
+    pts = _solve(terms, used)
+    if params.method == "subsets" and params.path_cost == "robust":
+        # Each point is re-solved over the cameras within tau sigma of it (dropped ones taken back),
+        # until those cameras no longer change (at most _CONSENSUS_ROUNDS times).
+        tau = outlier_threshold(params.outlier_significance)
+        seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
+        for _ in range(_CONSENSUS_ROUNDS):
+            agree = consensus(pts, xy, seen, P, trial.focal, noise, tau, fallback=used)
+            if np.array_equal(agree, used):
+                break
+            used = agree
+            pts = _solve(seen_terms, used)
+        used = used & np.isfinite(pts).all(axis=-1, keepdims=True)
+    return pts, used
+
+
+def _solve(terms, used):
+    """The weighted DLT over the cameras of ``used`` (n, J, C); NaN where it has none."""
+    return np.where(used.any(axis=-1)[..., None], triangulate_masked(terms, used), np.nan)
 
 
 def smooth_points(points, fps, params, log=None):
@@ -447,6 +410,12 @@ def _log_long_gaps(long_gap, present, max_gap, log):
 def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, source=None, desc=None):
     """Reconstruct the 3D joints of one trial from its 2D keypoints.
 
+    The trial streams through the candidates and the temporal path a block of
+    frames at a time (:func:`block_frames`), then a second time through the
+    chosen points' re-solution and refinement, so that the memory held beyond
+    one block is a few hundred bytes per frame (:func:`memory_estimate`; a
+    trial that would not fit the machine is refused up front).
+
     Parameters
     ----------
     keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
@@ -458,7 +427,7 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
         Frame rate, Hz (sets the filter).
     params : ReconstructionParams, optional
     progress : bool
-        Show a progress bar over the stages (stderr).
+        Show a progress bar over the frames (stderr).
     source, desc : str, optional
         Named in error messages / the progress bar.
 
@@ -470,12 +439,15 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
     keypoints = _check_inputs(keypoints, cameras, fps, params, source)
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
-    bar = tqdm(total=4, desc=desc or "reconstruct", unit="stage", disable=not progress or None, leave=False)
+    n_frames = keypoints.shape[0]
+    passes = 1 if params.method == "all" else 2
+    bar = tqdm(total=passes * n_frames, desc=desc or "reconstruct", unit="frame", unit_scale=True,
+               disable=not progress or None, leave=False)
     log = []
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            return _reconstruct(keypoints, cameras, fps, params, bar, log)
+            return _reconstruct(keypoints, cameras, fps, params, bar, log, source)
     finally:
         bar.close()
 
@@ -510,25 +482,48 @@ def observations(keypoints, cameras):
     return conf, seen, pixels, cameras.undistort(pixels)
 
 
-def _reconstruct(keypoints, cameras, fps, params, bar, log):
+def _reconstruct(keypoints, cameras, fps, params, bar, log, source):
     n_frames, n_cams = keypoints.shape[:2]
-    bar.set_postfix_str("candidates")
-    # Per point, cameras last, as the camera group's methods take them: (F, J, C, ...).
-    conf, seen, pixels, xy = observations(keypoints, cameras)
-    n_seen = seen.sum(axis=2)                                               # (F, J)
-    pts, used, noise = _choose(params.method, xy, conf, seen, cameras, params)
-    bar.update(1)
+    _check_memory(n_frames, n_cams, params, source)
+    trial = _Trial(keypoints, cameras, params)
+    gen, noise, choice = None, None, None
+    if params.method == "all":
+        block = min(n_frames, params.chunk_frames)
+    else:
+        gen = candidate_generator(n_cams, min_size=params.min_cameras, kind=params.candidates,
+                                  max_candidates=params.max_candidates)
+        block = block_frames(N_JOINTS, n_cams, gen.n_candidates, gen.kind, params)
+        if (params.method == "subsets" and params.path_cost == "robust") or gen.kind == "consensus":
+            noise = trial.noise()
+        if gen.kind == "consensus":
+            gen = gen.with_threshold(outlier_threshold(params.outlier_significance) * noise.sigma_px, trial.focal)
+        bar.set_postfix_str("candidates and path")
+        choice = _choices(trial, gen, params, noise, block, bar)
 
-    bar.set_postfix_str("refinement")
-    flat_pts = pts.reshape(-1, 3)
-    flat_pix = pixels.reshape(-1, n_cams, 2)
-    flat_used = used.reshape(-1, n_cams)
-    flat_w = np.where(flat_used, conf.reshape(-1, n_cams), 0.0)
-    if params.refine:
-        flat_pts = refine_points(cameras, flat_pts, flat_pix, flat_w, iterations=params.refine_iterations)
-    err = reprojection_error(cameras, flat_pts, flat_pix, flat_used).reshape(n_frames, N_JOINTS)
-    unsmoothed = flat_pts.reshape(n_frames, N_JOINTS, 3)
-    bar.update(1)
+    bar.set_postfix_str("points and refinement")
+    unsmoothed = np.full((n_frames, N_JOINTS, 3), np.nan)
+    bits = np.zeros((n_frames, N_JOINTS), dtype=np.int64)
+    n_views = np.zeros((n_frames, N_JOINTS), dtype=np.int64)
+    n_seen = np.zeros((n_frames, N_JOINTS), dtype=np.int64)
+    err = np.full((n_frames, N_JOINTS), np.nan)
+    for b0 in range(0, n_frames, block):
+        sl = slice(b0, min(b0 + block, n_frames))
+        conf, seen, pixels, xy, active = trial.observe(sl)
+        pts, used = _chosen(trial, gen, None if choice is None else choice[sl], conf, seen, xy, active, params, noise)
+        flat_pts = pts.reshape(-1, 3)
+        flat_pix = pixels.reshape(-1, n_cams, 2)
+        flat_used = used.reshape(-1, n_cams)
+        if params.refine:
+            flat_w = np.where(flat_used, conf.reshape(-1, n_cams), 0.0)
+            flat_pts = refine_points(cameras, flat_pts, flat_pix, flat_w, iterations=params.refine_iterations)
+        e = reprojection_error(cameras, flat_pts, flat_pix, flat_used).reshape(-1, N_JOINTS)
+        unsmoothed[sl] = flat_pts.reshape(-1, N_JOINTS, 3)
+        has = np.isfinite(unsmoothed[sl]).all(axis=-1)
+        bits[sl] = np.where(has, subset_bitmasks(used), 0)
+        n_views[sl] = np.where(has, used.sum(axis=-1), 0)
+        n_seen[sl] = seen.sum(axis=2)
+        err[sl] = np.where(has, e, np.nan)
+        bar.update(sl.stop - sl.start)
 
     bar.set_postfix_str("smoothing")
     for j in range(N_JOINTS):  # findings only, 17 short messages
@@ -536,16 +531,9 @@ def _reconstruct(keypoints, cameras, fps, params, bar, log):
         if few:
             log.append(f"{JOINT_NAMES[j]}: {few} frames seen by fewer than {params.min_cameras} cameras")
     joints = smooth_points(unsmoothed, fps, params, log)
-    bar.update(1)
-    has = np.isfinite(unsmoothed).all(axis=-1)
-    mask_bits = subset_bitmasks(used.reshape(-1, n_cams)).reshape(n_frames, N_JOINTS)
-    rec = Reconstruction(joints=joints, subsets=np.where(has, mask_bits, 0),
-                         reprojection_error=np.where(has, err, np.nan),
-                         n_views=np.where(has, used.sum(axis=-1), 0), n_seen=n_seen,
-                         unsmoothed=unsmoothed, cameras=tuple(cameras.names), fps=float(fps),
-                         params=params, log=log, noise=noise)
-    bar.update(1)
-    return rec
+    return Reconstruction(joints=joints, subsets=bits, reprojection_error=err, n_views=n_views, n_seen=n_seen,
+                          unsmoothed=unsmoothed, cameras=tuple(cameras.names), fps=float(fps),
+                          params=params, log=log, noise=noise)
 
 
 def reconstruct_session(session, out_dir, *, trials=None, params=None, progress=True, log=None):
@@ -589,7 +577,13 @@ def reconstruct_session(session, out_dir, *, trials=None, params=None, progress=
                     log(f"{t.name}: no keypoints2d (run 'sportspose detect' on its videos first); not reconstructed")
     if not chosen:
         raise InputError(f"{session.source}: no trial has keypoints2d to reconstruct")
-    calibration = CameraGroup.from_toml(session.calibration)
+    calibration = CameraGroup.from_toml(session.require_calibration("reconstructing trials from keypoints2d"))
+    # Every trial's size against the candidate cap and the memory at hand, before any work.
+    for trial in chosen:
+        with NpzReader(trial.keypoints2d, "keypoints file") as npz:
+            shape, _ = npz.header("keypoints")
+        if len(shape) == 4:             # other shapes are refused, with their message, when read
+            _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d)
     written = {}
     for trial in chosen:
         kp = load_keypoints2d(trial.keypoints2d)

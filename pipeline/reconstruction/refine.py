@@ -12,6 +12,7 @@ import numpy as np
 from sportspose.pipeline.linalg import solve_symmetric3
 
 _LAMBDA0 = 1e-3        # initial LM damping, relative to the diagonal of J^T J
+_SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))   # the unique entries of a symmetric 3 x 3
 
 
 def reprojection_error(cameras, points, pixels, mask):
@@ -39,12 +40,12 @@ def reprojection_error(cameras, points, pixels, mask):
     return np.where((n > 0) & np.isfinite(out), out, np.nan)
 
 
-def _cost(cameras, points, pixels, weights, members):
+def _cost(cameras, points, pixels, w2):
+    """Weighted squared reprojection error per point, (n,): w2 (n, C) squared weights (0: not used)."""
     total = np.zeros(points.shape[0])
     for c, camera in enumerate(cameras):
-        m = members[c]
-        r = camera.project(points[m]) - pixels[m, c]
-        total[m] += weights[m, c] ** 2 * (r * r).sum(axis=1)
+        r = camera.project(points) - pixels[:, c]
+        total += np.where(w2[:, c] > 0, w2[:, c] * (r * r).sum(axis=1), 0.0)
     return total
 
 
@@ -79,30 +80,30 @@ def refine_points(cameras, points, pixels, weights, *, iterations=3):
     if not live.any() or iterations == 0:
         return x
     idx = np.flatnonzero(live)
-    X, P, W = x[idx], pix[idx], w[idx]
-    members = [np.flatnonzero(W[:, c] > 0) for c in range(len(cameras))]  # points each camera sees
-    cost = _cost(cameras, X, P, W, members)
+    X, P, W2 = x[idx], pix[idx], w[idx] ** 2
+    cost = _cost(cameras, X, P, W2)
     lam = np.full(X.shape[0], _LAMBDA0)
-    eye = np.eye(3)
     for _ in range(iterations):
-        JtJ = np.zeros((X.shape[0], 3, 3))
-        Jtr = np.zeros((X.shape[0], 3))
-        for c, camera in enumerate(cameras):  # a loop over cameras; points are batched
-            m = members[c]
-            proj, J = camera.project_jacobian(X[m])
-            r = proj - P[m, c]
-            ok = np.isfinite(J).all(axis=(1, 2)) & np.isfinite(r).all(axis=1)
-            wc = np.where(ok, W[m, c] ** 2, 0.0)
-            J = np.where(ok[:, None, None], J, 0.0)
-            r = np.where(ok[:, None], r, 0.0)
-            Jw = J * wc[:, None, None]
-            JtJ[m] += np.einsum("nki,nkj->nij", Jw, J)
-            Jtr[m] += np.einsum("nki,nk->ni", Jw, r)
-        damped = JtJ + lam[:, None, None] * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-12 * eye)
-        step = -solve_symmetric3(damped[:, 0, 0], damped[:, 0, 1], damped[:, 0, 2], damped[:, 1, 1],
-                                 damped[:, 1, 2], damped[:, 2, 2], Jtr[:, 0], Jtr[:, 1], Jtr[:, 2])
+        # J^T W J (its 6 unique entries) and J^T W r, summed over the cameras; every point is
+        # projected into every camera (a loop over cameras, points batched), weight 0 where unused.
+        A = np.zeros((6, X.shape[0]))
+        g = np.zeros((3, X.shape[0]))
+        for c, camera in enumerate(cameras):
+            proj, J = camera.project_jacobian(X)
+            r = proj - P[:, c]
+            wc = np.where((W2[:, c] > 0) & np.isfinite(J).all(axis=(1, 2)) & np.isfinite(r).all(axis=1),
+                          W2[:, c], 0.0)
+            J = np.where(wc[:, None, None] > 0, J, 0.0)
+            r = np.where(wc[:, None] > 0, r, 0.0)
+            j0, j1 = J[:, 0].T * wc, J[:, 1].T * wc                     # (3, n): rows of J, weighted
+            for k, (i, m) in enumerate(_SYM):
+                A[k] += j0[i] * J[:, 0, m] + j1[i] * J[:, 1, m]
+            g += j0 * r[:, 0] + j1 * r[:, 1]
+        diag, eps = 1.0 + lam, lam * 1e-12                             # M + lam (diag(M) + 1e-12 I)
+        step = -solve_symmetric3(A[0] * diag + eps, A[1], A[2], A[3] * diag + eps, A[4],
+                                 A[5] * diag + eps, g[0], g[1], g[2])
         X_new = X + np.where(np.isfinite(step), step, 0.0)
-        cost_new = _cost(cameras, X_new, P, W, members)
+        cost_new = _cost(cameras, X_new, P, W2)
         better = np.isfinite(cost_new) & (cost_new < cost)
         X = np.where(better[:, None], X_new, X)
         cost = np.where(better, cost_new, cost)

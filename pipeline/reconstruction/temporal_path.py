@@ -12,154 +12,27 @@ step is vectorised over joints and candidates (an (n_joints, S, S) array).
 A frame where a joint has no valid candidate ends that joint's path; the next
 frame with candidates starts a new, independent segment.
 
-:func:`shortest_path` takes every frame's candidates at once; :class:`PathStream`
-takes them a block at a time and keeps only one small predecessor index per
-candidate (1 byte for up to 255 candidates), with the same result, so that a
-long trial's candidates never have to be held together.
+:class:`PathStream` takes the candidates a block of frames at a time, so that a
+long trial's candidates are never held together. What it keeps of a frame is
+the best predecessor of each candidate (1 byte for up to 255 candidates), and
+only until the frame is decided: the paths that reach the candidates of the
+latest frame (the survivors) merge a few frames back, as in a streaming Viterbi
+decoder, and every frame before the point where they all meet lies on the
+shortest path whatever comes later. Those frames are decided at once and
+their predecessors dropped, so the memory held does not grow with the trial
+(only with how far back the survivors meet: where they do not, nothing is
+dropped, and the result is the same).
 """
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 
 from sportspose.protocols.errors import InputError
 
-_CHUNK = 64  # frames prepared together before their sequential steps
-_MAX_THREADS = 4
+_CHUNK = 64          # frames whose distance rows are prepared together
+_LOOKBACK = 512      # frames searched back for the survivors' meeting point after each block
 
 
-def _augment(points, valid, order, last_pts, last_ok, aug_prev, aug_now):
-    """Fill the augmented float32 rows of a chunk of frames (see :func:`shortest_path`)."""
-    ok = np.take_along_axis(valid, order, axis=2)
-    pts = np.take_along_axis(points, order[..., None], axis=2)              # (f, J, k, 3)
-    centre = np.where(ok[..., None], pts, 0.0).sum(axis=2) / np.maximum(ok.sum(axis=2), 1)[..., None]
-    now = np.where(ok[..., None], pts - centre[:, :, None], 0.0)
-    if last_pts is None:
-        last_pts, last_ok = np.zeros_like(pts[0]), np.zeros_like(ok[0])
-    prev_pts = np.concatenate([last_pts[None], pts[:-1]])
-    prev_ok = np.concatenate([last_ok[None], ok[:-1]])
-    prev = np.where(prev_ok[..., None], prev_pts - centre[:, :, None], 0.0)
-    aug_prev[..., :3] = prev
-    aug_prev[..., 3] = np.einsum("...k,...k->...", prev, prev)
-    aug_prev[..., 4] = 1.0
-    aug_now[:, :, :3, :] = -2.0 * np.swapaxes(now, 2, 3)
-    aug_now[:, :, 3, :] = 1.0
-    aug_now[:, :, 4, :] = np.einsum("...k,...k->...", now, now)
-
-
-def _workers(n_items):
-    return max(1, min(n_items, os.cpu_count() or 1, _MAX_THREADS))
-
-
-def shortest_path(points, valid, *, node_cost=None):
-    """Choose one candidate per frame and joint: the least-cost path of each segment.
-
-    Parameters
-    ----------
-    points : ndarray, shape (n_frames, n_joints, n_candidates, 3)
-        Candidate positions, mm.
-    valid : ndarray of bool, shape (n_frames, n_joints, n_candidates)
-        Vertices that exist; invalid ones are never chosen (their points may be NaN).
-    node_cost : ndarray, shape (n_frames, n_joints, n_candidates), optional
-        Cost of visiting each vertex, in the units of the edge weights (mm).
-        None: edges only (the paper's Eq. 1).
-
-    Returns
-    -------
-    choice : ndarray of int, shape (n_frames, n_joints)
-        Index of the chosen candidate; -1 where a frame has no valid candidate.
-    """
-    points = np.asarray(points, dtype=float)
-    valid = np.asarray(valid, dtype=bool)
-    if points.ndim != 4 or points.shape[-1] != 3 or valid.shape != points.shape[:-1]:
-        raise InputError(f"points has shape {points.shape} and valid {valid.shape} but expected "
-                         "(n_frames, n_joints, n_candidates, 3) and (n_frames, n_joints, n_candidates)")
-    n_frames, n_joints, n_cand, _ = points.shape
-    if node_cost is not None:
-        node_cost = np.asarray(node_cost, dtype=float)
-        if node_cost.shape != valid.shape:
-            raise InputError(f"node_cost has shape {node_cost.shape} but expected {valid.shape}")
-    choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
-    if n_frames == 0 or n_cand == 0:
-        return choice
-    # Joints are independent: split them over threads (numpy releases the GIL
-    # in the array operations that dominate each step).
-    groups = np.array_split(np.arange(n_joints), _workers(n_joints if n_frames * n_cand > 10_000 else 1))
-    if len(groups) > 1:
-        with ThreadPoolExecutor(len(groups)) as pool:
-            parts = list(pool.map(lambda g: _shortest_path(points[:, g], valid[:, g],
-                                                           None if node_cost is None else node_cost[:, g]), groups))
-        for g, part in zip(groups, parts):
-            choice[:, g] = part
-        return choice
-    return _shortest_path(points, valid, node_cost)
-
-
-def _shortest_path(points, valid, node_cost):
-    n_frames, n_joints, n_cand, _ = points.shape
-    choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
-
-    # Compact to the valid candidates (the same slot count for every frame and
-    # joint: the most any has), so that a step costs what exists, not S^2.
-    n_valid = valid.sum(axis=2)                              # (F, J)
-    any_valid = n_valid > 0
-    width = max(int(n_valid.max()), 1)
-    order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]   # valid first, in index order
-    if node_cost is None:
-        node = np.zeros((n_frames, n_joints, width), dtype=np.float32)
-    else:
-        node = np.take_along_axis(node_cost, order, axis=2).astype(np.float32)
-    node[~np.take_along_axis(valid, order, axis=2)] = np.inf
-
-    # Distances by one small product per step: [a, |a|^2, 1] . [-2b, 1, |b|^2]
-    # = |a - b|^2 (a: slot of frame t-1, b: slot of frame t), in float32 on
-    # coordinates centred on frame t's candidates (so no digits are lost).
-    aug_prev = np.empty((n_frames, n_joints, width, 5), dtype=np.float32)
-    aug_now = np.empty((n_frames, n_joints, 5, width), dtype=np.float32)
-    acc = np.empty((n_frames, n_joints, width), dtype=np.float32)
-    d = np.empty((n_joints, width, width), dtype=np.float32)    # (J, k_prev, k_now)
-    last_pts = last_ok = None
-    for c0 in range(0, n_frames, _CHUNK):
-        c1 = min(c0 + _CHUNK, n_frames)
-        _augment(points[c0:c1], valid[c0:c1], order[c0:c1], last_pts, last_ok,
-                 aug_prev[c0:c1], aug_now[c0:c1])
-        last_pts = np.take_along_axis(points[c1 - 1], order[c1 - 1][..., None], axis=1)
-        last_ok = np.take_along_axis(valid[c1 - 1], order[c1 - 1], axis=1)
-        for t in range(c0, c1):
-            if t == 0:
-                acc[0] = node[0]
-                continue
-            np.matmul(aug_prev[t], aug_now[t], out=d)
-            np.abs(d, out=d)            # rounding can make a zero distance slightly negative
-            np.sqrt(d, out=d)
-            d += acc[t - 1][:, :, None]
-            reach = np.minimum.reduce(d, axis=1)
-            # Costs are kept relative to the layer's best: only differences matter.
-            cont = any_valid[t - 1]
-            reach -= np.where(cont, reach.min(axis=1), 0.0)[:, None]
-            acc[t] = np.where(cont[:, None], node[t] + reach, node[t])
-
-    # Back: a segment ends where the next frame has no candidate; the
-    # predecessor of the chosen slot is recomputed there (a (J, k) step).
-    joints = np.arange(n_joints)
-    cur = np.zeros(n_joints, dtype=np.int64)
-    slot = np.full((n_frames, n_joints), -1, dtype=np.int64)
-    for t in range(n_frames - 1, -1, -1):
-        here = any_valid[t]
-        if t + 1 < n_frames:
-            nxt = aug_now[t + 1][joints, :, cur]                               # (J, 5)
-            d_back = np.abs(aug_prev[t + 1] @ nxt[..., None])[..., 0]          # (J, k)
-            follow = (np.sqrt(d_back) + acc[t]).argmin(axis=1)
-            end = here & ~any_valid[t + 1]
-        else:
-            follow = cur
-            end = here
-        cur = np.where(end, acc[t].argmin(axis=1), follow)
-        slot[t] = np.where(here, cur, -1)
-        cur = np.where(here, cur, 0)
-    has = slot >= 0
-    choice[has] = np.take_along_axis(order, np.where(has, slot, 0)[..., None], axis=2)[..., 0][has]
-    return choice
+def _index_dtype(n):
+    return np.uint8 if n <= 255 else np.int16 if n <= 32767 else np.int32
 
 
 def path_cost(points, choice, *, node_cost=None):
@@ -191,16 +64,7 @@ def path_cost(points, choice, *, node_cost=None):
 
 
 class PathStream:
-    """:func:`shortest_path` fed a block of frames at a time, in memory that does not
-    hold the candidates of the whole trial.
-
-    The forward sweep needs only the previous frame's candidates and costs, so
-    each block advances it and is then dropped; what is kept per frame is the
-    best predecessor of each candidate (a small integer), the best candidate
-    where a segment ends, and which joints have any candidate. :meth:`finish`
-    walks back over those. The arithmetic is that of :func:`shortest_path`
-    (the same float32 steps, joint groups and compaction), so the choices are
-    the same.
+    """The shortest path of each joint, fed a block of frames at a time (module docstring).
 
     Parameters
     ----------
@@ -210,54 +74,199 @@ class PathStream:
 
     def __init__(self, n_frames, n_joints, n_candidates):
         self.shape = (int(n_frames), int(n_joints), int(n_candidates))
-        dtype = np.uint8 if n_candidates <= 255 else np.int16 if n_candidates <= 32767 else np.int32
-        self._pred = np.zeros(self.shape, dtype=dtype)              # best predecessor of each candidate
-        self._end = np.zeros(self.shape[:2], dtype=dtype)           # best candidate where a segment ends
-        self._any = np.zeros(self.shape[:2], dtype=bool)
+        self._dtype = _index_dtype(n_candidates)
+        self._choice = np.full(self.shape[:2], -1, dtype=np.int32 if n_candidates < 2**31 else np.int64)
+        # Frames not yet decided: blocks of (first frame, predecessors (n, J, S), any valid (n, J),
+        # best candidate (n, J)); ``_decided[j]``: frames before it are final for joint j.
+        self._blocks = []
+        self._decided = np.zeros(self.shape[1], dtype=np.int64)
         self._t = 0
-        # The joint groups of shortest_path: its compaction width is per group.
-        n_workers = _workers(n_joints if n_frames * n_candidates > 10_000 else 1)
-        # (contiguous, so that slices of the stored arrays are views the threads fill)
-        self._groups = [_GroupState(slice(int(g[0]), int(g[-1]) + 1))
-                        for g in np.array_split(np.arange(n_joints), n_workers) if g.size]
-        self._pool = ThreadPoolExecutor(len(self._groups)) if len(self._groups) > 1 else None
+        self.width = 1
+        self._last = None       # the previous frame: compacted points, validity, order, cost, any valid
+        self._last_valid = None  # (J, S) validity of the latest frame, in candidate order
+        self.peak_frames = 0     # most frames held undecided (for the memory figures)
 
+    # -- forward sweep -----------------------------------------------------
     def advance(self, points, valid, *, node_cost=None):
         """Take the next frames.
 
         Parameters
         ----------
         points : ndarray, shape (n, n_joints, n_candidates, 3)
+            Candidate positions, mm (NaN where invalid).
         valid : ndarray of bool, shape (n, n_joints, n_candidates)
+            Vertices that exist; invalid ones are never chosen.
         node_cost : ndarray, shape (n, n_joints, n_candidates), optional
-            As :func:`shortest_path`; None in every block or in none.
+            Cost of visiting each vertex, in the units of the edge weights (mm);
+            None in every block (edges only: the paper's Eq. 1) or in none.
         """
-        points = np.asarray(points, dtype=float)
+        points = np.asarray(points)
         valid = np.asarray(valid, dtype=bool)
         n = points.shape[0]
-        if points.shape[1:] != self.shape[1:] + (3,) or valid.shape != points.shape[:-1] \
+        if points.ndim != 4 or points.shape[1:] != self.shape[1:] + (3,) or valid.shape != points.shape[:-1] \
                 or self._t + n > self.shape[0]:
             raise InputError(f"points has shape {points.shape} and valid {valid.shape} but expected "
                              f"(n, {self.shape[1]}, {self.shape[2]}, 3) and (n, {self.shape[1]}, {self.shape[2]}) "
                              f"with at most {self.shape[0] - self._t} frames left")
         if node_cost is not None:
-            node_cost = np.asarray(node_cost, dtype=float)
+            node_cost = np.asarray(node_cost)
             if node_cost.shape != valid.shape:
                 raise InputError(f"node_cost has shape {node_cost.shape} but expected {valid.shape}")
         if n == 0 or self.shape[2] == 0:
+            if n:
+                self._blocks.append((self._t, np.zeros((n,) + self.shape[1:], self._dtype),
+                                     np.zeros((n, self.shape[1]), bool), np.zeros((n, self.shape[1]), self._dtype)))
             self._t += n
             return
-        t0 = self._t
-
-        def run(group):
-            g = group.joints
-            group.advance(points[:, g], valid[:, g], None if node_cost is None else node_cost[:, g],
-                          t0, self._pred[:, g], self._end[:, g], self._any[:, g])
-        if self._pool is not None:
-            list(self._pool.map(run, self._groups))
-        else:
-            run(self._groups[0])
+        pred, any_valid, best = self._sweep(points, valid, node_cost)
+        self._blocks.append((self._t, pred, any_valid, best))
         self._t += n
+        self._last_valid = valid[-1]
+        self._settle()
+
+    def _sweep(self, points, valid, node_cost):
+        n, n_joints, n_cand = valid.shape
+        n_valid = valid.sum(axis=2)
+        any_valid = n_valid > 0
+        # Slots: the valid candidates first (the same count for every point of the block, the most
+        # any has, never less than before); where that is all of them, the candidates as they are.
+        self.width = width = max(self.width, int(n_valid.max()))
+        if width < n_cand:
+            order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]
+            ok = np.take_along_axis(valid, order, axis=2)
+            pts = np.take_along_axis(points, order[..., None], axis=2)
+            node = None if node_cost is None else np.take_along_axis(node_cost, order, axis=2)
+        else:
+            order, ok, pts, node = None, valid, points, node_cost
+        node = np.zeros(ok.shape, np.float32) if node is None else node.astype(np.float32)
+        node[~ok] = np.inf
+        # Distances by one small product per step: [-2b, 1, |b|^2] . [a, |a|^2, 1] = |a - b|^2
+        # (b: slot of frame t, a: slot of frame t-1), in float32 on coordinates centred on frame
+        # t's candidates (so no digits are lost), with the predecessors along the contiguous axis.
+        # (Rows of invalid slots hold whatever they hold: their costs are inf.)
+        rows_now = np.empty((n, n_joints, 5, width), dtype=np.float32)
+        rows_prev = np.empty((n, n_joints, 5, width), dtype=np.float32)
+        last = self._carry(width)
+        for c0 in range(0, n, _CHUNK):
+            c1 = min(c0 + _CHUNK, n)
+            last = _distance_rows(pts[c0:c1], ok[c0:c1], last, rows_now[c0:c1], rows_prev[c0:c1])
+        best_prev = np.empty((n, n_joints, width), dtype=np.intp)
+        accs = np.empty((n, n_joints, width), dtype=np.float32)
+        d = np.empty((n_joints, width, width), dtype=np.float32)      # (J, k_now, k_prev)
+        flat = np.arange(n_joints * width) * width
+        acc = None if self._last is None else self._last["acc"]
+        last_any = None if self._last is None else self._last["any"]
+        for k in range(n):
+            if acc is None:                                  # the trial's first frame
+                accs[0] = acc = node[0]
+                best_prev[0] = 0
+                continue
+            np.matmul(rows_now[k].transpose(0, 2, 1), rows_prev[k], out=d)
+            np.abs(d, out=d)            # rounding can make a zero distance slightly negative
+            np.sqrt(d, out=d)
+            d += acc[:, None, :]
+            b = d.argmin(axis=2)
+            best_prev[k] = b
+            reach = d.ravel()[flat + b.ravel()].reshape(n_joints, width)
+            cont = any_valid[k - 1] if k else last_any
+            # Costs are kept relative to the layer's best: only differences matter.
+            reach -= np.where(cont, reach.min(axis=1), 0.0)[:, None]
+            accs[k] = acc = np.where(cont[:, None], node[k] + reach, node[k])
+        # Slots back to candidate indices.
+        best_slot = accs.argmin(axis=2)
+        prev_idx = _prev_candidates(best_prev, order, None if self._last is None else self._last["order"])
+        if order is None:
+            pred = prev_idx.astype(self._dtype)
+            best = best_slot.astype(self._dtype)
+        else:
+            pred = np.zeros((n, n_joints, n_cand), dtype=self._dtype)
+            np.put_along_axis(pred, order, prev_idx.astype(self._dtype), axis=2)
+            best = np.take_along_axis(order, best_slot[..., None], axis=2)[..., 0].astype(self._dtype)
+        self._last = {"pts": last[0], "ok": last[1], "order": None if order is None else order[-1],
+                      "acc": acc, "any": any_valid[-1]}
+        return pred, any_valid, best
+
+    def _carry(self, width):
+        """The previous frame's (points, validity) in slots, padded to ``width`` (padding: invalid)."""
+        if self._last is None:
+            return None
+        pts, ok, acc = self._last["pts"], self._last["ok"], self._last["acc"]
+        pad = width - ok.shape[1]
+        if pad:
+            pts = np.pad(pts, ((0, 0), (0, pad), (0, 0)))
+            ok = np.pad(ok, ((0, 0), (0, pad)))
+            self._last["acc"] = np.pad(acc, ((0, 0), (0, pad)), constant_values=np.inf)
+            if self._last["order"] is not None:
+                self._last["order"] = np.pad(self._last["order"], ((0, 0), (0, pad)))
+        return pts, ok
+
+    # -- deciding frames ---------------------------------------------------
+    def _frames(self, t):
+        """Predecessors (J, S), any valid (J,) and best candidate (J,) of frame ``t`` (undecided)."""
+        for t0, pred, any_valid, best in reversed(self._blocks):
+            if t >= t0:
+                return pred[t - t0], any_valid[t - t0], best[t - t0]
+        raise IndexError(t)
+
+    def _settle(self):
+        """Decide the frames before the point where every survivor of the latest frame meets."""
+        last = self._t - 1
+        n_joints, n_cand = self.shape[1:]
+        joints = np.arange(n_joints)
+        alive = self._last_valid.copy()                               # (J, S) survivors of the last frame
+        cur = np.broadcast_to(np.arange(n_cand), (n_joints, n_cand)).copy()
+        meet_t = np.full(n_joints, -1, dtype=np.int64)
+        meet_c = np.full(n_joints, -1, dtype=np.int64)
+        stop = max(int(self._decided.min()), last - _LOOKBACK)
+        for t in range(last, stop - 1, -1):
+            pred, any_valid, _ = self._frames(t)
+            open_ = meet_t < 0
+            lo = np.where(alive, cur, n_cand).min(axis=1)
+            hi = np.where(alive, cur, -1).max(axis=1)
+            # Met: one candidate left, or none (no valid candidate: a segment break at t).
+            met = open_ & ((lo == hi) | ~any_valid)
+            meet_t[met] = t
+            meet_c[met] = np.where(any_valid[met], lo[met], -1)
+            if (meet_t >= 0).all() or t == stop:
+                break
+            cur = pred[joints[:, None], cur].astype(np.int64)
+        found = meet_t >= self._decided
+        if found.any():
+            self._trace(np.where(found, meet_t, -1), meet_c)
+        self._drop()
+
+    def _trace(self, start_t, start_c):
+        """Decide, per joint, frames ``_decided[j]`` .. ``start_t[j]`` by walking back from
+        candidate ``start_c[j]`` of frame ``start_t[j]`` (-1: none there; ``start_t`` -1: skip)."""
+        n_joints = self.shape[1]
+        joints = np.arange(n_joints)
+        cur = np.zeros(n_joints, dtype=np.int64)
+        top = int(start_t.max())
+        low = int(self._decided[start_t >= 0].min()) if (start_t >= 0).any() else top + 1
+        nxt_any = None
+        nxt_pred = None
+        for t in range(top, low - 1, -1):
+            pred, any_valid, best = self._frames(t)
+            on = (start_t >= t) & (self._decided <= t)
+            begin = start_t == t
+            if nxt_pred is not None:
+                end = any_valid & ~nxt_any
+                follow = nxt_pred[joints, cur]
+                cur = np.where(end, best, follow).astype(np.int64)
+            cur = np.where(begin, np.where(start_c >= 0, start_c, 0), cur)
+            here = any_valid & ~(begin & (start_c < 0))
+            self._choice[t, on] = np.where(here, cur, -1)[on]
+            cur = np.where(here, cur, 0)
+            nxt_any, nxt_pred = any_valid, pred
+        done = start_t >= 0
+        self._decided[done] = start_t[done] + 1
+
+    def _drop(self):
+        """Forget the blocks whose frames are decided for every joint."""
+        first = int(self._decided.min())
+        self._blocks = [b for b in self._blocks if b[0] + b[1].shape[0] > first]
+        held = sum(b[1].shape[0] for b in self._blocks)
+        self.peak_frames = max(self.peak_frames, held)
 
     def finish(self):
         """The choices, once every frame was given.
@@ -265,103 +274,60 @@ class PathStream:
         Returns
         -------
         choice : ndarray of int, shape (n_frames, n_joints)
-            As :func:`shortest_path`.
+            Index of the chosen candidate; -1 where a frame has no valid candidate.
         """
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
         n_frames, n_joints, n_cand = self.shape
         if self._t != n_frames:
             raise InputError(f"{self._t} frames were given but the path was set up for {n_frames}")
-        choice = np.full((n_frames, n_joints), -1, dtype=np.int64)
-        if n_frames == 0 or n_cand == 0:
-            return choice
-        joints = np.arange(n_joints)
-        cur = np.zeros(n_joints, dtype=np.int64)
-        for t in range(n_frames - 1, -1, -1):
-            here = self._any[t]
-            if t + 1 < n_frames:
-                end = here & ~self._any[t + 1]
-                follow = self._pred[t + 1, joints, cur]
-            else:
-                end, follow = here, cur
-            cur = np.where(end, self._end[t], follow).astype(np.int64)
-            choice[t] = np.where(here, cur, -1)
-            cur = np.where(here, cur, 0)
-        return choice
+        if n_frames and n_cand and (self._decided < n_frames).any():
+            _, any_valid, best = self._frames(n_frames - 1)
+            open_ = self._decided < n_frames
+            start_c = np.where(any_valid, best.astype(np.int64), -1)
+            self._trace(np.where(open_, n_frames - 1, -1), start_c)
+        self._blocks = []
+        return self._choice.astype(np.int64)
 
 
-class _GroupState:
-    """Forward-sweep state of one group of joints between blocks (compacted slots)."""
+def _prev_candidates(best_prev, order, last_order):
+    """Candidate index (n, J, width) of the best predecessor slot of each slot.
 
-    def __init__(self, joints):
-        self.joints = joints
-        self.width = 1
-        self.last_pts = self.last_ok = self.last_order = self.last_acc = self.last_any = None
+    ``order`` (n, J, width) maps this block's slots to candidates and ``last_order`` (J, width)
+    those of the previous block's last frame; None for either: slots are the candidates.
+    """
+    out = best_prev.copy() if order is None else np.empty_like(best_prev)
+    if order is not None:
+        out[1:] = np.take_along_axis(order[:-1], best_prev[1:], axis=2)
+        out[0] = best_prev[0] if last_order is None else np.take_along_axis(last_order, best_prev[0], axis=1)
+    elif last_order is not None:
+        out[0] = np.take_along_axis(last_order, best_prev[0], axis=1)
+    return out
 
-    def _carry(self, width):
-        """The previous frame's slots padded to ``width`` (padding: invalid)."""
-        pad = width - self.last_ok.shape[1]
-        if pad == 0:
-            return self.last_pts, self.last_ok, self.last_order, self.last_acc
-        return (np.pad(self.last_pts, ((0, 0), (0, pad), (0, 0))), np.pad(self.last_ok, ((0, 0), (0, pad))),
-                np.pad(self.last_order, ((0, 0), (0, pad))),
-                np.pad(self.last_acc, ((0, 0), (0, pad)), constant_values=np.inf))
 
-    def advance(self, points, valid, node_cost, t0, pred, end, any_out):
-        n, n_joints = points.shape[:2]
-        n_valid = valid.sum(axis=2)
-        any_valid = n_valid > 0
-        any_out[t0:t0 + n] = any_valid
-        # shortest_path compacts to the most valid candidates of the whole trial;
-        # the running most (never less than the previous block's) gives the
-        # same slots wherever that is reached.
-        self.width = width = max(self.width, int(n_valid.max()))
-        order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]
-        ok = np.take_along_axis(valid, order, axis=2)
-        if node_cost is None:
-            node = np.zeros((n, n_joints, width), dtype=np.float32)
-        else:
-            node = np.take_along_axis(node_cost, order, axis=2).astype(np.float32)
-        node[~ok] = np.inf
-        # The products of shortest_path transposed, (k_now, k_prev): the same
-        # terms in the same order, with the minimum over predecessors along
-        # the contiguous axis.
-        rows_now = np.empty((n, n_joints, width, 5), dtype=np.float32)
-        cols_prev = np.empty((n, n_joints, 5, width), dtype=np.float32)
-        if self.last_ok is None:
-            last_pts = last_ok = last_order = acc = None
-        else:
-            last_pts, last_ok, last_order, acc = self._carry(width)
-        for c0 in range(0, n, _CHUNK):
-            c1 = min(c0 + _CHUNK, n)
-            _augment(points[c0:c1], valid[c0:c1], order[c0:c1], last_pts, last_ok,
-                     np.swapaxes(cols_prev[c0:c1], 2, 3), np.swapaxes(rows_now[c0:c1], 2, 3))
-            last_pts = np.take_along_axis(points[c1 - 1], order[c1 - 1][..., None], axis=1)
-            last_ok = ok[c1 - 1]
-        d = np.empty((n_joints, width, width), dtype=np.float32)    # (J, k_now, k_prev)
-        best = np.zeros((n, n_joints, width), dtype=np.intp)      # best slot of frame t-1 per slot of t
-        accs = np.empty((n, n_joints, width), dtype=np.float32)
-        rows = np.arange(n_joints * width)
-        for k in range(n):
-            t = t0 + k
-            if t == 0:
-                accs[0] = acc = node[0]
-                continue
-            np.matmul(rows_now[k], cols_prev[k], out=d)
-            np.abs(d, out=d)            # as shortest_path, step for step
-            np.sqrt(d, out=d)
-            d += acc[:, None, :]
-            b = d.argmin(axis=2)
-            best[k] = b
-            reach = d.reshape(-1, width)[rows, b.ravel()].reshape(n_joints, width)
-            cont = any_valid[k - 1] if k else self.last_any
-            reach -= np.where(cont, reach.min(axis=1), 0.0)[:, None]
-            accs[k] = acc = np.where(cont[:, None], node[k] + reach, node[k])
-        # Slots to candidate indices, for the whole block at once.
-        prev_order = np.concatenate([(order[:1] if last_order is None else last_order[None]), order[:-1]])
-        np.put_along_axis(pred[t0:t0 + n], order, np.take_along_axis(prev_order, best, axis=2), axis=2)
-        # The best candidate of each frame: used where the frame ends a segment.
-        end[t0:t0 + n] = np.take_along_axis(order, accs.argmin(axis=2)[..., None], axis=2)[..., 0]
-        self.last_order, self.last_acc, self.last_any = order[-1], acc, any_valid[-1]
-        self.last_pts, self.last_ok = last_pts, last_ok
+def _distance_rows(pts, ok, last, rows_now, rows_prev):
+    """Fill the float32 distance rows of a chunk of frames; returns its last (points, validity).
+
+    pts (f, J, w, 3) and ok (f, J, w) in slots; ``last`` the previous frame's, or None.
+    ``rows_now`` and ``rows_prev`` (f, J, 5, w), component-major: [-2b, 1, |b|^2] of each slot
+    b of a frame and [a, |a|^2, 1] of each slot a of the frame before, both taken about the
+    mean of the frame's valid candidates in float64, then in float32 (so no digits are lost).
+    The rows of invalid slots are finite and meaningless: their costs are inf.
+    """
+    count = np.maximum(ok.sum(axis=2), 1)
+    sq_now = np.zeros(ok.shape, np.float32)
+    sq_prev = np.zeros(ok.shape, np.float32)
+    for k in range(3):
+        x = np.where(ok, pts[..., k], 0.0)                                            # (f, J, w) float64
+        centre = (x.sum(axis=2) / count)[..., None]
+        now = (x - centre).astype(np.float32)
+        prev = np.empty_like(now)
+        prev[1:] = (x[:-1] - centre[1:]).astype(np.float32)
+        prev[0] = 0.0 if last is None else (last[0][..., k] - centre[0]).astype(np.float32)
+        np.multiply(now, np.float32(-2.0), out=rows_now[:, :, k])
+        rows_prev[:, :, k] = prev
+        sq_now += now * now
+        sq_prev += prev * prev
+    rows_now[:, :, 3] = 1.0
+    rows_now[:, :, 4] = sq_now
+    rows_prev[:, :, 3] = sq_prev
+    rows_prev[:, :, 4] = 1.0
+    return np.where(ok[-1][..., None], pts[-1], 0.0), ok[-1]

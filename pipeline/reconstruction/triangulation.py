@@ -1,4 +1,4 @@
-"""Confidence-weighted linear triangulation of every camera subset (paper Sec. 3.1).
+"""Confidence-weighted linear triangulation and the candidate points of camera subsets (paper Sec. 3.1).
 
 Everything here works on *undistorted, normalised* image coordinates (x/z,
 y/z), so a camera is just its extrinsics ``[R | t]`` (mm) and the model's
@@ -10,51 +10,85 @@ scaled by the detector confidence w_c, and X solves the 3 x 3 normal equations
 of ``A [X; 1] = 0`` in the least-squares sense. For exact projections it is the
 exact point (as the homogeneous SVD form, ``cv2.triangulatePoints``); it is
 solved in closed form, so that all (frames, joints, subsets) are solved at once.
+The per-camera terms of those equations (:func:`normal_terms`) are summed over
+any set of cameras: over a fixed list of subsets as one matrix product, over a
+mask per point by :func:`triangulate_masked`.
 
-Subsets of a camera set are rows of a boolean matrix, shape (n_subsets, n_cams);
-the sum of the per-camera normal-matrix terms over a subset is one matrix
-product with it, which is what makes all 120 subsets of 7 cameras cheap.
+Candidates (:class:`CandidateGenerator`, the one generator; :func:`iter_candidates`
+runs it over a trial a block of frames at a time):
+
+- ``exhaustive``: every subset of at least ``min_size`` cameras, 120 for 7
+  cameras, 247 for 8. It is the default up to :data:`EXHAUSTIVE_MAX_CAMERAS`
+  cameras: beyond, the count doubles with every camera (1,013 for 10, 65,519
+  for 16).
+- ``consensus`` (the default beyond 8 cameras): the RANSAC consensus sets of
+  every camera pair. Each pair's point is projected into every active camera;
+  the cameras whose residual is within the inlier threshold (tau sigma, the
+  path cost's outlier threshold in the trial's own noise) join the pair, and
+  the point is re-solved over that set. The candidates are the pairs and
+  their (distinct) consensus sets: ``N (N - 1)`` at most, 240 for 16 cameras,
+  so the count grows as N^2, not 2^N. Where one camera is wrong, the pairs
+  without it grow into the set of all the others, and the pairs with it stay
+  small: the same hypotheses the exhaustive search offers the path, and no
+  more than a few of them per point.
+
+No candidate uses a camera that is not active (unseen, or dropped for its
+confidence) or lies behind one of its cameras.
 """
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import combinations
+from math import comb
 
 import numpy as np
 
 from sportspose.pipeline.linalg import solve_symmetric3
+from sportspose.protocols.errors import InputError
 
 # Per-camera normal-equation terms, flattened: the 6 unique entries of the
 # symmetric 3x3 matrix M (xx, xy, xz, yy, yz, zz), the 3 of g, and h.
-_M_IDX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_TERM_IDX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2), (0, 3), (1, 3), (2, 3), (3, 3))
 _N_TERMS = 10
 # Below this |det M| / (trace M / 3)^3 the rays are (nearly) parallel: no point.
 _DEGENERATE = 1e-9
 
+EXHAUSTIVE_MAX_CAMERAS = 8
+GENERATORS = ("auto", "exhaustive", "consensus")
+# The most candidates per joint and frame by default: every subset of 8 cameras (247), or the
+# consensus sets of 16 (240). A rig that needs more is refused unless the cap is raised.
+DEFAULT_MAX_CANDIDATES = 256
+# Bitmasks of camera sets are int64.
+MAX_CAMERAS = 63
+_CHUNK = 64          # frames solved together (their temporaries stay in cache)
 
-def camera_subsets(n_cams, *, min_size=2):
-    """Every subset of at least ``min_size`` of ``n_cams`` cameras.
+
+def camera_subsets(n_cams, *, min_size=2, max_size=None):
+    """Every subset of ``min_size`` to ``max_size`` (default all) of ``n_cams`` cameras.
 
     Parameters
     ----------
     n_cams : int
-    min_size : int
+    min_size, max_size : int
 
     Returns
     -------
     ndarray of bool, shape (n_subsets, n_cams)
-        Ordered by size, then lexicographically; the last row uses every camera.
-        ``sum_{i=min_size}^{n} C(n, i)`` rows: 120 for 7 cameras.
+        Ordered by size, then lexicographically; with ``max_size`` None the
+        last row uses every camera. ``sum_{i=min_size}^{n} C(n, i)`` rows: 120
+        for 7 cameras.
     """
+    max_size = n_cams if max_size is None else max_size
     if n_cams < 1 or min_size < 1:
         raise ValueError(f"need n_cams >= 1 and min_size >= 1, got {n_cams} and {min_size}")
-    rows = []
-    for size in range(min_size, n_cams + 1):
+    count = sum(comb(n_cams, k) for k in range(min_size, max_size + 1))
+    if count > 1_000_000:
+        raise InputError(f"{count} subsets of {n_cams} cameras (sizes {min_size} to {max_size}): too many to list")
+    rows = np.zeros((count, n_cams), dtype=bool)
+    i = 0
+    for size in range(min_size, max_size + 1):
         for combo in combinations(range(n_cams), size):
-            row = np.zeros(n_cams, dtype=bool)
-            row[list(combo)] = True
-            rows.append(row)
-    return np.array(rows, dtype=bool).reshape(-1, n_cams)
+            rows[i, list(combo)] = True
+            i += 1
+    return rows
 
 
 def subset_bitmasks(subsets):
@@ -62,14 +96,14 @@ def subset_bitmasks(subsets):
 
     Parameters
     ----------
-    subsets : ndarray of bool, shape (n_subsets, n_cams)
+    subsets : ndarray of bool, shape (..., n_cams)
 
     Returns
     -------
-    ndarray of int64, shape (n_subsets,)
+    ndarray of int64, shape (...,)
     """
     subsets = np.asarray(subsets, dtype=bool)
-    return (subsets.astype(np.int64) << np.arange(subsets.shape[1], dtype=np.int64)).sum(axis=1)
+    return (subsets.astype(np.int64) << np.arange(subsets.shape[-1], dtype=np.int64)).sum(axis=-1)
 
 
 def bitmask_cameras(bitmask, n_cams):
@@ -102,6 +136,8 @@ def select_cameras(confidence, seen, *, threshold, max_dropped=2, min_cameras=2)
         True for a camera that is seen and kept.
     """
     seen = np.asarray(seen, dtype=bool)
+    if threshold <= 0:                      # nothing is below it: every seen camera is kept
+        return seen
     conf = np.where(seen, np.asarray(confidence, dtype=float), np.inf)
     n_cams = conf.shape[-1]
     # rank[..., c] = position of camera c when sorted by confidence (stable: ties by index).
@@ -137,17 +173,14 @@ def normal_terms(xy, weights, extrinsics):
     w = np.asarray(weights, dtype=float)
     ok = np.isfinite(xy).all(axis=-1) & np.isfinite(w) & (w > 0)
     w2 = np.where(ok, w * w, 0.0)
-    xy = np.where(ok[..., None], xy, 0.0)
+    x, y = np.where(ok, xy[..., 0], 0.0), np.where(ok, xy[..., 1], 0.0)
     P = np.asarray(extrinsics, dtype=float)
-    # rows (..., n_cams, 2, 4): x P3 - P1, y P3 - P2
-    rows = xy[..., :, None] * P[:, 2, None, :] - P[:, :2, :]
-    a, b = rows[..., :3], rows[..., 3]
+    # The two rows x P3 - P1 and y P3 - P2, component k of each (k = 3: the constant column).
+    ax = [x * P[:, 2, k] - P[:, 0, k] for k in range(4)]
+    ay = [y * P[:, 2, k] - P[:, 1, k] for k in range(4)]
     out = np.empty(xy.shape[:-1] + (_N_TERMS,))
-    for k, (i, j) in enumerate(_M_IDX):
-        out[..., k] = w2 * (a[..., i] * a[..., j]).sum(axis=-1)
-    for i in range(3):
-        out[..., 6 + i] = w2 * (a[..., i] * b).sum(axis=-1)
-    out[..., 9] = w2 * (b * b).sum(axis=-1)
+    for n, (i, j) in enumerate(_TERM_IDX):
+        out[..., n] = w2 * (ax[i] * ax[j] + ay[i] * ay[j])
     return out
 
 
@@ -189,6 +222,25 @@ def triangulate_weighted(xy, weights, extrinsics):
     return solve_normal(np.moveaxis(terms, -1, 0))
 
 
+def triangulate_masked(terms, mask):
+    """The weighted DLT of each point over the cameras of its mask, from the per-camera terms.
+
+    Parameters
+    ----------
+    terms : ndarray, shape (..., n_cams, 10)
+        :func:`normal_terms` of the points.
+    mask : ndarray of bool, shape (..., n_cams)
+        The cameras to use per point.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        mm; NaN where the mask leaves no two independent rays.
+    """
+    summed = np.einsum("...ck,...c->k...", terms, np.asarray(mask, dtype=float))
+    return solve_normal(summed)
+
+
 def subset_terms(terms, subsets):
     """Normal-equation terms summed over each subset.
 
@@ -207,84 +259,203 @@ def subset_terms(terms, subsets):
 
 @dataclass(frozen=True, eq=False)
 class Candidates:
-    """3D point candidates of every camera subset.
+    """3D point candidates of a block of frames.
 
-    points : ndarray, shape (n_frames, n_joints, n_subsets, 3)
+    points : ndarray, shape (n_frames, n_joints, n_candidates, 3)
         mm; NaN where invalid.
-    valid : ndarray of bool, shape (n_frames, n_joints, n_subsets)
-        The subset uses only kept cameras, is well conditioned, and the point
-        lies in front of each of its cameras.
-    error : ndarray, shape (n_frames, n_joints, n_subsets)
-        Mean reprojection error over the subset's cameras, in pixels of the
+    valid : ndarray of bool, shape (n_frames, n_joints, n_candidates)
+        The candidate uses only active cameras, is well conditioned, lies in
+        front of each of its cameras (and, for consensus sets, is not the
+        repeat of another candidate of its point).
+    members : ndarray of bool, shape (n_candidates, n_cams) or (n_frames, n_joints, n_candidates, n_cams)
+        The cameras of each candidate: the same subsets for every point
+        (exhaustive) or a set per point (consensus).
+    error : ndarray, shape (n_frames, n_joints, n_candidates), or None
+        Mean reprojection error over the candidate's cameras, in pixels of the
         ideal (undistorted) image: the distance in normalised coordinates times
-        the camera's focal length. inf where invalid.
-    subsets : ndarray of bool, shape (n_subsets, n_cams)
+        the camera's focal length; inf where invalid. Computed where asked for.
     """
 
     points: np.ndarray
     valid: np.ndarray
-    error: np.ndarray
+    members: np.ndarray
+    error: np.ndarray | None = None
+
+    @property
+    def size(self):
+        """Cameras of each candidate, shape (n_candidates,) or (n_frames, n_joints, n_candidates)."""
+        return self.members.sum(axis=-1)
+
+    def cameras_of(self, choice):
+        """Camera masks of chosen candidates.
+
+        Parameters
+        ----------
+        choice : ndarray of int, shape (n_frames, n_joints)
+            Candidate index; -1 for none.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_frames, n_joints, n_cams)
+            All False where ``choice`` is -1.
+        """
+        has = choice >= 0
+        idx = np.where(has, choice, 0)
+        if self.members.ndim == 2:
+            return self.members[idx] & has[..., None]
+        got = np.take_along_axis(self.members, idx[..., None, None], axis=2)[:, :, 0]
+        return got & has[..., None]
+
+
+@dataclass(frozen=True, eq=False)
+class CandidateGenerator:
+    """How a trial's candidates are formed (module docstring): built by :func:`candidate_generator`.
+
+    Attributes
+    ----------
+    kind : {"exhaustive", "consensus"}
+    n_cams, min_size : int
+    subsets : ndarray of bool, shape (n_subsets, n_cams)
+        Exhaustive: every subset of >= ``min_size`` cameras; consensus: every pair.
+    inlier_limit2 : ndarray, shape (n_cams,), or None
+        Consensus: the squared inlier threshold per camera in normalised
+        coordinates, (tau sigma / focal)^2.
+    """
+
+    kind: str
+    n_cams: int
+    min_size: int
     subsets: np.ndarray
+    inlier_limit2: np.ndarray | None = None
 
+    @property
+    def n_candidates(self):
+        """Candidates per joint and frame."""
+        n = self.subsets.shape[0]
+        return n if self.kind == "exhaustive" else 2 * n
 
-class _CandidateSolver:
-    """The per-chunk work of :func:`triangulate_candidates`, set up once per trial."""
+    def with_threshold(self, inlier_px, focal):
+        """This generator with the consensus inlier threshold ``inlier_px`` (px, ideal image) set."""
+        limit2 = (float(inlier_px) / np.asarray(focal, dtype=float)) ** 2
+        return CandidateGenerator(self.kind, self.n_cams, self.min_size, self.subsets, limit2)
 
-    def __init__(self, xy, weights, active, extrinsics, focal, subsets):
-        xy = np.asarray(xy, dtype=float)
-        self.n_frames, self.n_joints, n_cams, _ = xy.shape
-        if subsets is None:
-            subsets = camera_subsets(n_cams)
-        self.subsets = np.asarray(subsets, dtype=bool)
+    def solve(self, terms, xy, active, extrinsics, focal, *, error=False):
+        """The candidates of a block of frames.
+
+        Parameters
+        ----------
+        terms : ndarray, shape (n, n_joints, n_cams, 10)
+            :func:`normal_terms` of the block (weights 0 where a camera is not active).
+        xy : ndarray, shape (n, n_joints, n_cams, 2)
+            Undistorted normalised coordinates.
+        active : ndarray of bool, shape (n, n_joints, n_cams)
+            Cameras that may be used (seen and not dropped).
+        extrinsics : ndarray, shape (n_cams, 3, 4)
+        focal : ndarray, shape (n_cams,)
+            Focal length in px, for the reprojection error in pixels.
+        error : bool
+            Also compute :attr:`Candidates.error`.
+
+        Returns
+        -------
+        Candidates
+        """
+        P = np.asarray(extrinsics, dtype=float)
+        if terms.shape[2] != self.n_cams or P.shape[0] != self.n_cams:
+            raise InputError(f"terms has shape {terms.shape} and extrinsics {P.shape} but the generator was "
+                             f"set up for {self.n_cams} cameras")
+        inactive = ~np.asarray(active, dtype=bool)
+        X, ok = _subset_points(terms, inactive, self.subsets, P)
+        if self.kind == "exhaustive":
+            members = self.subsets
+        else:
+            if self.inlier_limit2 is None:
+                raise ValueError("the consensus generator needs its inlier threshold (with_threshold)")
+            X, ok, members = _consensus(terms, xy, inactive, self.subsets, P, X, ok, self.inlier_limit2,
+                                        self.min_size)
+        points = np.where(ok[..., None], X, np.nan)
+        err = None
+        if error:
+            err = np.where(ok, _mean_reprojection(points, xy, members, P, focal), np.inf)
+        return Candidates(points=points, valid=ok, members=members, error=err)
+
+    def cameras_of(self, choice, terms, xy, active, extrinsics):
+        """The camera masks of chosen candidates, recomputed for those alone.
+
+        ``choice`` (n, n_joints) indexes the candidates :meth:`solve` gives for
+        the same block (-1: none); the other arguments are as there. For the
+        exhaustive search these are rows of :attr:`subsets`; a consensus set is
+        grown again from its pair, for the chosen candidates only.
+
+        Returns
+        -------
+        ndarray of bool, shape (n, n_joints, n_cams)
+        """
+        has = choice >= 0
+        idx = np.where(has, choice, 0)
         n_sub = self.subsets.shape[0]
-        self.P = np.asarray(extrinsics, dtype=float)
-        # The reprojection error is computed in float32: 1e-4 px is plenty for scoring.
-        self.R_stack = self.P[:, :, :3].reshape(3 * n_cams, 3).astype(np.float32)  # row 3c + k: axis k of camera c
-        self.t_stack = self.P[:, :, 3].reshape(3 * n_cams).astype(np.float32)
-        self.focal = np.asarray(focal, dtype=np.float32)
-        self.sub_f = self.subsets.astype(float)
-        # Memberships (subset s, camera c), grouped by subset: the reprojection
-        # error is needed only there (441 of 840 pairs for 7 cameras); sums over a
-        # subset's members are a product with the (member, subset) matrix.
-        mem_s, self.mem_c = np.nonzero(self.subsets)
-        self.member_of = np.zeros((mem_s.size, n_sub), dtype=np.float32)
-        self.member_of[np.arange(mem_s.size), mem_s] = 1.0 / self.subsets.sum(axis=1)[mem_s]
-        self.flat_idx = mem_s * 3 * n_cams + 3 * self.mem_c    # into the (S * 3C) camera coordinates
-        self.xy_j = xy                                                       # (frames, joints, cams, 2)
-        self.w_j = np.where(active, weights, 0.0)
-        self.inactive = (~np.asarray(active, dtype=bool)).astype(float)
-        self.obs = np.where(np.isfinite(self.xy_j), self.xy_j, 0.0).astype(np.float32)
-
-    def solve(self, sl, points, valid, error):
-        """Fill ``points[k], valid[k], error[k]`` for the frames ``sl`` (k counted from ``sl.start``)."""
-        nf = sl.stop - sl.start
-        n_joints, n_sub, n_cams = self.n_joints, self.subsets.shape[0], self.P.shape[0]
-        terms = normal_terms(self.xy_j[sl], self.w_j[sl], self.P)            # (f, J, C, 10)
-        X = solve_normal(subset_terms(terms, self.subsets))                  # (f, J, S, 3)
-        ok = (self.inactive[sl] @ self.sub_f.T) == 0                         # no dropped/unseen camera
-        ok &= np.isfinite(X).all(axis=-1)
-        Xf = np.where(ok[..., None], X, 0.0).reshape(-1, 3).astype(np.float32)
-        cam = (Xf @ self.R_stack.T + self.t_stack).reshape(nf * n_joints, n_sub * 3 * n_cams)
-        u = np.take(cam, self.flat_idx, axis=1)                # (f*J, M) camera x, y, z of each member
-        v = np.take(cam, self.flat_idx + 1, axis=1)
-        w = np.take(cam, self.flat_idx + 2, axis=1)
-        o = self.obs[sl].reshape(nf * n_joints, n_cams, 2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ex = u / w - o[:, self.mem_c, 0]
-            ey = v / w - o[:, self.mem_c, 1]
-        e = np.sqrt(ex * ex + ey * ey) * self.focal[self.mem_c]
-        behind = (w <= 0) | ~np.isfinite(e)
-        e[behind] = 0.0
-        err = (e @ self.member_of).reshape(nf, n_joints, n_sub)
-        ok &= ((behind.astype(np.float32) @ self.member_of) == 0).reshape(nf, n_joints, n_sub)
-        valid[:nf] = ok
-        points[:nf] = np.where(ok[..., None], X, np.nan)
-        error[:nf] = np.where(ok, err, np.inf)
+        if self.kind == "exhaustive":
+            return self.subsets[idx] & has[..., None]
+        pair = idx % n_sub
+        mask = self.subsets[pair] & has[..., None]                                   # (n, J, C)
+        grown = has & (idx >= n_sub)
+        if grown.any():
+            inactive = ~np.asarray(active, dtype=bool)
+            sub = terms[grown]                                                         # (m, C, 10)
+            X = triangulate_masked(sub, mask[grown])
+            mask[grown] = _inliers(X[:, None], xy[grown][:, None], inactive[grown][:, None],
+                                   np.asarray(extrinsics, dtype=float), self.inlier_limit2)[:, 0] | mask[grown]
+        return mask
 
 
-def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chunk_frames=32,
-                           dtype=np.float64):
-    """Triangulate every subset of the active cameras of every frame and joint.
+def candidate_generator(n_cams, *, min_size=2, kind="auto", max_candidates=DEFAULT_MAX_CANDIDATES):
+    """The :class:`CandidateGenerator` of a rig, refused up front where it exceeds the cap.
+
+    Parameters
+    ----------
+    n_cams : int
+    min_size : int
+        Fewest cameras per candidate.
+    kind : {"auto", "exhaustive", "consensus"}
+        ``auto``: exhaustive up to :data:`EXHAUSTIVE_MAX_CAMERAS` cameras, consensus beyond.
+    max_candidates : int
+        The most candidates per joint and frame (the work and memory of the
+        path grow with it): a rig whose generator gives more is an InputError
+        that names the count.
+
+    Returns
+    -------
+    CandidateGenerator
+        Without the consensus inlier threshold (:meth:`CandidateGenerator.with_threshold`).
+    """
+    if kind not in GENERATORS:
+        raise InputError(f"candidates is {kind!r} but expected one of {', '.join(GENERATORS)}")
+    if not 2 <= n_cams <= MAX_CAMERAS:
+        raise InputError(f"{n_cams} cameras, but candidates are formed for 2 to {MAX_CAMERAS} cameras")
+    if not 2 <= min_size <= n_cams:
+        raise InputError(f"min_cameras is {min_size} but must lie in 2..{n_cams} for {n_cams} cameras")
+    if int(max_candidates) < 1:
+        raise InputError(f"max_candidates is {max_candidates} but must be at least 1")
+    if kind == "auto":
+        kind = "exhaustive" if n_cams <= EXHAUSTIVE_MAX_CAMERAS else "consensus"
+    if kind == "exhaustive":
+        count = sum(comb(n_cams, k) for k in range(min_size, n_cams + 1))
+        what = f"every subset of >= {min_size} of {n_cams} cameras"
+    else:
+        count = 2 * comb(n_cams, 2)
+        what = f"every camera pair of {n_cams} cameras and its consensus set"
+    if count > max_candidates:
+        hint = (f"; the consensus generator gives {2 * comb(n_cams, 2)}" if kind == "exhaustive" and n_cams > 2
+                else "")
+        raise InputError(f"{what} gives {count} candidates per joint and frame, more than max_candidates "
+                         f"{int(max_candidates)} (--max-candidates){hint}")
+    subsets = camera_subsets(n_cams, min_size=min_size) if kind == "exhaustive" else camera_subsets(
+        n_cams, min_size=2, max_size=2)
+    return CandidateGenerator(kind, int(n_cams), int(min_size), subsets)
+
+
+def iter_candidates(xy, weights, active, extrinsics, focal, *, generator, block_frames=256, error=False):
+    """The candidates of a trial, a block of frames at a time (:meth:`CandidateGenerator.solve`).
 
     Parameters
     ----------
@@ -297,57 +468,11 @@ def triangulate_candidates(xy, weights, active, extrinsics, focal, *, subsets=No
         Cameras that may be used (seen and not dropped).
     extrinsics : ndarray, shape (n_cams, 3, 4)
     focal : ndarray, shape (n_cams,)
-        Focal length in px, to express the reprojection error in pixels.
-    subsets : ndarray of bool, shape (n_subsets, n_cams), optional
-        Default: :func:`camera_subsets` of all cameras, size >= 2.
-    chunk_frames : int
-        Frames processed together (bounds memory: about
-        ``chunk_frames * n_joints * n_subsets * n_cams * 40`` bytes).
-
-    Returns
-    -------
-    Candidates
-        Of every frame; :func:`iter_candidates` gives them block by block instead.
-    """
-    solver = _CandidateSolver(xy, weights, active, extrinsics, focal, subsets)
-    n_frames, n_joints, n_sub = solver.n_frames, solver.n_joints, solver.subsets.shape[0]
-    points = np.full((n_frames, n_joints, n_sub, 3), np.nan, dtype=dtype)
-    valid = np.zeros((n_frames, n_joints, n_sub), dtype=bool)
-    error = np.full((n_frames, n_joints, n_sub), np.inf, dtype=dtype)
-
-    def run_chunk(start):  # chunks write disjoint slices, so threads may share the outputs
-        sl = slice(start, min(start + chunk_frames, n_frames))
-        solver.solve(sl, points[sl], valid[sl], error[sl])
-
-    starts = range(0, n_frames, chunk_frames)
-    workers = _chunk_workers(len(starts))
-    if workers > 1:
-        with ThreadPoolExecutor(workers) as pool:  # numpy releases the GIL in the array work
-            list(pool.map(run_chunk, starts))
-    else:
-        for start in starts:
-            run_chunk(start)
-    return Candidates(points=points, valid=valid, error=error, subsets=solver.subsets)
-
-
-def _chunk_workers(n_chunks):
-    return max(1, min(n_chunks, os.cpu_count() or 1, 4))
-
-
-def iter_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chunk_frames=32,
-                    block_chunks=4, dtype=np.float64):
-    """The candidates of :func:`triangulate_candidates`, a block of frames at a time.
-
-    The values are those of :func:`triangulate_candidates` exactly (the same
-    chunks, solved the same way); only ``block_chunks * chunk_frames`` frames
-    are held at once, so that a whole trial's candidates never are.
-
-    Parameters
-    ----------
-    xy, weights, active, extrinsics, focal, subsets, chunk_frames, dtype
-        As :func:`triangulate_candidates`.
-    block_chunks : int
-        Chunks per block (solved in parallel threads).
+    generator : CandidateGenerator
+    block_frames : int
+        Frames per block: only those frames' candidates are held at once.
+    error : bool
+        Also compute the candidates' mean reprojection error.
 
     Yields
     ------
@@ -356,30 +481,106 @@ def iter_candidates(xy, weights, active, extrinsics, focal, *, subsets=None, chu
     candidates : Candidates
         Of frames ``start`` to ``start + len(candidates.points)``.
     """
-    solver = _CandidateSolver(xy, weights, active, extrinsics, focal, subsets)
-    n_frames, n_joints, n_sub = solver.n_frames, solver.n_joints, solver.subsets.shape[0]
-    block = chunk_frames * block_chunks
-    workers = _chunk_workers(block_chunks)
-    pool = ThreadPoolExecutor(workers) if workers > 1 else None
-    try:
-        for b0 in range(0, n_frames, block):
-            b1 = min(b0 + block, n_frames)
-            points = np.empty((b1 - b0, n_joints, n_sub, 3), dtype=dtype)
-            valid = np.empty((b1 - b0, n_joints, n_sub), dtype=bool)
-            error = np.empty((b1 - b0, n_joints, n_sub), dtype=dtype)
+    n_frames = xy.shape[0]
+    for b0 in range(0, n_frames, max(int(block_frames), 1)):
+        sl = slice(b0, min(b0 + int(block_frames), n_frames))
+        terms = normal_terms(xy[sl], np.where(active[sl], weights[sl], 0.0), extrinsics)
+        yield b0, generator.solve(terms, xy[sl], active[sl], extrinsics, focal, error=error)
 
-            def run_chunk(start, b0=b0, b1=b1, points=points, valid=valid, error=error):
-                sl = slice(start, min(start + chunk_frames, b1))
-                k = slice(start - b0, sl.stop - b0)
-                solver.solve(sl, points[k], valid[k], error[k])
 
-            starts = range(b0, b1, chunk_frames)
-            if pool is not None and len(starts) > 1:
-                list(pool.map(run_chunk, starts))
-            else:
-                for start in starts:
-                    run_chunk(start)
-            yield b0, Candidates(points=points, valid=valid, error=error, subsets=solver.subsets)
-    finally:
-        if pool is not None:
-            pool.shutdown()
+def _subset_points(terms, inactive, subsets, P):
+    """DLT of every subset of every point, and which are valid: (n, J, S, 3), (n, J, S).
+
+    Worked in chunks of frames small enough that the solve's dozen temporaries stay in cache.
+    """
+    n, n_joints = terms.shape[:2]
+    n_sub = subsets.shape[0]
+    X = np.empty((n, n_joints, n_sub, 3))
+    ok = np.empty((n, n_joints, n_sub), dtype=bool)
+    sub_t = subsets.T.astype(float)
+    sub_32 = subsets.T.astype(np.float32)
+    for c0 in range(0, n, _CHUNK):
+        sl = slice(c0, min(c0 + _CHUNK, n))
+        m = np.moveaxis(terms[sl], -1, 0) @ sub_t                                  # (10, f, J, S)
+        # the terms hold M and g of  M X + g = 0
+        solve_symmetric3(*m[:6], -m[6], -m[7], -m[8], rcond=_DEGENERATE, out=X[sl])
+        good = np.isfinite(X[sl, ..., 0])                    # degenerate: every coordinate NaN
+        good &= (inactive[sl].astype(np.float32) @ sub_32) == 0                      # no inactive camera
+        good &= ~_behind(X[sl], subsets, P)
+        ok[sl] = good
+    return X, ok
+
+
+def _behind(X, members, P):
+    """True where a point (..., S, 3) lies behind (or on the plane of) one of its member cameras
+    (members (S, C) or (..., S, C)); a NaN point compares False."""
+    out = np.zeros(X.shape[:-1], dtype=bool)
+    for c in range(P.shape[0]):             # cameras, few: contiguous (..., S) arrays
+        out |= (X @ P[c, 2, :3] <= -P[c, 2, 3]) & members[..., c]
+    return out
+
+
+def _inliers(X, xy, inactive, P, limit2):
+    """Cameras whose observation is within the inlier threshold of each point: (..., S, C) bool.
+
+    X (..., S, 3) points, xy (..., 1, C, 2) observations, inactive (..., 1, C), limit2 (C,).
+    """
+    X32 = np.where(np.isfinite(X), X, 0.0).astype(np.float32)
+    n_cams = P.shape[0]
+    R = P[:, :, :3].reshape(3 * n_cams, 3).astype(np.float32)                      # row 3c + k: axis k of camera c
+    t = P[:, :, 3].reshape(3 * n_cams).astype(np.float32)
+    cam = (X32.reshape(-1, 3) @ R.T + t).reshape(X.shape[:-1] + (n_cams, 3))        # (..., S, C, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx = cam[..., 0] / cam[..., 2] - xy[..., 0].astype(np.float32)
+        dy = cam[..., 1] / cam[..., 2] - xy[..., 1].astype(np.float32)
+        inside = (dx * dx + dy * dy <= limit2.astype(np.float32)) & (cam[..., 2] > 0)
+    return inside & ~inactive & np.isfinite(X).all(axis=-1)[..., None]
+
+
+def _consensus(terms, xy, inactive, pairs, P, X_pair, ok_pair, limit2, min_size):
+    """Pairs and their consensus sets: points (n, J, 2P, 3), valid (n, J, 2P), members (n, J, 2P, C)."""
+    n, n_joints, n_cams = xy.shape[:3]
+    n_pairs = pairs.shape[0]
+    grown = _inliers(X_pair, xy[:, :, None], inactive[:, :, None], P, limit2) | pairs   # (n, J, P, C)
+    grown &= ok_pair[..., None]
+    # The re-solved points: the terms summed over each set, (n J, P, C) @ (n J, C, 10).
+    summed = grown.reshape(n * n_joints, n_pairs, n_cams).astype(float) @ terms.reshape(n * n_joints, n_cams, -1)
+    X_grown = solve_normal(np.moveaxis(summed.reshape(n, n_joints, n_pairs, -1), -1, 0))
+    size = grown.sum(axis=-1)
+    ok_grown = ok_pair & (size > 2) & (size >= min_size) & np.isfinite(X_grown).all(axis=-1)
+    ok_grown &= ~_behind(X_grown, grown, P)
+    ok_grown &= ~_repeats(subset_bitmasks(grown), ok_grown)
+    members = np.concatenate([np.broadcast_to(pairs, grown.shape), grown], axis=2)
+    ok = np.concatenate([ok_pair & (min_size <= 2), ok_grown], axis=2)
+    return np.concatenate([X_pair, X_grown], axis=2), ok, members
+
+
+def _repeats(bits, ok):
+    """(..., P) True where a valid set is the same as a valid one of lower index (the first is kept)."""
+    key = np.where(ok, bits, -1 - np.arange(bits.shape[-1]))      # invalid ones never match
+    order = np.argsort(key, axis=-1, kind="stable")
+    sorted_key = np.take_along_axis(key, order, axis=-1)
+    dup_sorted = np.zeros(key.shape, dtype=bool)
+    dup_sorted[..., 1:] = sorted_key[..., 1:] == sorted_key[..., :-1]
+    dup = np.empty_like(dup_sorted)
+    np.put_along_axis(dup, order, dup_sorted, axis=-1)
+    return dup
+
+
+def _mean_reprojection(points, xy, members, P, focal):
+    """Mean over each candidate's cameras of its reprojection error, ideal-image px: (n, J, S)."""
+    X = np.where(np.isfinite(points), points, 0.0).astype(np.float32)
+    f = np.asarray(focal, dtype=np.float32)
+    obs = np.where(np.isfinite(xy), xy, 0.0).astype(np.float32)
+    members = np.broadcast_to(members, points.shape[:-1] + (P.shape[0],))
+    total = np.zeros(points.shape[:-1], dtype=np.float32)
+    for c in range(P.shape[0]):                      # cameras, few: contiguous (n, J, S) arrays
+        R, t = P[c, :, :3].astype(np.float32), P[c, :, 3].astype(np.float32)
+        cam = X @ R.T + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ex = cam[..., 0] / cam[..., 2] - obs[:, :, None, c, 0]
+            ey = cam[..., 1] / cam[..., 2] - obs[:, :, None, c, 1]
+            e = np.sqrt(ex * ex + ey * ey) * f[c]
+        total += np.where(members[..., c] & np.isfinite(e), e, np.float32(0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return total / members.sum(axis=-1)

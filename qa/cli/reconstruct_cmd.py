@@ -3,13 +3,9 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from sportspose.pipeline.io.exports import EXPORTERS, export_poses
-from sportspose.pipeline.reconstruction.reconstruct import (
-    METHODS,
-    PATH_COSTS,
-    ReconstructionParams,
-    reconstruct_session,
-)
+from sportspose.pipeline.io.exports import EXPORTERS
+from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
+from sportspose.pipeline.reconstruction.triangulation import EXHAUSTIVE_MAX_CAMERAS, GENERATORS
 from sportspose.qa.cli.options import number
 
 _D = ReconstructionParams()
@@ -32,6 +28,19 @@ def add_parser(subparsers):
     p.add_argument("--method", choices=METHODS, default=_D.method,
                    help="'subsets' (paper), 'all' (weighted DLT of every camera that saw the joint), "
                         f"'best-subset' (per point the subset of least reprojection error); default {_D.method}")
+    p.add_argument("--candidates", choices=GENERATORS, default=_D.candidates,
+                   help="how the candidate points are formed: 'exhaustive' (every camera subset of >= --min-cameras: "
+                        "120 for 7 cameras, 2^N for N), 'consensus' (every camera pair and its RANSAC consensus set: "
+                        f"N (N - 1), 240 for 16 cameras), 'auto' (exhaustive up to {EXHAUSTIVE_MAX_CAMERAS} cameras, "
+                        f"consensus beyond); default {_D.candidates}")
+    p.add_argument("--max-candidates", type=number(lo=1, hi=10**6, integer=True), default=_D.max_candidates,
+                   metavar="N",
+                   help="most candidate points per joint and frame (the path's work and memory grow with it): a rig "
+                        "whose candidates would exceed it is refused before any work, naming the count; default "
+                        f"{_D.max_candidates} (every subset of 8 cameras: 247, the consensus sets of 16: 240)")
+    p.add_argument("--chunk-frames", type=number(lo=1, hi=10**6, integer=True), default=_D.chunk_frames, metavar="N",
+                   help="frames whose candidates are held at once (memory, not results: fewer where a block would "
+                        f"exceed the working-set budget); default {_D.chunk_frames}")
     p.add_argument("--path-cost", choices=PATH_COSTS, default=_D.path_cost,
                    help="'robust': the paper's Eq. 1 plus each candidate's truncated least-squares score over every "
                         "camera, residuals in multiples of the trial's own robust detector noise, a camera left out "
@@ -82,6 +91,9 @@ def params_from_args(args):
 
 
 def run(args):
+    from sportspose.pipeline.io.exports import export_poses
+    from sportspose.pipeline.reconstruction.reconstruct import reconstruct_session
+
     params = params_from_args(args)
     written = reconstruct_session(args.session, args.out, trials=args.trial, params=params,
                                   progress=not args.no_progress,

@@ -1,12 +1,13 @@
 """Camera ablation: how many cameras this rig needs, from the candidates already computed.
 
-For k from 2 to N, every k-camera rig R of the session's N cameras is
-reconstructed as the default method would reconstruct it with only those
+For k from 2 to N, k-camera rigs R of the session's N cameras are
+reconstructed as the default method would reconstruct them with only those
 cameras, and the best and the worst rig of each k are reported. Nothing is
-triangulated again: a trial's candidates of every camera subset are computed
-once, and rig R uses those of the subsets inside it. The rigs of one size
-have the same number of candidates, so they go through the temporal path
-together (rigs x joints as one batch), with the node cost of the default
+triangulated again per rig: a trial streams once through its candidates
+(:mod:`sportspose.pipeline.reconstruction.triangulation`, a block of frames at
+a time), and rig R uses those of them whose cameras lie inside it. The rigs of
+one size go through the temporal path together (rigs x joints as one batch),
+with the node cost of the default
 (:mod:`sportspose.pipeline.reconstruction.path_cost`) taken over R's cameras
 (from each candidate's truncated residual in each camera, computed once), and
 the chosen points re-solved over the cameras of R that agree with them, then
@@ -18,6 +19,19 @@ cameras (not from the rig's), and the non-linear refinement is not done per
 rig (its few tenths of a millimetre change neither the ranking of
 rigs nor the shape of the curve; the N-camera value is the pipeline's before
 refinement).
+
+Which rigs:
+
+- up to 8 cameras (the exhaustive candidates), every rig of every size: 119
+  for 7 cameras, 247 for 8;
+- beyond (2^N rigs: 65,519 for 16 cameras), a sequential backward search: from
+  the full rig, each step removes one camera from the best rig of the size
+  above (every choice tried, the least harmful kept) and one from the worst
+  (the most harmful kept), so about N^2 rigs are judged, and the best and
+  worst of each size are those of the search, not of every rig (said in the
+  notes). A rig's candidates are then the whole rig's consensus candidates
+  that lie inside it (its pairs, and the consensus sets of no camera beyond
+  it); its chosen points are re-solved over its cameras that agree with them.
 
 Rigs are judged
 
@@ -47,10 +61,11 @@ from sportspose.pipeline.reconstruction.reconstruct import (
 )
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
 from sportspose.pipeline.reconstruction.triangulation import (
-    camera_subsets,
+    EXHAUSTIVE_MAX_CAMERAS,
+    candidate_generator,
+    normal_terms,
     select_cameras,
-    subset_bitmasks,
-    triangulate_candidates,
+    triangulate_masked,
 )
 from sportspose.protocols.errors import InputError
 from sportspose.qa.validation.metrics import frame_means, nan_mean
@@ -83,8 +98,14 @@ class Ablation:
     notes: tuple = field(default_factory=tuple)
 
 
-def rig_reconstructions(keypoints, cameras, *, fps, params=None):
-    """Every rig of 2..N cameras reconstructed from one trial's candidates (module docstring).
+def every_rig(n_cams, min_size=2):
+    """Every rig of ``min_size`` to ``n_cams`` cameras, ordered by size then lexicographically: (n_rigs, n_cams) bool."""
+    rows = [np.isin(np.arange(n_cams), c) for k in range(min_size, n_cams + 1) for c in combinations(range(n_cams), k)]
+    return np.array(rows, dtype=bool).reshape(-1, n_cams)
+
+
+def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
+    """Rigs reconstructed from one trial's candidates (module docstring).
 
     Parameters
     ----------
@@ -93,13 +114,15 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None):
     fps : float
     params : ReconstructionParams, optional
         Its ``path_cost`` must be ``robust`` or ``distance``.
+    rigs : ndarray of bool, shape (n_rigs, n_cams), optional
+        The rigs (default: :func:`every_rig`, up to 8 cameras).
 
     Yields
     ------
     k : int
-        Cameras per rig.
-    rigs : ndarray of bool, shape (n_rigs, n_cams)
-    joints : ndarray, shape (n_frames, n_rigs, 17, 3)
+        Cameras per rig, ascending.
+    rigs : ndarray of bool, shape (n_rigs_k, n_cams)
+    joints : ndarray, shape (n_frames, n_rigs_k, 17, 3)
         mm, smoothed; NaN where missing.
     """
     params = params or ReconstructionParams()
@@ -108,53 +131,80 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None):
     n_frames, n_cams, n_joints, _ = keypoints.shape
     conf, seen, _, xy = observations(keypoints, cameras)
     P, focal = cameras.extrinsics, _focal(cameras)
-    subsets = camera_subsets(n_cams, min_size=params.min_cameras)
-    cand = triangulate_candidates(xy, conf, seen, P, focal, subsets=subsets, chunk_frames=params.chunk_frames)
-    seen_j, conf_j = seen, conf                                                        # (F, J, C)
+    active = _active(conf, seen, params)                                              # (F, J, C)
+    gen = candidate_generator(n_cams, min_size=params.min_cameras, kind=params.candidates,
+                              max_candidates=params.max_candidates)
     tau = outlier_threshold(params.outlier_significance)
-    noise = costs = None
-    if params.path_cost == "robust":
-        noise = path_noise(xy, conf, _active(conf_j, seen_j, params), cameras, params)
-        costs = view_costs(cand.points, cand.valid, xy, P, focal, noise, tau)            # (F, J, S, C)
-    # The weighted DLT over any set of cameras is the candidate of that subset: index subsets by bitmask.
-    lookup = np.full(2 ** n_cams, -1)
-    lookup[subset_bitmasks(subsets)] = np.arange(len(subsets))
-    for k in range(params.min_cameras, n_cams + 1):
-        rigs = np.array([np.isin(np.arange(n_cams), c) for c in combinations(range(n_cams), k)])
-        inside = ~(subsets[None, :, :] & ~rigs[:, None, :]).any(axis=-1)              # (n_rigs, S)
-        idx = np.array([np.flatnonzero(row) for row in inside])                        # (n_rigs, m)
-        n_rigs, m = idx.shape
-        active = _active(conf_j[:, :, None], seen_j[:, :, None] & rigs[None, None], params)    # (F, J, R, C)
-        stream = PathStream(n_frames, n_rigs * n_joints, m)
-        step = _BLOCK if m > 1 else n_frames           # one candidate: no path to speak of, one block
-        for b0 in range(0, n_frames, step):
-            sl = slice(b0, min(b0 + step, n_frames))
-            pts = cand.points[sl][:, :, idx]                                           # (b, J, R, m, 3)
-            ok = cand.valid[sl][:, :, idx]
-            ok &= ~(subsets[idx][None, None] & ~active[sl][:, :, :, None]).any(axis=-1)   # only active cameras
+    noise = None
+    if params.path_cost == "robust" or gen.kind == "consensus":
+        noise = path_noise(xy, conf, active, cameras, params)
+    if gen.kind == "consensus":
+        gen = gen.with_threshold(tau * noise.sigma_px, focal)
+    if rigs is None:
+        if n_cams > EXHAUSTIVE_MAX_CAMERAS:
+            raise InputError(f"{n_cams} cameras: every rig is {2 ** n_cams - n_cams - 1} rigs; give the rigs "
+                             "(ablation() searches them)")
+        rigs = every_rig(n_cams, params.min_cameras)
+    rigs = np.asarray(rigs, dtype=bool)
+    sizes = sorted({int(k) for k in rigs.sum(axis=1)})
+    groups = []
+    for k in sizes:
+        rk = rigs[rigs.sum(axis=1) == k]
+        idx = None
+        if gen.kind == "exhaustive":    # the subsets inside each rig: the same count for every rig of a size
+            inside = ~(gen.subsets[None] & ~rk[:, None]).any(axis=-1)                  # (R, S)
+            idx = np.array([np.flatnonzero(row) for row in inside])                    # (R, m)
+        width = gen.n_candidates if idx is None else idx.shape[1]
+        groups.append((k, rk, idx, PathStream(n_frames, len(rk) * n_joints, width)))
+    terms = normal_terms(xy, np.where(active, conf, 0.0), P)                           # (F, J, C, 10)
+    scale = None if noise is None else 0.5 * noise.mm_per_px * noise.sigma_px
+    for b0 in range(0, n_frames, _BLOCK):
+        sl = slice(b0, min(b0 + _BLOCK, n_frames))
+        cand = gen.solve(terms[sl], xy[sl], active[sl], P, focal)
+        costs = None
+        if params.path_cost == "robust":
+            costs = view_costs(cand.points, cand.valid, xy[sl], P, focal, noise, tau)   # (b, J, S, C)
+        members = np.broadcast_to(cand.members, cand.valid.shape + (n_cams,))
+        for k, rk, idx, stream in groups:
+            act = active[sl][:, :, None] & rk[None, None]                               # (b, J, R, C)
+            if idx is not None:
+                pts = cand.points[:, :, idx]                                            # (b, J, R, m, 3)
+                ok = cand.valid[:, :, idx] & ~(gen.subsets[idx][None, None] & ~act[:, :, :, None]).any(axis=-1)
+                cost = None if costs is None else costs[:, :, idx]
+            else:                       # consensus: every candidate, valid where its cameras lie inside the rig
+                shape = cand.valid.shape[:2] + (len(rk),) + cand.valid.shape[2:]         # (b, J, R, S)
+                pts = np.broadcast_to(cand.points[:, :, None], shape + (3,))
+                ok = cand.valid[:, :, None] & ~(members[:, :, None] & ~act[:, :, :, None]).any(axis=-1)
+                cost = None if costs is None else np.broadcast_to(costs[:, :, None], shape + (n_cams,))
             node = None
-            if costs is not None:       # the sum over the rig's active cameras, as a (m, C) @ (C, 1) product
-                node = (costs[sl][:, :, idx] @ active[sl][..., None].astype(np.float32))[..., 0]
-                node = np.where(ok, (0.5 * noise.mm_per_px * noise.sigma_px) * node, 0.0)
+            if cost is not None:        # the sum over the rig's active cameras, as a (m, C) @ (C, 1) product
+                node = (cost @ act[..., None].astype(np.float32))[..., 0]
+                node = np.where(ok, scale * node, 0.0)
             stream.advance(_rig_major(pts), _rig_major(ok), node_cost=None if node is None else _rig_major(node))
-        choice = stream.finish().reshape(n_frames, n_rigs, n_joints)
+    seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
+    for k, rk, idx, stream in groups:
+        choice = stream.finish().reshape(n_frames, len(rk), n_joints)
         has = choice >= 0
-        sub = np.take_along_axis(np.broadcast_to(idx[None, :, None, :], (n_frames, n_rigs, n_joints, m)),
-                                 np.where(has, choice, 0)[..., None], axis=-1)[..., 0]  # (F, R, J) subset index
-        used = subsets[sub] & has[..., None]                                            # (F, R, J, C)
-        joints = _solve(cand.points, lookup, used)
-        if noise is not None:
-            seen_r = seen_j[:, None] & rigs[None, :, None]                              # (F, R, J, C)
+        if idx is not None:
+            sub = np.take_along_axis(np.broadcast_to(idx[None, :, None, :], (n_frames, len(rk), n_joints,
+                                                                               idx.shape[1])),
+                                     np.where(has, choice, 0)[..., None], axis=-1)[..., 0]   # (F, R, J)
+            used = gen.subsets[sub] & has[..., None]                                        # (F, R, J, C)
+        else:
+            used = np.stack([gen.cameras_of(choice[:, r], terms, xy, active, P) for r in range(len(rk))], axis=1)
+        joints = _solve(terms, used)
+        if noise is not None and params.path_cost == "robust":
+            seen_r = seen[:, None] & rk[None, :, None]                                  # (F, R, J, C)
             limit2 = ((tau * noise.sigma_px) / focal) ** 2                              # (C,) normalised units
             for _ in range(_CONSENSUS_ROUNDS):
                 agree = _agreeing(joints, xy, seen_r, P, limit2, fallback=used)
                 if np.array_equal(agree, used):
                     break
                 used = agree
-                joints = _solve(cand.points, lookup, used)
+                joints = _solve(seen_terms, used)
         joints = np.where(has[..., None], joints, np.nan)
         smoothed = smooth_points(joints.reshape(n_frames, -1, 3), fps, params)
-        yield k, rigs, smoothed.reshape(n_frames, n_rigs, n_joints, 3)
+        yield k, rk, smoothed.reshape(n_frames, len(rk), n_joints, 3)
 
 
 def _active(conf_j, seen_j, params):
@@ -171,15 +221,11 @@ def _rig_major(a):
     return a.reshape(a.shape[0], a.shape[1] * a.shape[2], *a.shape[3:])
 
 
-def _solve(points, lookup, used):
-    """The weighted DLT over the cameras of ``used`` (F, R, J, C): the candidate of that subset.
-
-    points (F, J, S, 3) are the candidates, ``lookup`` the subset index of each camera bitmask (-1: none
-    of 2 or more cameras). Returns (F, R, J, 3), NaN where the subset has no valid candidate.
-    """
-    sub = lookup[subset_bitmasks(used.reshape(-1, used.shape[-1])).reshape(used.shape[:-1])]     # (F, R, J)
-    got = np.take_along_axis(points[:, None], np.maximum(sub, 0)[..., None, None], axis=3)[..., 0, :]
-    return np.where((sub >= 0)[..., None], got, np.nan)
+def _solve(terms, used):
+    """The weighted DLT over the cameras of ``used`` (F, R, J, C), from the trial's terms (F, J, C, 10):
+    (F, R, J, 3), NaN where it has none."""
+    pts = triangulate_masked(terms[:, None], used)
+    return np.where(used.any(axis=-1)[..., None], pts, np.nan)
 
 
 def _agreeing(points, xy, seen, extrinsics, limit2, *, fallback):
@@ -222,70 +268,122 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
     -------
     Ablation
     """
-    from tqdm import tqdm
-
     if not trials:
         raise InputError("no trial with keypoints2d for the camera ablation")
     names = trials[0][2].names
     n_cams = len(names)
-    if references is not None and not any(name in references for name, _, _ in trials):
-        raise InputError("none of the trials has reference joints to judge the rigs against")
-    metric = MARKERS if references is not None else HELDOUT
-    sums, counts, errors = {}, {}, {}                     # rig label -> held-out sums / per-trial errors
-    rig_size = {}
-    for name, kp, cams in tqdm(trials, desc="camera ablation", unit="trial", disable=not progress or None,
-                               leave=False):
+    for name, _, cams in trials:
         if cams.names != names:
             raise InputError(f"trial {name} has cameras {', '.join(cams.names)} but trial {trials[0][0]} has "
                              f"{', '.join(names)}: the ablation compares one rig's subsets")
-        if metric == MARKERS and name not in references:
-            continue
-        for k, rigs, joints in rig_reconstructions(kp, cams, fps=fps, params=params):
-            labels = ["+".join(np.asarray(names)[r]) for r in rigs]
-            rig_size.update((lab, k) for lab in labels)
-            if metric == MARKERS:
-                ref, activity = references[name]
-                d = np.linalg.norm(joints - ref[:, None], axis=-1)                       # (F, R, J)
-                for r, lab in enumerate(labels):
-                    errors.setdefault(lab, []).append((activity, frame_means(d[:, r])))
-                continue
-            det = kp[..., :2]
-            with np.errstate(invalid="ignore"):
-                judged = np.isfinite(det).all(axis=-1) & (kp[..., 2] >= min_confidence)     # (F, C, J)
-            for c, cam in enumerate(cams):          # each camera judges the rigs without it
-                out = ~rigs[:, c]
-                if not out.any():
-                    continue
-                pts = joints[:, out]                                                     # (F, n, J, 3)
-                with np.errstate(invalid="ignore"):
-                    e = np.linalg.norm(cam.project(pts) - det[:, c][:, None], axis=-1)
-                    ok = judged[:, c][:, None] & np.isfinite(e) & (cam.depth(pts) > 0)
-                total = np.where(ok, e, 0.0).sum(axis=(0, 2))
-                n = ok.sum(axis=(0, 2))
-                for i, lab in enumerate(np.asarray(labels)[out]):
-                    sums[lab] = sums.get(lab, 0.0) + float(total[i])
-                    counts[lab] = counts.get(lab, 0) + int(n[i])
-    values = {}
-    for lab, k in rig_size.items():
-        if metric == MARKERS:
-            values[lab] = _total(errors[lab])
-        elif counts.get(lab):
-            values[lab] = sums[lab] / counts[lab]
+    if references is not None and not any(name in references for name, _, _ in trials):
+        raise InputError("none of the trials has reference joints to judge the rigs against")
+    metric = MARKERS if references is not None else HELDOUT
+    if metric == MARKERS:
+        trials = [t for t in trials if t[0] in references]
+    params = params or ReconstructionParams()
+    judge = _Judge(trials, fps, params, references, min_confidence, progress)
     notes = []
+    if n_cams <= EXHAUSTIVE_MAX_CAMERAS:
+        values = judge(every_rig(n_cams, params.min_cameras))
+        best_of = worst_of = None
+    else:
+        values, best_of, worst_of = _backward_search(judge, n_cams, params.min_cameras)
+        notes.append(f"{n_cams} cameras: {len(values)} of the {2 ** n_cams - n_cams - 1} rigs judged, by a sequential "
+                     "backward search (each step removes the least harmful camera from the best rig, the most "
+                     "harmful from the worst); best and worst are the search's")
     if metric == HELDOUT:
         notes.append(f"{n_cams} cameras: no camera left to judge the full rig by; held-out error for 2-{n_cams - 1}")
-    rigs_df = pd.DataFrame([{"cameras": rig_size[lab], "rig": lab, "value": v} for lab, v in values.items()],
+    labels = {rig: "+".join(np.asarray(names)[np.asarray(rig)]) for rig in values}
+    rigs_df = pd.DataFrame([{"cameras": int(sum(rig)), "rig": labels[rig], "value": v} for rig, v in values.items()],
                            columns=["cameras", "rig", "value"])
     rows = []
     for k, group in rigs_df.groupby("cameras", sort=True):
         group = group[np.isfinite(group["value"])]
         if group.empty:
             continue
-        best, worst = group.loc[group["value"].idxmin()], group.loc[group["value"].idxmax()]
-        rows.append({"cameras": int(k), "rig": best["rig"], "which": "best", "metric": metric, "value": best["value"]})
-        rows.append({"cameras": int(k), "rig": worst["rig"], "which": "worst", "metric": metric,
-                     "value": worst["value"]})
+        if best_of is None:
+            best, worst = group.loc[group["value"].idxmin()], group.loc[group["value"].idxmax()]
+        else:
+            best = group[group["rig"] == labels[best_of[k]]].iloc[0] if k in best_of else None
+            worst = group[group["rig"] == labels[worst_of[k]]].iloc[0] if k in worst_of else None
+        for which, row in (("best", best), ("worst", worst)):
+            if row is not None:
+                rows.append({"cameras": int(k), "rig": row["rig"], "which": which, "metric": metric,
+                             "value": row["value"]})
     return Ablation(pd.DataFrame(rows, columns=list(ABLATION_COLUMNS)), rigs_df, metric, tuple(notes))
+
+
+def _backward_search(judge, n_cams, min_size):
+    """Sequential backward search (module docstring): judged values of every rig tried, and the best
+    and the worst rig found per size (dict size -> rig as a tuple of bools)."""
+    full = (True,) * n_cams
+    best, worst = {n_cams: full}, {n_cams: full}
+    values = {}
+    for k in range(n_cams - 1, min_size - 1, -1):
+        from_best = [_without(best[k + 1], c) for c in np.flatnonzero(best[k + 1])]
+        from_worst = [_without(worst[k + 1], c) for c in np.flatnonzero(worst[k + 1])]
+        todo = [r for r in dict.fromkeys(from_best + from_worst) if r not in values]
+        values.update(judge(np.array(todo, dtype=bool)) if todo else {})
+        score = {r: values[r] for r in from_best + from_worst if r in values and np.isfinite(values[r])}
+        if not score:
+            break
+        best[k] = min((r for r in from_best if r in score), key=score.get, default=from_best[0])
+        worst[k] = max((r for r in from_worst if r in score), key=score.get, default=from_worst[0])
+    del best[n_cams], worst[n_cams]
+    return values, best, worst
+
+
+def _without(rig, camera):
+    out = list(rig)
+    out[camera] = False
+    return tuple(out)
+
+
+class _Judge:
+    """The value of rigs over the trials: ``judge(rigs)`` -> dict rig (tuple of bools) -> value."""
+
+    def __init__(self, trials, fps, params, references, min_confidence, progress):
+        self.trials, self.fps, self.params = trials, fps, params
+        self.references, self.min_confidence, self.progress = references, min_confidence, progress
+
+    def __call__(self, rigs):
+        from tqdm import tqdm
+
+        sums, counts, errors = {}, {}, {}             # rig -> held-out sums / per-trial errors
+        for name, kp, cams in tqdm(self.trials, desc=f"camera ablation ({len(rigs)} rigs)", unit="trial",
+                                   disable=not self.progress or None, leave=False):
+            for _, rk, joints in rig_reconstructions(kp, cams, fps=self.fps, params=self.params, rigs=rigs):
+                keys = [tuple(bool(v) for v in r) for r in rk]
+                if self.references is not None:
+                    ref, activity = self.references[name]
+                    d = np.linalg.norm(joints - ref[:, None], axis=-1)                   # (F, R, J)
+                    for r, key in enumerate(keys):
+                        errors.setdefault(key, []).append((activity, frame_means(d[:, r])))
+                    continue
+                det = kp[..., :2]
+                with np.errstate(invalid="ignore"):
+                    judged = np.isfinite(det).all(axis=-1) & (kp[..., 2] >= self.min_confidence)  # (F, C, J)
+                for key in keys:
+                    sums.setdefault(key, 0.0)
+                    counts.setdefault(key, 0)
+                for c, cam in enumerate(cams):          # each camera judges the rigs without it
+                    out = ~rk[:, c]
+                    if not out.any():
+                        continue
+                    pts = joints[:, out]                                                 # (F, n, J, 3)
+                    with np.errstate(invalid="ignore"):
+                        e = np.linalg.norm(cam.project(pts) - det[:, c][:, None], axis=-1)
+                        ok = judged[:, c][:, None] & np.isfinite(e) & (cam.depth(pts) > 0)
+                    total = np.where(ok, e, 0.0).sum(axis=(0, 2))
+                    n = ok.sum(axis=(0, 2))
+                    for i, key in enumerate(np.asarray(keys, dtype=object)[out] if len(keys) else []):
+                        sums[tuple(key)] += float(total[i])
+                        counts[tuple(key)] += int(n[i])
+        if self.references is not None:
+            return {key: _total(err) for key, err in errors.items()}
+        # A rig with no camera left out (the full rig) has nothing to be judged by: absent.
+        return {key: sums[key] / counts[key] for key in sums if counts[key]}
 
 
 def _total(per_trial):

@@ -1,0 +1,156 @@
+"""The arithmetic floor of the default reconstruction: its bare number crunching, timed on the same input.
+
+The default method (``sportspose reconstruct``) does, per frame and joint of a
+trial, four pieces of arithmetic that no implementation of it can skip:
+
+1. subset sums: the per-camera normal-equation terms (10 products per camera)
+   summed over every camera subset, one (10, points, C) @ (C, S) product;
+2. closed-form solves: the symmetric 3 x 3 system of every subset, by the
+   adjugate (``pipeline.linalg.solve_symmetric3``);
+3. node cost: every candidate projected into every camera (float32), its
+   residual squared, truncated and summed over the active cameras;
+4. path sweep: per frame one (J, S, 5) @ (J, 5, S) float32 product for the
+   Eq. 1 distances from the previous frame's candidates, abs, sqrt, the added
+   costs, and the best predecessor (argmin) and its cost (a gather).
+
+This script times exactly those, each in chunks of 64 frames (as a tuned
+implementation would keep them in cache), on one core, with no validity
+masks, compaction, bookkeeping or Python steps beyond one per frame of the
+sweep, on the candidates of the same synthetic trial the reconstruction
+benchmark uses. Their sum is the floor; ``bench_reconstruct.py`` divides the
+default reconstruction's time by it in the same run (target: <= 2.0). The
+first three parts and the sweep are the issue's "closed form, subset sums,
+path sweep"; the node cost is the default path cost's own arithmetic.
+
+    .venv/bin/python benchmarks/reconstruction_floor.py [--frames 900] [--runs 5]
+"""
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from sportspose.pipeline.linalg import solve_symmetric3
+from sportspose.pipeline.reconstruction.reconstruct import _focal, observations
+from sportspose.pipeline.reconstruction.triangulation import camera_subsets, normal_terms
+from sportspose.qa.synth import synth_trial
+
+CHUNK = 64
+PARTS = ("subset sums", "closed-form solves", "node cost", "path sweep")
+
+
+def floor_input(trial):
+    """The arrays the floor works on: terms (F, J, C, 10), subsets (S, C), xy (F, J, C, 2), P, focal."""
+    conf, seen, _, xy = observations(trial.keypoints2d, trial.rig)
+    terms = normal_terms(xy, conf, trial.rig.extrinsics)
+    subsets = camera_subsets(xy.shape[2]).astype(float)
+    return terms, subsets, xy, trial.rig.extrinsics, _focal(trial.rig)
+
+
+def _subset_sums(terms, subsets):
+    out = []
+    for c0 in range(0, terms.shape[0], CHUNK):
+        out.append(np.moveaxis(terms[c0:c0 + CHUNK], -1, 0) @ subsets.T)     # (10, f, J, S)
+    return out
+
+
+def _solves(summed):
+    return [-solve_symmetric3(*m[:6], *m[6:9]) for m in summed]              # (f, J, S, 3) each
+
+
+def _node_cost(points, xy, P, focal):
+    P32 = P.astype(np.float32)
+    scale = (focal.astype(np.float32) / np.float32(2.0)) ** 2
+    cap = np.float32(13.8)
+    for X, obs in zip(points, (xy[c0:c0 + CHUNK] for c0 in range(0, xy.shape[0], CHUNK))):
+        f, n_joints, n_sub, _ = X.shape
+        X = X.astype(np.float32).reshape(-1, 3)
+        obs = obs.astype(np.float32).reshape(f * n_joints, 1, -1, 2)
+        total = np.zeros((f * n_joints, n_sub), np.float32)
+        for c in range(P32.shape[0]):
+            cam = (X @ P32[c, :, :3].T + P32[c, :, 3]).reshape(-1, n_sub, 3)
+            inv_z = 1.0 / cam[..., 2]
+            dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
+            dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
+            total += np.fmin((dx * dx + dy * dy) * scale[c], cap)
+    return total
+
+
+def _sweep_rows(points):
+    """The path's distance rows, (F, J, S, 5) and (F, J, 5, S) float32 (not timed: the sweep's input)."""
+    pts = np.concatenate(points)                                               # (F, J, S, 3)
+    centre = pts.mean(axis=2, keepdims=True)
+    now = pts - centre
+    prev = np.concatenate([pts[:1], pts[:-1]]) - centre
+    rows = np.concatenate([-2 * now, np.ones(now.shape[:-1] + (1,)), (now * now).sum(-1, keepdims=True)], -1)
+    cols = np.concatenate([prev, (prev * prev).sum(-1, keepdims=True), np.ones(prev.shape[:-1] + (1,))], -1)
+    return rows.astype(np.float32), np.ascontiguousarray(np.swapaxes(cols, 2, 3)).astype(np.float32)
+
+
+def _sweep(rows, cols):
+    n_frames, n_joints, width, _ = rows.shape
+    d = np.empty((n_joints, width, width), np.float32)
+    acc = np.zeros((n_joints, width), np.float32)
+    flat = np.arange(n_joints * width) * width
+    for k in range(1, n_frames):
+        np.matmul(rows[k], cols[k], out=d)
+        np.abs(d, out=d)
+        np.sqrt(d, out=d)
+        d += acc[:, None, :]
+        best = d.argmin(axis=2)                        # the back-pointers; their cost by a gather
+        acc = d.ravel()[flat + best.ravel()].reshape(n_joints, width)   # (faster than d.min(axis=2))
+    return acc
+
+
+def floor_times(trial, runs=5):
+    """Median seconds of each part of the floor (module docstring) on ``trial``'s candidates.
+
+    Returns
+    -------
+    dict of str to float
+        :data:`PARTS`, and ``total``.
+    """
+    from threadpoolctl import threadpool_limits
+
+    terms, subsets, xy, P, focal = floor_input(trial)
+    times = {p: [] for p in PARTS}
+    with threadpool_limits(limits=1, user_api="blas"):
+        summed = _subset_sums(terms, subsets)
+        points = _solves(summed)
+        rows, cols = _sweep_rows(points)
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            _subset_sums(terms, subsets)
+            t1 = time.perf_counter()
+            _solves(summed)
+            t2 = time.perf_counter()
+            _node_cost(points, xy, P, focal)
+            t3 = time.perf_counter()
+            _sweep(rows, cols)
+            t4 = time.perf_counter()
+            for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                times[part].append(dt)
+    out = {p: statistics.median(v) for p, v in times.items()}
+    out["total"] = sum(out.values())
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=900)
+    ap.add_argument("--runs", type=int, default=5)
+    args = ap.parse_args(argv)
+    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
+    trial = synth_trial("range_of_motion", seed=0, n_frames=args.frames)
+    floor = floor_times(trial, args.runs)
+    for part in PARTS:
+        print(f"{part:20s} {floor[part]:.3f} s")
+    print(f"{'floor':20s} {floor['total']:.3f} s ({args.frames} frames, median of {args.runs})")
+    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
