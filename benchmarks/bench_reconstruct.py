@@ -1,24 +1,29 @@
 """Speed of the markerless reconstruction (paper Sec. 3.1) on 900 frames x 7 cameras x 17 joints.
 
-Prints, per method and path cost, the median wall time of several runs, frames
-per second, the peak traced memory of one run (tracemalloc, which sees
-numpy's buffers), the process's peak resident memory (which includes making
-the synthetic trial), and the mean 3D error of that run against the synthetic
-truth (so the paper's Eq. 1 path and the default node cost are compared on
-accuracy as well as speed). Target: the full method in <= 1.0 s (10x real time at 90 Hz)
-and < 2 GB. The input uses the synthetic detector's default profile (fitted to real
-detections); ``--harsh`` uses the former, harsher one.
+Rounds are interleaved (each round times every configuration, the arithmetic
+floor and aniposelib once), so that a change of the machine's load hits every
+column alike; medians over the rounds are printed with the load average before
+and after. Per method and path cost: the median wall time, frames per second,
+the peak traced memory of one run (tracemalloc, which sees numpy's buffers) and
+the mean 3D error of that run against the synthetic truth. Then the default's
+ratio to its arithmetic floor on the same input (``reconstruction_floor.py``,
+target <= 2.0), the process's peak resident memory, and with
+``--memory-frames 9000 27000`` the peak traced memory against trial length
+(target: flat, <= 1.2x). The input uses the synthetic detector's default
+profile (fitted to real detections); ``--harsh`` uses the former, harsher one.
 
 With ``--aniposelib-python PATH`` (a separate venv with aniposelib and
-opencv-contrib, e.g. /tmp/anipose-venv/bin/python) it also times aniposelib's
-``CameraGroup.triangulate`` and ``triangulate_ransac`` on the same input and
-prints the ratios; ransac runs on ``--ransac-frames`` frames and is scaled.
+opencv-contrib, e.g. /work/peers/anipose/bin/python) aniposelib's
+``CameraGroup.triangulate`` runs in its own process, kept alive, one timed call
+per round (paired with ours; target: default <= 8x), and
+``triangulate_ransac`` once on ``--ransac-frames`` frames, scaled.
 
     .venv/bin/python benchmarks/bench_reconstruct.py [--runs 5] [--aniposelib-python PATH]
-    .venv/bin/python benchmarks/bench_reconstruct.py --frames 9000 --runs 1 --default-only
+    .venv/bin/python benchmarks/bench_reconstruct.py --default-only --runs 3 --memory-frames 9000 27000
 """
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -32,6 +37,9 @@ import numpy as np
 
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
 from sportspose.qa.synth import synth_trial
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reconstruction_floor import PARTS, Floor, medians  # noqa: E402
 
 CONFIGS = (
     ("all", {"method": "all"}),
@@ -51,37 +59,42 @@ cams = [Camera(name=str(n), size=tuple(s), matrix=m, dist=k, rvec=r, tvec=t)
         for n, s, m, k, r, t in zip(d["names"], d["size"], d["matrix"], d["dist"], d["rvec"], d["tvec"])]
 cg = CameraGroup(cams)
 pts = d["points"]                       # (C, N, 2)
-n_ransac = int(sys.argv[2])
 cg.triangulate(pts[:, :100], progress=False)
-times = []
-for _ in range(3):
-    t0 = time.perf_counter(); cg.triangulate(pts, undistort=True, progress=False); times.append(time.perf_counter() - t0)
-t0 = time.perf_counter()
-cg.triangulate_ransac(pts[:, :n_ransac], undistort=True, min_cams=2, progress=False)
-ransac = time.perf_counter() - t0
-print(json.dumps({"triangulate_s": sorted(times)[1], "ransac_s": ransac, "ransac_points": n_ransac}))
+print("ready", flush=True)
+for line in sys.stdin:                  # one timed call per request, so that runs interleave with ours
+    what, n = line.split()
+    n = int(n)
+    t0 = time.perf_counter()
+    if what == "triangulate":
+        cg.triangulate(pts, undistort=True, progress=False)
+    else:
+        cg.triangulate_ransac(pts[:, :n], undistort=True, min_cams=2, progress=False)
+    print(json.dumps({"s": time.perf_counter() - t0, "points": pts.shape[1] if what == "triangulate" else n}),
+          flush=True)
 """
 
 
-def time_config(trial, params, runs):
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
-        times.append(time.perf_counter() - t0)
+def load_average():
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def traced(trial, params):
+    """Peak traced memory (bytes) of one reconstruction, and its mean 3D error against the truth (mm)."""
     tracemalloc.start()
     rec = reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     err = np.linalg.norm(rec.joints - trial.keypoints3d, axis=-1)
-    return statistics.median(times), peak, float(np.nanmean(err)) if np.isfinite(err).any() else np.nan
+    return peak, float(np.nanmean(err)) if np.isfinite(err).any() else np.nan
 
 
-def run_aniposelib(python, trial, ransac_frames):
-    kp = trial.keypoints2d
-    pts = np.moveaxis(kp[..., :2], 1, 0).reshape(kp.shape[1], -1, 2)          # (C, F*J, 2)
-    rig = trial.rig
-    with tempfile.TemporaryDirectory() as tmp:
+class Aniposelib:
+    """aniposelib in its own venv, kept running: each :meth:`time` is one timed call there."""
+
+    def __init__(self, python, trial, tmp):
+        kp = trial.keypoints2d
+        pts = np.moveaxis(kp[..., :2], 1, 0).reshape(kp.shape[1], -1, 2)          # (C, F*J, 2)
+        rig = trial.rig
         data = Path(tmp) / "input.npz"
         np.savez(data, names=np.array(rig.names), size=np.array([c.size for c in rig]),
                  matrix=np.array([c.matrix for c in rig]), dist=np.array([c.distortion for c in rig]),
@@ -89,63 +102,110 @@ def run_aniposelib(python, trial, ransac_frames):
                  points=pts)
         script = Path(tmp) / "anipose_bench.py"
         script.write_text(_ANIPOSE_SCRIPT)
-        n_ransac = ransac_frames * kp.shape[2]
-        res = subprocess.run([python, str(script), str(data), str(n_ransac)], capture_output=True, text=True)
-    if res.returncode != 0:
-        print(f"aniposelib run failed:\n{res.stderr[-2000:]}")
-        return None
-    return json.loads(res.stdout.strip().splitlines()[-1])
+        self.proc = subprocess.Popen([python, str(script), str(data)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"aniposelib failed to start:\n{self.proc.stderr.read()[-2000:]}")
+
+    def time(self, what="triangulate", n=0):
+        self.proc.stdin.write(f"{what} {n}\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"aniposelib failed:\n{self.proc.stderr.read()[-2000:]}")
+        return json.loads(line)
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=5, help="timed runs per configuration (median reported)")
+    ap.add_argument("--runs", type=int, default=5, help="interleaved rounds: each times every configuration, "
+                                                        "the floor and aniposelib once (medians reported)")
     ap.add_argument("--frames", type=int, default=900, help="frames (90 Hz)")
     ap.add_argument("--default-only", action="store_true",
                     help="time only the default configuration (for long --frames runs)")
     ap.add_argument("--aniposelib-python", metavar="PATH", help="python of a venv with aniposelib")
     ap.add_argument("--ransac-frames", type=int, default=10, help="frames given to triangulate_ransac (scaled)")
     ap.add_argument("--harsh", action="store_true", help="the harsh detector profile (DetectorErrors.harsh())")
+    ap.add_argument("--memory-frames", type=int, nargs="*", default=(), metavar="N",
+                    help="also the peak traced memory of the default and best-subset at these trial lengths "
+                         "(e.g. 9000 27000), and its ratio to the first")
     args = ap.parse_args(argv)
 
     from sportspose.qa.synth.detector import DetectorErrors
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     errors = DetectorErrors.harsh() if args.harsh else DetectorErrors()
     trial = synth_trial("range_of_motion", seed=0, n_frames=args.frames, errors=errors)
     n_frames, n_cams, n_joints, _ = trial.keypoints2d.shape
-    import os
-    print(f"load average: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
     print(f"input: {n_frames} frames x {n_cams} cameras x {n_joints} joints, synthetic lab with detector errors "
           f"({'harsh' if args.harsh else 'fitted to real detections'})")
     rss_input = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps)  # warm-up
+    configs = [c for c in CONFIGS if c[1] == {}] if args.default_only else list(CONFIGS)
+    floor = Floor(trial)
+    floor.time_once()
+    with tempfile.TemporaryDirectory() as tmp:
+        ani = Aniposelib(args.aniposelib_python, trial, tmp) if args.aniposelib_python else None
+        times = {name: [] for name, _ in configs}
+        floor_runs, ani_runs = [], []
+        for _ in range(args.runs):        # interleaved: a change of load hits every column alike
+            for name, kw in configs:
+                params = ReconstructionParams(**kw)
+                t0 = time.perf_counter()
+                reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
+                times[name].append(time.perf_counter() - t0)
+            floor_runs.append(floor.time_once())
+            if ani is not None:
+                ani_runs.append(ani.time()["s"])
+        ransac = ani.time("ransac", args.ransac_frames * n_joints) if ani is not None else None
+        if ani is not None:
+            ani.close()
     results = {}
-    configs = [c for c in CONFIGS if c[1] == {}] if args.default_only else CONFIGS
     for name, kw in configs:
-        med, peak, err = time_config(trial, ReconstructionParams(**kw), args.runs)
-        results[name] = med
+        med = results[name] = statistics.median(times[name])
+        peak, err = traced(trial, ReconstructionParams(**kw))
         print(f"{name:62s} median {med:6.3f} s  {n_frames / med:8.0f} frames/s  "
               f"{n_frames / trial.fps / med:5.1f}x real time  peak {peak / 2**20:6.0f} MiB  "
               f"mean 3D error {err:5.1f} mm")
-
+    full = results["subsets, robust node cost (default)"]
+    fl = medians(floor_runs)
+    parts = ", ".join(f"{p} {fl[p]:.3f} s" for p in PARTS)
+    print(f"arithmetic floor (benchmarks/reconstruction_floor.py, same input, same rounds): {fl['total']:.3f} s "
+          f"({parts})")
+    print(f"default / floor = {full / fl['total']:.2f} (target <= 2.0); without the node cost in the floor "
+          f"({fl['total_without_node_cost']:.3f} s): {full / fl['total_without_node_cost']:.2f}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     print(f"peak resident memory of the process: {rss:.0f} MiB ({rss_input:.0f} MiB after making the input)")
-    if args.aniposelib_python:
-        ani = run_aniposelib(args.aniposelib_python, trial, args.ransac_frames)
-        if ani:
-            full = results["subsets, robust node cost (default)"]
-            ransac_full = ani["ransac_s"] * n_frames * n_joints / ani["ransac_points"]
-            print(f"aniposelib triangulate: {ani['triangulate_s']:.3f} s for {n_frames * n_joints} points "
-                  f"(full method / that = {full / ani['triangulate_s']:.1f})")
-            print(f"aniposelib triangulate_ransac: {ani['ransac_s']:.2f} s for {ani['ransac_points']} points, "
-                  f"~{ransac_full:.0f} s for all (that / full method = {ransac_full / full:.0f}x)")
-    else:
-        try:
-            import aniposelib  # noqa: F401
-            print("aniposelib is importable here, but pass --aniposelib-python to run it in its own venv")
-        except ImportError:
-            print("aniposelib comparison skipped: pass --aniposelib-python PATH (a venv with aniposelib "
-                  "and opencv-contrib-python-headless)")
+    if ani_runs:
+        pairs = [ours / theirs for ours, theirs in zip(times["subsets, robust node cost (default)"], ani_runs)]
+        print(f"aniposelib triangulate: median {statistics.median(ani_runs):.3f} s for {n_frames * n_joints} points; "
+              f"default / that = {full / statistics.median(ani_runs):.1f} (median of the {len(pairs)} paired "
+              f"rounds' ratios {statistics.median(pairs):.1f}; target <= 8)")
+        ransac_full = ransac["s"] * n_frames * n_joints / ransac["points"]
+        print(f"aniposelib triangulate_ransac: {ransac['s']:.2f} s for {ransac['points']} points, "
+              f"~{ransac_full:.0f} s for all (that / default = {ransac_full / full:.0f}x)")
+    elif not args.aniposelib_python:
+        print("aniposelib comparison skipped: pass --aniposelib-python PATH (a venv with aniposelib "
+              "and opencv-contrib-python-headless)")
+    if args.memory_frames:
+        memory_scaling(args.memory_frames, errors)
+    print(f"load average after: {load_average()}")
     return 0
+
+
+def memory_scaling(lengths, errors):
+    """Peak traced memory of the default and of best-subset per trial length, and the ratio to the first."""
+    first = {}
+    for n in lengths:
+        trial = synth_trial("range_of_motion", seed=0, n_frames=n, errors=errors)
+        for name, kw in (("default", {}), ("best-subset", {"method": "best-subset"})):
+            peak, _ = traced(trial, ReconstructionParams(**kw))
+            first.setdefault(name, peak)
+            print(f"{n:7d} frames, {name:12s}: peak traced {peak / 2**20:7.1f} MiB "
+                  f"({peak / first[name]:.2f}x that at {lengths[0]} frames; target <= 1.2x)")
 
 
 if __name__ == "__main__":

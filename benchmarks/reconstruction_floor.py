@@ -104,37 +104,51 @@ def _sweep(rows, cols):
     return acc
 
 
+class Floor:
+    """The floor's input prepared once (untimed); :meth:`time_once` times each part once."""
+
+    def __init__(self, trial):
+        self.terms, self.subsets, self.xy, self.P, self.focal = floor_input(trial)
+        self.summed = _subset_sums(self.terms, self.subsets)
+        self.points = _solves(self.summed)
+        self.rows, self.cols = _sweep_rows(self.points)
+
+    def time_once(self):
+        """Seconds of each part of :data:`PARTS`, one run each, on one BLAS thread."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            t0 = time.perf_counter()
+            _subset_sums(self.terms, self.subsets)
+            t1 = time.perf_counter()
+            _solves(self.summed)
+            t2 = time.perf_counter()
+            _node_cost(self.points, self.xy, self.P, self.focal)
+            t3 = time.perf_counter()
+            _sweep(self.rows, self.cols)
+            t4 = time.perf_counter()
+        return dict(zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)))
+
+
+def medians(runs):
+    """Median of each part over runs (a list of :meth:`Floor.time_once` dicts), with ``total`` (the sum
+    of the medians) and ``total_without_node_cost`` (the issue's three parts)."""
+    out = {p: statistics.median(r[p] for r in runs) for p in PARTS}
+    out["total"] = sum(out[p] for p in PARTS)
+    out["total_without_node_cost"] = out["total"] - out["node cost"]
+    return out
+
+
 def floor_times(trial, runs=5):
     """Median seconds of each part of the floor (module docstring) on ``trial``'s candidates.
 
     Returns
     -------
     dict of str to float
-        :data:`PARTS`, and ``total``.
+        :data:`PARTS`, ``total`` and ``total_without_node_cost``.
     """
-    from threadpoolctl import threadpool_limits
-
-    terms, subsets, xy, P, focal = floor_input(trial)
-    times = {p: [] for p in PARTS}
-    with threadpool_limits(limits=1, user_api="blas"):
-        summed = _subset_sums(terms, subsets)
-        points = _solves(summed)
-        rows, cols = _sweep_rows(points)
-        for _ in range(runs):
-            t0 = time.perf_counter()
-            _subset_sums(terms, subsets)
-            t1 = time.perf_counter()
-            _solves(summed)
-            t2 = time.perf_counter()
-            _node_cost(points, xy, P, focal)
-            t3 = time.perf_counter()
-            _sweep(rows, cols)
-            t4 = time.perf_counter()
-            for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                times[part].append(dt)
-    out = {p: statistics.median(v) for p, v in times.items()}
-    out["total"] = sum(out.values())
-    return out
+    floor = Floor(trial)
+    return medians([floor.time_once() for _ in range(runs)])
 
 
 def main(argv=None):
@@ -147,7 +161,8 @@ def main(argv=None):
     floor = floor_times(trial, args.runs)
     for part in PARTS:
         print(f"{part:20s} {floor[part]:.3f} s")
-    print(f"{'floor':20s} {floor['total']:.3f} s ({args.frames} frames, median of {args.runs})")
+    print(f"{'floor':20s} {floor['total']:.3f} s ({args.frames} frames, median of {args.runs}; "
+          f"{floor['total_without_node_cost']:.3f} s without the node cost)")
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 0
 
