@@ -36,6 +36,14 @@ def test_synth_cameras_writes_that_rig(tmp_path, capsys):
     assert (np.isfinite(kp["keypoints"][..., 0]).mean(axis=(0, 2)) > 0.8).all()
 
 
+def test_synth_subjects_share_one_rig_of_n_cameras(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["synth", str(out), "--subjects", "2", "--frames", "12", "--activities", "jump", "--cameras", "5"]) == 0
+    rigs = [CameraGroup.from_toml(p) for p in sorted(out.glob("*/calibration.toml"))]
+    assert len(rigs) == 2 and all(len(r) == 5 for r in rigs)
+    np.testing.assert_array_equal(rigs[0].extrinsics, rigs[1].extrinsics)
+
+
 @pytest.mark.parametrize("count", ["1", "3", "17", "40", "7.5", "x"])
 def test_synth_cameras_out_of_range_exits_2(count, tmp_path, capsys):
     assert main(["synth", str(tmp_path / "s"), "--frames", "10", "--cameras", count]) == 2

@@ -19,7 +19,7 @@ _FFMPEG_LOGLEVEL = "OPENCV_FFMPEG_LOGLEVEL"
 
 # Order shown in --help.
 COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "check-cameras", "calibrate",
-            "calibration", "board", "stats")
+            "calibration", "board", "stats", "batch")
 
 
 def build_parser():

@@ -31,14 +31,13 @@ def run(args):
     from sportspose.protocols.files import check_output_dir
     from sportspose.protocols.session import load_session
     from sportspose.qa.validation.camera_check import ALL_TRIALS
-    from sportspose.qa.validation.camera_report import run_camera_check, write_report
+    from sportspose.qa.validation.camera_report import check_session_cameras
 
     session = load_session(args.session)
     out = check_output_dir(Path(args.out), session.inputs)
-    check, ablation, files = run_camera_check(session, out, trials=args.trial, min_confidence=args.min_confidence,
-                                              ablation=not args.no_ablation, progress=not args.no_progress)
-    files["report"] = write_report(check, ablation, out / "report.html",
-                                   title=f"Camera check: subject {session.subject}")
+    check, ablation, files = check_session_cameras(session, out, trials=args.trial,
+                                                   min_confidence=args.min_confidence,
+                                                   ablation=not args.no_ablation, progress=not args.no_progress)
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
     print(f"{'camera':10s} {'points':>7s} {'median px':>10s} {'p90 px':>8s} {'offset px':>10s}  flag")
     for r in pooled.itertuples(index=False):

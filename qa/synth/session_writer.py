@@ -43,7 +43,8 @@ def _check_out_dir(out_dir, overwrite):
 
 
 def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
-                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None, cameras=7):
+                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None,
+                  rig_seed=None, cameras=7):
     """Write a synthetic session folder and ground_truth.npz.
 
     Parameters
@@ -67,6 +68,8 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
     cameras : int
         Cameras of the rig: 7 is the paper's lab; another count is spread
         around the volume on its pattern (``make_rig(layout="ring")``).
+    rig_seed : int, optional
+        Seeds the camera rig instead of ``seed`` (the subjects of one lab share a rig).
 
     Returns
     -------
@@ -82,7 +85,8 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
     if isinstance(cameras, bool) or not isinstance(cameras, (int, np.integer)) or not 2 <= cameras <= MAX_CAMERAS:
         raise InputError(f"cameras is {cameras!r} but expected a whole number of cameras in 2..{MAX_CAMERAS}")
     out.mkdir(parents=True, exist_ok=True)
-    rig = make_rig(seed=seed, n_cams=int(cameras), layout="paper" if cameras == 7 else "ring")
+    rig = make_rig(seed=seed if rig_seed is None else rig_seed, n_cams=int(cameras),
+                   layout="paper" if cameras == 7 else "ring")
     subject = make_subject(seed=seed, name=subject_name)
     ms = default_markerset()
     rig.to_toml(out / "calibration.toml")
