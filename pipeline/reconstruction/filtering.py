@@ -15,6 +15,16 @@ import numpy as np
 
 from sportspose.protocols.errors import InputError
 
+# Series worked together: the gap bridging's dozen temporaries then stay near this many float64
+# values whatever the trial's length (memory bounded by design, the result the same: each series
+# is filtered on its own).
+_CHUNK_VALUES = 2**17
+
+
+def _column_chunks(n_frames, n_series):
+    step = max(1, _CHUNK_VALUES // max(n_frames, 1))
+    return [slice(c0, min(c0 + step, n_series)) for c0 in range(0, n_series, step)]
+
 
 def butterworth_sos(cutoff_hz, *, fs, order=4):
     """Second-order sections of the single-pass filter whose forward-backward run has ``order``."""
@@ -71,15 +81,16 @@ def butterworth_filter(x, cutoff_hz, *, fs, order=4, axis=0):
     if n < need:
         raise InputError(f"a segment of {n} frames is too short to filter (needs at least {need})")
     flat = moved.reshape(n, -1)
-    finite = np.isfinite(flat)
-    bridged = bridge_gaps(flat)
-    some = finite.any(axis=0)
-    out = np.full_like(flat, np.nan)
-    if some.any():
-        from scipy.signal import sosfiltfilt
+    out = np.full(flat.shape, np.nan)
+    from scipy.signal import sosfiltfilt
 
-        out[:, some] = sosfiltfilt(sos, bridged[:, some], axis=0)
-    out[~finite] = np.nan
+    for cols in _column_chunks(n, flat.shape[1]):
+        part = flat[:, cols]
+        finite = np.isfinite(part)
+        some = np.flatnonzero(finite.any(axis=0))
+        if some.size:
+            filtered = sosfiltfilt(sos, bridge_gaps(part[:, some]), axis=0)
+            out[:, cols.start + some] = np.where(finite[:, some], filtered, np.nan)
     return np.moveaxis(out.reshape(moved.shape), 0, axis)
 
 
@@ -151,5 +162,10 @@ def fill_short_gaps(x, max_gap):
     """
     x = np.asarray(x, dtype=float)
     flat = x.reshape(x.shape[0], -1)
-    fill = short_gaps(~np.isfinite(flat), max_gap)
-    return np.where(fill, bridge_gaps(flat), flat).reshape(x.shape)
+    out = flat.copy()
+    for cols in _column_chunks(flat.shape[0], flat.shape[1]):
+        part = flat[:, cols]
+        fill = short_gaps(~np.isfinite(part), max_gap)
+        if fill.any():
+            out[:, cols] = np.where(fill, bridge_gaps(part), part)
+    return out.reshape(x.shape)
