@@ -1,0 +1,49 @@
+"""Start-up of the command line: ``sportspose --help`` (target < 0.25 s), against a bare interpreter.
+
+Each round runs, in fresh processes, a bare ``python -c pass``, ``import numpy``
+and ``sportspose --help`` (the console script's ``main``), interleaved, so that
+the load hits all three alike; the medians are printed with the load average
+before and after, and what the parser's modules import on top of numpy.
+
+    .venv/bin/python benchmarks/bench_startup.py [--runs 15]
+"""
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+CASES = (("python -c pass", "pass"),
+         ("import numpy", "import numpy"),
+         ("sportspose --help", "import sys; from sportspose.qa.cli import main; sys.argv = ['sportspose', '--help']\n"
+                               "try:\n    main()\nexcept SystemExit:\n    pass"))
+
+
+def load_average():
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=15)
+    args = ap.parse_args(argv)
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
+    times = {name: [] for name, _ in CASES}
+    for _ in range(args.runs):
+        for name, code in CASES:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
+            times[name].append(time.perf_counter() - t0)
+    for name, _ in CASES:
+        print(f"{name:20s} median {statistics.median(times[name]):.3f} s  (min {min(times[name]):.3f} s, "
+              f"{args.runs} runs)")
+    help_s = statistics.median(times["sportspose --help"])
+    print(f"sportspose --help: {help_s:.3f} s (target < 0.25 s), "
+          f"{help_s - statistics.median(times['import numpy']):.3f} s beyond importing numpy")
+    print(f"load average after: {load_average()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
