@@ -12,6 +12,7 @@ gaps of at most a given length for good, as the reconstruction does before
 smoothing.
 """
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError
 
@@ -21,12 +22,12 @@ from sportspose.protocols.errors import InputError
 _CHUNK_VALUES = 2**17
 
 
-def _column_chunks(n_frames, n_series):
+def _column_chunks(n_frames: int, n_series: int) -> list[slice]:
     step = max(1, _CHUNK_VALUES // max(n_frames, 1))
     return [slice(c0, min(c0 + step, n_series)) for c0 in range(0, n_series, step)]
 
 
-def butterworth_sos(cutoff_hz, *, fs, order=4):
+def butterworth_sos(cutoff_hz: float, *, fs: float, order: int = 4) -> NDArray[np.float64]:
     """Second-order sections of the single-pass filter whose forward-backward run has ``order``."""
     if order % 2 or order < 2:
         raise ValueError(f"order is the overall order of the zero-lag filter and must be even, got {order}")
@@ -37,7 +38,7 @@ def butterworth_sos(cutoff_hz, *, fs, order=4):
     return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
 
 
-def min_filter_length(*, order=4):
+def min_filter_length(*, order: int = 4) -> int:
     """Fewest frames the zero-lag filter of this overall order can filter.
 
     ``sosfiltfilt`` pads each end by its default ``padlen = 3 * (2 * len(sos) + 1
@@ -49,12 +50,12 @@ def min_filter_length(*, order=4):
     return _sosfiltfilt_min_length(butterworth_sos(0.25, fs=1.0, order=order))
 
 
-def _sosfiltfilt_min_length(sos):
+def _sosfiltfilt_min_length(sos: NDArray[np.float64]) -> int:
     first_order = min(int(np.sum(sos[:, 2] == 0)), int(np.sum(sos[:, 5] == 0)))
     return 3 * (2 * sos.shape[0] + 1 - first_order) + 1
 
 
-def butterworth_filter(x, cutoff_hz, *, fs, order=4, axis=0):
+def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int = 4, axis: int = 0) -> NDArray[np.float64]:
     """Zero-lag low-pass filter along ``axis``, NaN gaps bridged and restored.
 
     Parameters
@@ -94,7 +95,7 @@ def butterworth_filter(x, cutoff_hz, *, fs, order=4, axis=0):
     return np.moveaxis(out.reshape(moved.shape), 0, axis)
 
 
-def bridge_gaps(x):
+def bridge_gaps(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """Fill NaN runs along axis 0: linear between neighbours, constant at the ends.
 
     Parameters
@@ -121,7 +122,7 @@ def bridge_gaps(x):
     return np.where(finite, x, out)
 
 
-def short_gaps(missing, max_gap):
+def short_gaps(missing: ArrayLike, max_gap: int) -> NDArray[np.bool_]:
     """Interior runs of missing samples of at most ``max_gap`` frames.
 
     Parameters
@@ -146,7 +147,7 @@ def short_gaps(missing, max_gap):
     return (flat & interior & (nxt - prev - 1 <= max_gap)).reshape(missing.shape)
 
 
-def fill_short_gaps(x, max_gap):
+def fill_short_gaps(x: ArrayLike, max_gap: int) -> NDArray[np.float64]:
     """Linear interpolation across interior NaN gaps of at most ``max_gap`` frames.
 
     Parameters

@@ -113,7 +113,7 @@ class ReconstructionParams:
     missing_view_cost: float = 5.0
     chunk_frames: int = 256
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InputError(f"method is {self.method!r} but expected one of {', '.join(METHODS)}")
         if self.candidates not in GENERATORS:
@@ -145,12 +145,12 @@ class ReconstructionParams:
         if self.chunk_frames < 1:
             raise InputError(f"chunk_frames is {self.chunk_frames} but must be >= 1")
 
-    def to_json(self):
+    def to_json(self) -> str:
         """The parameters as a JSON object string (stored in poses3d.npz as ``params``)."""
         return json.dumps(asdict(self), sort_keys=True)
 
     @classmethod
-    def from_json(cls, text):
+    def from_json(cls, text: str) -> "ReconstructionParams":
         data = json.loads(text)
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})

@@ -7,15 +7,22 @@ points are solved together by Levenberg-Marquardt: a 3 x 3 system per point,
 with the analytic Jacobian of the projection (:func:`Camera.project_jacobian`,
 from :mod:`sportspose.pipeline.camera.projection`).
 """
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.linalg import solve_symmetric3
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
 
 _LAMBDA0 = 1e-3        # initial LM damping, relative to the diagonal of J^T J
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))   # the unique entries of a symmetric 3 x 3
 
 
-def reprojection_error(cameras, points, pixels, mask):
+def reprojection_error(cameras: "CameraGroup", points: NDArray[np.float64], pixels: NDArray[np.float64],
+                       mask: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Root-mean-square reprojection error over the masked cameras.
 
     Parameters
@@ -40,7 +47,8 @@ def reprojection_error(cameras, points, pixels, mask):
     return np.where((n > 0) & np.isfinite(out), out, np.nan)
 
 
-def _cost(cameras, points, pixels, w2):
+def _cost(cameras: "CameraGroup", points: NDArray[np.float64], pixels: NDArray[np.float64],
+          w2: NDArray[np.float64]) -> NDArray[np.float64]:
     """Weighted squared reprojection error per point, (n,): w2 (n, C) squared weights (0: not used)."""
     total = np.zeros(points.shape[0])
     for c, camera in enumerate(cameras):
@@ -49,7 +57,8 @@ def _cost(cameras, points, pixels, w2):
     return total
 
 
-def refine_points(cameras, points, pixels, weights, *, iterations=3):
+def refine_points(cameras: "CameraGroup", points: ArrayLike, pixels: ArrayLike, weights: ArrayLike, *,
+                  iterations: int = 3) -> NDArray[np.float64]:
     """Minimise the weighted reprojection error of each point over its cameras.
 
     Parameters

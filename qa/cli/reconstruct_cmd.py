@@ -1,4 +1,5 @@
 """``sportspose reconstruct SESSION --out DIR``: 2D keypoints -> poses3d.npz per trial (paper Sec. 3.1)."""
+import argparse
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -11,7 +12,7 @@ from sportspose.qa.cli.options import number
 _D = ReconstructionParams()
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "reconstruct", help="triangulate 3D joints (mm) from the 2D keypoints of a session",
         description="For every trial with keypoints2d (or those named by --trial), write "
@@ -81,7 +82,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def params_from_args(args):
+def params_from_args(args: argparse.Namespace) -> ReconstructionParams:
     """ReconstructionParams from parsed options (InputError on bad values)."""
     known = {f.name for f in fields(ReconstructionParams)}
     values = {k: v for k, v in vars(args).items() if k in known}
@@ -90,7 +91,7 @@ def params_from_args(args):
     return ReconstructionParams(**values)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.pipeline.io.exports import export_poses
     from sportspose.pipeline.reconstruction.reconstruct import reconstruct_session
 
@@ -102,6 +103,7 @@ def run(args):
     for name, path in written.items():
         for fmt in args.export:
             poses = load_poses3d(path)
+            assert poses.fps is not None        # reconstruct_session writes the session's rate
             export_poses(Path(path).with_suffix(f".{fmt}"), poses.joints, fps=poses.fps, format=fmt)
         print(path)
     return 0

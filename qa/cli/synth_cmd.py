@@ -1,13 +1,18 @@
 """``sportspose synth OUT``: write a synthetic session folder with its ground truth."""
+import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.synth import DetectorErrors
+
 MIN_CAMERAS, MAX_CAMERAS = 4, 16
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "synth", help="write a synthetic session (rig, subject, markers, 2D detections) with ground truth",
         description="Simulate the paper's lab: 7 cameras (1920x1200, lens distortion; --cameras N for 4 to 16) "
@@ -51,7 +56,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sportspose.qa.synth import DetectorErrors, write_session
@@ -76,7 +81,7 @@ def run(args):
     return 0
 
 
-def _run_dataset(args, errors):
+def _run_dataset(args: argparse.Namespace, errors: "DetectorErrors") -> int:
     from tqdm import tqdm
 
     from sportspose.qa.synth import write_dataset

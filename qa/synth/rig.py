@@ -1,7 +1,10 @@
 """The paper's rig: 7 hardware-synced 1920x1200 cameras around a 2 x 2 m volume,
 some on the ceiling, some at chest height, with real lens distortion; and rigs of
 other sizes on the same pattern (``sportspose synth --cameras N``)."""
+from typing import Literal
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import Camera
@@ -22,7 +25,7 @@ _LAYOUT = (
 )
 
 
-def look_at(center, target, *, up=(0.0, 0.0, 1.0)):
+def look_at(center: ArrayLike, target: ArrayLike, *, up: ArrayLike = (0.0, 0.0, 1.0)) -> NDArray[np.float64]:
     """Rotation world -> camera for a camera at ``center`` looking at ``target``.
 
     Camera axes follow OpenCV: x right, y down, z forward.
@@ -48,9 +51,10 @@ def look_at(center, target, *, up=(0.0, 0.0, 1.0)):
 
 MAX_CAMERAS = 32
 LAYOUTS = ("paper", "ring")
+Layout = Literal["paper", "ring"]
 
 
-def ring_layout(n_cams):
+def ring_layout(n_cams: int) -> tuple[tuple[float, float, float], ...]:
     """(azimuth deg, radius mm, height mm) of ``n_cams`` cameras around the volume, as the paper's
     7 are: spread around it a little unevenly, alternately at chest height and on the ceiling."""
     out = []
@@ -62,7 +66,8 @@ def ring_layout(n_cams):
     return tuple(out)
 
 
-def make_rig(*, seed=0, n_cams=7, target=(0.0, 0.0, 1000.0), layout=None):
+def make_rig(*, seed: int = 0, n_cams: int = 7, target: ArrayLike = (0.0, 0.0, 1000.0),
+             layout: Layout | None = None) -> CameraGroup:
     """The synthetic rig as a :class:`CameraGroup` (mm), reproducible by ``seed``.
 
     Cameras are named ``cam_01``, ``cam_02``, ...; each has its own focal length

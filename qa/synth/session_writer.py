@@ -4,7 +4,9 @@ Layout: session.toml, calibration.toml, markerset.toml, trials/<trial>/
 keypoints2d.npz and markers.c3d (written with ezc3d, as Qualisys exports
 them), and ground_truth.npz with the truth the QA is checked against.
 """
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -13,7 +15,7 @@ from sportspose.pipeline.io.exports import write_c3d
 from sportspose.pipeline.io.npz import save_npz
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import atomic_path, write_text_atomic
+from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 from sportspose.protocols.markerset import default_markerset
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.protocols.tomlfile import toml_string
@@ -25,7 +27,7 @@ from sportspose.qa.synth.trial import synth_trial, true_protocol_weights
 CALIBRATION_TRIALS = (("static_01", "static"), ("rom_01", "range_of_motion"))
 
 
-def _trial_plan(activities, reps):
+def _trial_plan(activities: Iterable[str], reps: int) -> list[tuple[str, str, str]]:
     plan = [(name, "calibration", act) for name, act in CALIBRATION_TRIALS]
     for act in activities:
         for rep in range(1, reps + 1):
@@ -33,7 +35,7 @@ def _trial_plan(activities, reps):
     return plan
 
 
-def _check_out_dir(out_dir, overwrite):
+def _check_out_dir(out_dir: StrPath, overwrite: bool) -> Path:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} exists and is not a folder")
@@ -42,9 +44,11 @@ def _check_out_dir(out_dir, overwrite):
     return out
 
 
-def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
-                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None,
-                  rig_seed=None, cameras=7):
+def write_session(out_dir: StrPath, *, seed: int = 0, activities: Iterable[str] = ACTIVITIES, reps: int = 1,
+                  n_frames: int | None = None, errors: DetectorErrors = DetectorErrors(),
+                  subject_prefix: str | None = None, overwrite: bool = False, subject_name: str = "S01",
+                  marker_lead: int = 5, progress: Callable[[Any], Iterable[Any]] | None = None,
+                  rig_seed: int | None = None, cameras: int = 7) -> Path:
     """Write a synthetic session folder and ground_truth.npz.
 
     Parameters
@@ -89,6 +93,7 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
                    layout="paper" if cameras == 7 else "ring")
     subject = make_subject(seed=seed, name=subject_name)
     ms = default_markerset()
+    assert ms.source is not None                # the packaged default is a file
     rig.to_toml(out / "calibration.toml")
     with ms.source.open("rb") as f:
         markerset_bytes = f.read()
