@@ -42,7 +42,11 @@ per camera left out) remain as ``path_cost="distance+reprojection"``.
 """
 from dataclasses import dataclass
 
+from collections.abc import Callable, Iterator
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
@@ -69,12 +73,13 @@ class NoiseEstimate:
     n_residuals: int
 
 
-def outlier_threshold(significance):
+def outlier_threshold(significance: float) -> float:
     """tau: the residual norm (in sigma) that 2D Gaussian noise exceeds with probability ``significance``."""
     return float(np.sqrt(-2.0 * np.log(significance)))
 
 
-def _residuals(points, xy_j, extrinsics, focal):
+def _residuals(points: NDArray[np.float64], xy_j: NDArray[np.float64], extrinsics: ArrayLike,
+               focal: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Residual vectors (px, ideal image) of points in every camera and their depths.
 
     points (..., 3) against observations xy_j (..., C, 2) -> residuals (..., C, 2), depth (..., C).
@@ -87,8 +92,9 @@ def _residuals(points, xy_j, extrinsics, focal):
     return res, cam[..., 2]
 
 
-def estimate_noise(xy, confidence, active, extrinsics, focal, *, significance=0.001, iterations=3,
-                   fallback_px=2.0, fallback_mm_per_px=3.0):
+def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], *,
+                   significance: float = 0.001, iterations: int = 3, fallback_px: float = 2.0,
+                   fallback_mm_per_px: float = 3.0) -> NoiseEstimate:
     """Robust detector noise of a trial from the residuals of its DLT over the agreeing cameras.
 
     The all-camera DLT of every point gives residuals; sigma is 1.4826 x the
@@ -132,10 +138,10 @@ def estimate_noise(xy, confidence, active, extrinsics, focal, *, significance=0.
     for _ in range(int(iterations) + 1):
         X = solve_normal(np.moveaxis((terms * use[..., None]).sum(axis=-2), -1, 0))   # (F, J, 3)
         res, depth = _residuals(X, xy_j, extrinsics, focal)
-        n = use.sum(axis=-1)                                                    # (F, J)
+        n = np.asarray(use.sum(axis=-1))                                        # (F, J)
         with np.errstate(divide="ignore", invalid="ignore"):
             dof = np.sqrt(2.0 * n / (2.0 * n - 3.0))                            # n >= 2: 2n residuals, 3 fitted
-        ok = use & (n >= 2)[..., None] & np.isfinite(X).all(axis=-1)[..., None] & (depth > 0)
+        ok = use & (n >= 2)[..., None] & np.asarray(np.isfinite(X).all(axis=-1))[..., None] & (depth > 0)
         comps = np.abs(res * dof[..., None, None])[ok]                          # (m, 2)
         if comps.size == 0:
             break
@@ -149,7 +155,8 @@ def estimate_noise(xy, confidence, active, extrinsics, focal, *, significance=0.
     return NoiseEstimate(sigma, mm_per_px, int(counted.sum()))
 
 
-def msac_node_cost(points, valid, xy, active, extrinsics, focal, noise, tau):
+def msac_node_cost(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64],
+                   noise: NoiseEstimate, tau: float) -> NDArray[np.float64]:
     """Node cost of each candidate (module docstring), mm.
 
     Parameters
@@ -174,7 +181,7 @@ def msac_node_cost(points, valid, xy, active, extrinsics, focal, noise, tau):
     n, n_joints, n_sub, _ = points.shape
     out = np.zeros(valid.shape)
 
-    def score(sl, X, obs, scale, cap):
+    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
         act = active[sl].reshape(-1, len(focal))                                       # (f J, C)
         total = np.zeros((obs.shape[0], n_sub), dtype=np.float32)
         for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
@@ -186,7 +193,8 @@ def msac_node_cost(points, valid, xy, active, extrinsics, focal, noise, tau):
     return (0.5 * noise.mm_per_px * noise.sigma_px) * out
 
 
-def view_costs(points, valid, xy, extrinsics, focal, noise, tau):
+def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
+               tau: float) -> NDArray[np.float32]:
     """Each candidate's truncated squared residual in each camera, min(r^2 / sigma^2, tau^2).
 
     As :func:`msac_node_cost` before the sum over the active cameras (which a
@@ -201,7 +209,7 @@ def view_costs(points, valid, xy, extrinsics, focal, noise, tau):
     n, n_joints, n_sub, _ = points.shape
     out = np.zeros(valid.shape + (len(focal),), dtype=np.float32)
 
-    def score(sl, X, obs, scale, cap):
+    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
         for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
             out[sl, ..., c] = r2.reshape(sl.stop - sl.start, n_joints, n_sub)
 
@@ -210,7 +218,8 @@ def view_costs(points, valid, xy, extrinsics, focal, noise, tau):
     return out
 
 
-def _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
+def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], extrinsics: ArrayLike, scale: NDArray[np.float32],
+                   cap: np.float32, n_sub: int) -> Iterator[tuple[int, NDArray[np.float32]]]:
     """(camera, truncated r^2 (f J, S)) for each camera: float32, one contiguous array per camera."""
     P = np.asarray(extrinsics, dtype=np.float32)
     for c in range(len(P)):
@@ -224,7 +233,9 @@ def _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
         yield c, r2
 
 
-def _in_chunks(score, points, valid, xy, focal, noise, tau):
+def _in_chunks(score: Callable[[slice, NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], np.float32], None],
+               points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], focal: NDArray[np.float64],
+               noise: NoiseEstimate, tau: float) -> None:
     """Run ``score(sl, X, obs, scale, cap)`` over chunks of frames (small enough to stay in cache)."""
     n = points.shape[0]
     scale = np.asarray(focal, dtype=np.float32) ** 2 / np.float32(noise.sigma_px ** 2)
@@ -236,7 +247,8 @@ def _in_chunks(score, points, valid, xy, focal, noise, tau):
         score(sl, X, obs, scale, cap)
 
 
-def consensus(points, xy, seen, extrinsics, focal, noise, tau, *, fallback):
+def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
+              tau: float, *, fallback: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """The cameras that agree with each chosen point: seen, and within tau sigma of it.
 
     Parameters

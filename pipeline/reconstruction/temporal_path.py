@@ -23,7 +23,10 @@ their predecessors dropped, so the memory held does not grow with the trial
 (only with how far back the survivors meet: where they do not, nothing is
 dropped, and the result is the same).
 """
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError
 
@@ -31,11 +34,11 @@ _CHUNK = 64          # frames whose distance rows are prepared together
 _LOOKBACK = 512      # frames searched back for the survivors' meeting point after each block
 
 
-def _index_dtype(n):
+def _index_dtype(n: int) -> type[np.integer[Any]]:
     return np.uint8 if n <= 255 else np.int16 if n <= 32767 else np.int32
 
 
-def path_cost(points, choice, *, node_cost=None):
+def path_cost(points: ArrayLike, choice: ArrayLike, *, node_cost: ArrayLike | None = None) -> NDArray[np.float64]:
     """Total cost of given choices per joint (Eq. 1 edges within segments plus node costs).
 
     Parameters
@@ -72,22 +75,22 @@ class PathStream:
         Shape of the whole trial's candidates (n_frames, n_joints, n_candidates, 3).
     """
 
-    def __init__(self, n_frames, n_joints, n_candidates):
+    def __init__(self, n_frames: int, n_joints: int, n_candidates: int) -> None:
         self.shape = (int(n_frames), int(n_joints), int(n_candidates))
         self._dtype = _index_dtype(n_candidates)
         self._choice = np.full(self.shape[:2], -1, dtype=np.int32 if n_candidates < 2**31 else np.int64)
         # Frames not yet decided: blocks of (first frame, predecessors (n, J, S), any valid (n, J),
         # best candidate (n, J)); ``_decided[j]``: frames before it are final for joint j.
-        self._blocks = []
+        self._blocks: list[tuple[int, NDArray[Any], NDArray[np.bool_], NDArray[Any]]] = []
         self._decided = np.zeros(self.shape[1], dtype=np.int64)
         self._t = 0
         self.width = 1
-        self._last = None       # the previous frame: compacted points, validity, order, cost, any valid
-        self._last_valid = None  # (J, S) validity of the latest frame, in candidate order
+        self._last: dict[str, Any] | None = None       # the previous frame: compacted points, validity, order, cost, any valid
+        self._last_valid: NDArray[np.bool_] | None = None  # (J, S) validity of the latest frame, in candidate order
         self.peak_frames = 0     # most frames held undecided (for the memory figures)
 
     # -- forward sweep -----------------------------------------------------
-    def advance(self, points, valid, *, node_cost=None):
+    def advance(self, points: ArrayLike, valid: ArrayLike, *, node_cost: ArrayLike | None = None) -> None:
         """Take the next frames.
 
         Parameters
@@ -124,7 +127,8 @@ class PathStream:
         self._last_valid = valid[-1]
         self._settle()
 
-    def _sweep(self, points, valid, node_cost):
+    def _sweep(self, points: NDArray[Any], valid: NDArray[np.bool_], node_cost: NDArray[Any] | None
+               ) -> tuple[NDArray[Any], NDArray[np.bool_], NDArray[Any]]:
         n, n_joints, n_cand = valid.shape
         n_valid = valid.sum(axis=2)
         any_valid = n_valid > 0
@@ -169,6 +173,7 @@ class PathStream:
             best_prev[k] = b
             reach = d.ravel()[flat + b.ravel()].reshape(n_joints, width)
             cont = any_valid[k - 1] if k else last_any
+            assert cont is not None                  # set with acc, from the previous block
             # Costs are kept relative to the layer's best: only differences matter.
             reach -= np.where(cont, reach.min(axis=1), 0.0)[:, None]
             accs[k] = acc = np.where(cont[:, None], node[k] + reach, node[k])
@@ -182,11 +187,12 @@ class PathStream:
             pred = np.zeros((n, n_joints, n_cand), dtype=self._dtype)
             np.put_along_axis(pred, order, prev_idx.astype(self._dtype), axis=2)
             best = np.take_along_axis(order, best_slot[..., None], axis=2)[..., 0].astype(self._dtype)
+        assert last is not None                 # n >= 1 frames were prepared
         self._last = {"pts": last[0], "ok": last[1], "order": None if order is None else order[-1],
                       "acc": acc, "any": any_valid[-1]}
         return pred, any_valid, best
 
-    def _carry(self, width):
+    def _carry(self, width: int) -> tuple[NDArray[Any], NDArray[Any]] | None:
         """The previous frame's (points, validity) in slots, padded to ``width`` (padding: invalid)."""
         if self._last is None:
             return None
@@ -201,18 +207,19 @@ class PathStream:
         return pts, ok
 
     # -- deciding frames ---------------------------------------------------
-    def _frames(self, t):
+    def _frames(self, t: int) -> tuple[NDArray[Any], NDArray[np.bool_], NDArray[Any]]:
         """Predecessors (J, S), any valid (J,) and best candidate (J,) of frame ``t`` (undecided)."""
         for t0, pred, any_valid, best in reversed(self._blocks):
             if t >= t0:
                 return pred[t - t0], any_valid[t - t0], best[t - t0]
         raise IndexError(t)
 
-    def _settle(self):
+    def _settle(self) -> None:
         """Decide the frames before the point where every survivor of the latest frame meets."""
         last = self._t - 1
         n_joints, n_cand = self.shape[1:]
         joints = np.arange(n_joints)
+        assert self._last_valid is not None     # a block was swept
         alive = self._last_valid.copy()                               # (J, S) survivors of the last frame
         cur = np.broadcast_to(np.arange(n_cand), (n_joints, n_cand)).copy()
         meet_t = np.full(n_joints, -1, dtype=np.int64)
@@ -235,7 +242,7 @@ class PathStream:
             self._trace(np.where(found, meet_t, -1), meet_c)
         self._drop()
 
-    def _trace(self, start_t, start_c):
+    def _trace(self, start_t: NDArray[np.int64], start_c: NDArray[np.int64]) -> None:
         """Decide, per joint, frames ``_decided[j]`` .. ``start_t[j]`` by walking back from
         candidate ``start_c[j]`` of frame ``start_t[j]`` (-1: none there; ``start_t`` -1: skip)."""
         n_joints = self.shape[1]
@@ -249,7 +256,7 @@ class PathStream:
             pred, any_valid, best = self._frames(t)
             on = (start_t >= t) & (self._decided <= t)
             begin = start_t == t
-            if nxt_pred is not None:
+            if nxt_pred is not None and nxt_any is not None:
                 end = any_valid & ~nxt_any
                 follow = nxt_pred[joints, cur]
                 cur = np.where(end, best, follow).astype(np.int64)
@@ -261,14 +268,14 @@ class PathStream:
         done = start_t >= 0
         self._decided[done] = start_t[done] + 1
 
-    def _drop(self):
+    def _drop(self) -> None:
         """Forget the blocks whose frames are decided for every joint."""
         first = int(self._decided.min())
         self._blocks = [b for b in self._blocks if b[0] + b[1].shape[0] > first]
         held = sum(b[1].shape[0] for b in self._blocks)
         self.peak_frames = max(self.peak_frames, held)
 
-    def finish(self):
+    def finish(self) -> NDArray[np.int64]:
         """The choices, once every frame was given.
 
         Returns
@@ -288,7 +295,7 @@ class PathStream:
         return self._choice.astype(np.int64)
 
 
-def _prev_candidates(best_prev, order, last_order):
+def _prev_candidates(best_prev: NDArray[np.intp], order: NDArray[Any] | None, last_order: NDArray[Any] | None) -> NDArray[np.intp]:
     """Candidate index (n, J, width) of the best predecessor slot of each slot.
 
     ``order`` (n, J, width) maps this block's slots to candidates and ``last_order`` (J, width)
@@ -303,7 +310,8 @@ def _prev_candidates(best_prev, order, last_order):
     return out
 
 
-def _distance_rows(pts, ok, last, rows_now, rows_prev):
+def _distance_rows(pts: NDArray[Any], ok: NDArray[np.bool_], last: tuple[NDArray[Any], NDArray[Any]] | None, rows_now: NDArray[np.float32],
+                   rows_prev: NDArray[np.float32]) -> tuple[NDArray[Any], NDArray[Any]]:
     """Fill the float32 distance rows of a chunk of frames; returns its last (points, validity).
 
     pts (f, J, w, 3) and ok (f, J, w) in slots; ``last`` the previous frame's, or None.

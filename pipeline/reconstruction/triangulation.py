@@ -39,7 +39,11 @@ from dataclasses import dataclass
 from itertools import combinations
 from math import comb
 
+from collections.abc import Iterator
+from typing import Any
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.linalg import solve_symmetric3
 from sportspose.protocols.errors import InputError
@@ -61,7 +65,7 @@ MAX_CAMERAS = 63
 _CHUNK = 64          # frames solved together (their temporaries stay in cache)
 
 
-def camera_subsets(n_cams, *, min_size=2, max_size=None):
+def camera_subsets(n_cams: int, *, min_size: int = 2, max_size: int | None = None) -> NDArray[np.bool_]:
     """Every subset of ``min_size`` to ``max_size`` (default all) of ``n_cams`` cameras.
 
     Parameters
@@ -91,7 +95,7 @@ def camera_subsets(n_cams, *, min_size=2, max_size=None):
     return rows
 
 
-def subset_bitmasks(subsets):
+def subset_bitmasks(subsets: ArrayLike) -> NDArray[np.int64]:
     """Integer bitmask of each subset: bit c set when camera c is in it.
 
     Parameters
@@ -106,13 +110,14 @@ def subset_bitmasks(subsets):
     return (subsets.astype(np.int64) << np.arange(subsets.shape[-1], dtype=np.int64)).sum(axis=-1)
 
 
-def bitmask_cameras(bitmask, n_cams):
+def bitmask_cameras(bitmask: ArrayLike, n_cams: int) -> NDArray[np.bool_]:
     """Boolean camera mask of integer bitmasks: (...,) int -> (..., n_cams) bool."""
     bitmask = np.asarray(bitmask, dtype=np.int64)
     return (bitmask[..., None] >> np.arange(n_cams, dtype=np.int64)) & 1 == 1
 
 
-def select_cameras(confidence, seen, *, threshold, max_dropped=2, min_cameras=2):
+def select_cameras(confidence: ArrayLike, seen: ArrayLike, *, threshold: float, max_dropped: int = 2,
+                   min_cameras: int = 2) -> NDArray[np.bool_]:
     """The cameras kept for each point after the paper's confidence-based dropping (Fig. 2).
 
     Among the cameras that saw the point, those whose confidence is below
@@ -150,7 +155,7 @@ def select_cameras(confidence, seen, *, threshold, max_dropped=2, min_cameras=2)
     return seen & ~dropped
 
 
-def normal_terms(xy, weights, extrinsics):
+def normal_terms(xy: ArrayLike, weights: ArrayLike, extrinsics: ArrayLike) -> NDArray[np.float64]:
     """Per-camera terms of the weighted normal equations.
 
     Parameters
@@ -184,7 +189,7 @@ def normal_terms(xy, weights, extrinsics):
     return out
 
 
-def solve_normal(terms):
+def solve_normal(terms: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve the summed normal equations in closed form.
 
     Parameters
@@ -202,7 +207,7 @@ def solve_normal(terms):
     return -solve_symmetric3(m00, m01, m02, m11, m12, m22, g0, g1, g2, rcond=_DEGENERATE)
 
 
-def triangulate_weighted(xy, weights, extrinsics):
+def triangulate_weighted(xy: ArrayLike, weights: ArrayLike, extrinsics: ArrayLike) -> NDArray[np.float64]:
     """Weighted linear DLT of one point per leading index, over the cameras given.
 
     Parameters
@@ -222,7 +227,7 @@ def triangulate_weighted(xy, weights, extrinsics):
     return solve_normal(np.moveaxis(terms, -1, 0))
 
 
-def triangulate_masked(terms, mask):
+def triangulate_masked(terms: NDArray[np.float64], mask: ArrayLike) -> NDArray[np.float64]:
     """The weighted DLT of each point over the cameras of its mask, from the per-camera terms.
 
     Parameters
@@ -241,7 +246,7 @@ def triangulate_masked(terms, mask):
     return solve_normal(summed)
 
 
-def subset_terms(terms, subsets):
+def subset_terms(terms: NDArray[np.float64], subsets: ArrayLike) -> NDArray[np.float64]:
     """Normal-equation terms summed over each subset.
 
     Parameters
@@ -282,11 +287,11 @@ class Candidates:
     error: np.ndarray | None = None
 
     @property
-    def size(self):
+    def size(self) -> NDArray[np.int64]:
         """Cameras of each candidate, shape (n_candidates,) or (n_frames, n_joints, n_candidates)."""
         return self.members.sum(axis=-1)
 
-    def cameras_of(self, choice):
+    def cameras_of(self, choice: NDArray[np.integer[Any]]) -> NDArray[np.bool_]:
         """Camera masks of chosen candidates.
 
         Parameters
@@ -329,17 +334,18 @@ class CandidateGenerator:
     inlier_limit2: np.ndarray | None = None
 
     @property
-    def n_candidates(self):
+    def n_candidates(self) -> int:
         """Candidates per joint and frame."""
         n = self.subsets.shape[0]
         return n if self.kind == "exhaustive" else 2 * n
 
-    def with_threshold(self, inlier_px, focal):
+    def with_threshold(self, inlier_px: float, focal: ArrayLike) -> "CandidateGenerator":
         """This generator with the consensus inlier threshold ``inlier_px`` (px, ideal image) set."""
         limit2 = (float(inlier_px) / np.asarray(focal, dtype=float)) ** 2
         return CandidateGenerator(self.kind, self.n_cams, self.min_size, self.subsets, limit2)
 
-    def solve(self, terms, xy, active, extrinsics, focal, *, error=False):
+    def solve(self, terms: NDArray[np.float64], xy: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: ArrayLike, *,
+              error: bool = False) -> Candidates:
         """The candidates of a block of frames.
 
         Parameters
@@ -379,7 +385,8 @@ class CandidateGenerator:
             err = np.where(ok, _mean_reprojection(points, xy, members, P, focal), np.inf)
         return Candidates(points=points, valid=ok, members=members, error=err)
 
-    def cameras_of(self, choice, terms, xy, active, extrinsics):
+    def cameras_of(self, choice: NDArray[np.integer[Any]], terms: NDArray[np.float64], xy: NDArray[np.float64], active: NDArray[np.bool_],
+                   extrinsics: ArrayLike) -> NDArray[np.bool_]:
         """The camera masks of chosen candidates, recomputed for those alone.
 
         ``choice`` (n, n_joints) indexes the candidates :meth:`solve` gives for
@@ -400,6 +407,8 @@ class CandidateGenerator:
         mask = self.subsets[pair] & has[..., None]                                   # (n, J, C)
         grown = has & (idx >= n_sub)
         if grown.any():
+            if self.inlier_limit2 is None:
+                raise ValueError("the consensus generator needs its inlier threshold (with_threshold)")
             inactive = ~np.asarray(active, dtype=bool)
             sub = terms[grown]                                                         # (m, C, 10)
             X = triangulate_masked(sub, mask[grown])
@@ -408,7 +417,8 @@ class CandidateGenerator:
         return mask
 
 
-def candidate_generator(n_cams, *, min_size=2, kind="auto", max_candidates=DEFAULT_MAX_CANDIDATES):
+def candidate_generator(n_cams: int, *, min_size: int = 2, kind: str = "auto",
+                        max_candidates: int = DEFAULT_MAX_CANDIDATES) -> CandidateGenerator:
     """The :class:`CandidateGenerator` of a rig, refused up front where it exceeds the cap.
 
     Parameters
@@ -454,7 +464,9 @@ def candidate_generator(n_cams, *, min_size=2, kind="auto", max_candidates=DEFAU
     return CandidateGenerator(kind, int(n_cams), int(min_size), subsets)
 
 
-def iter_candidates(xy, weights, active, extrinsics, focal, *, generator, block_frames=256, error=False):
+def iter_candidates(xy: NDArray[np.float64], weights: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: ArrayLike, *,
+                    generator: CandidateGenerator, block_frames: int = 256,
+                    error: bool = False) -> Iterator[tuple[int, Candidates]]:
     """The candidates of a trial, a block of frames at a time (:meth:`CandidateGenerator.solve`).
 
     Parameters
@@ -488,7 +500,7 @@ def iter_candidates(xy, weights, active, extrinsics, focal, *, generator, block_
         yield b0, generator.solve(terms, xy[sl], active[sl], extrinsics, focal, error=error)
 
 
-def _subset_points(terms, inactive, subsets, P):
+def _subset_points(terms: NDArray[np.float64], inactive: NDArray[np.bool_], subsets: NDArray[np.bool_], P: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """DLT of every subset of every point, and which are valid: (n, J, S, 3), (n, J, S).
 
     Worked in chunks of frames small enough that the solve's dozen temporaries stay in cache.
@@ -503,7 +515,7 @@ def _subset_points(terms, inactive, subsets, P):
         sl = slice(c0, min(c0 + _CHUNK, n))
         m = np.moveaxis(terms[sl], -1, 0) @ sub_t                                  # (10, f, J, S)
         # the terms hold M and g of  M X + g = 0
-        solve_symmetric3(*m[:6], -m[6], -m[7], -m[8], rcond=_DEGENERATE, out=X[sl])
+        solve_symmetric3(m[0], m[1], m[2], m[3], m[4], m[5], -m[6], -m[7], -m[8], rcond=_DEGENERATE, out=X[sl])
         good = np.isfinite(X[sl, ..., 0])                    # degenerate: every coordinate NaN
         good &= (inactive[sl].astype(np.float32) @ sub_32) == 0                      # no inactive camera
         good &= ~_behind(X[sl], subsets, P)
@@ -511,7 +523,7 @@ def _subset_points(terms, inactive, subsets, P):
     return X, ok
 
 
-def _behind(X, members, P):
+def _behind(X: NDArray[np.float64], members: NDArray[np.bool_], P: NDArray[np.float64]) -> NDArray[np.bool_]:
     """True where a point (..., S, 3) lies behind (or on the plane of) one of its member cameras
     (members (S, C) or (..., S, C)); a NaN point compares False."""
     out = np.zeros(X.shape[:-1], dtype=bool)
@@ -520,7 +532,7 @@ def _behind(X, members, P):
     return out
 
 
-def _inliers(X, xy, inactive, P, limit2):
+def _inliers(X: NDArray[np.float64], xy: NDArray[np.float64], inactive: NDArray[np.bool_], P: NDArray[np.float64], limit2: NDArray[np.float64]) -> NDArray[np.bool_]:
     """Cameras whose observation is within the inlier threshold of each point: (..., S, C) bool.
 
     X (..., S, 3) points, xy (..., 1, C, 2) observations, inactive (..., 1, C), limit2 (C,).
@@ -534,10 +546,11 @@ def _inliers(X, xy, inactive, P, limit2):
         dx = cam[..., 0] / cam[..., 2] - xy[..., 0].astype(np.float32)
         dy = cam[..., 1] / cam[..., 2] - xy[..., 1].astype(np.float32)
         inside = (dx * dx + dy * dy <= limit2.astype(np.float32)) & (cam[..., 2] > 0)
-    return inside & ~inactive & np.isfinite(X).all(axis=-1)[..., None]
+    return inside & ~inactive & np.asarray(np.isfinite(X).all(axis=-1))[..., None]
 
 
-def _consensus(terms, xy, inactive, pairs, P, X_pair, ok_pair, limit2, min_size):
+def _consensus(terms: NDArray[np.float64], xy: NDArray[np.float64], inactive: NDArray[np.bool_], pairs: NDArray[np.bool_], P: NDArray[np.float64], X_pair: NDArray[np.float64], ok_pair: NDArray[np.bool_], limit2: NDArray[np.float64],
+               min_size: int) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_]]:
     """Pairs and their consensus sets: points (n, J, 2P, 3), valid (n, J, 2P), members (n, J, 2P, C)."""
     n, n_joints, n_cams = xy.shape[:3]
     n_pairs = pairs.shape[0]
@@ -555,7 +568,7 @@ def _consensus(terms, xy, inactive, pairs, P, X_pair, ok_pair, limit2, min_size)
     return np.concatenate([X_pair, X_grown], axis=2), ok, members
 
 
-def _repeats(bits, ok):
+def _repeats(bits: NDArray[np.int64], ok: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """(..., P) True where a valid set is the same as a valid one of lower index (the first is kept)."""
     key = np.where(ok, bits, -1 - np.arange(bits.shape[-1]))      # invalid ones never match
     order = np.argsort(key, axis=-1, kind="stable")
@@ -567,7 +580,7 @@ def _repeats(bits, ok):
     return dup
 
 
-def _mean_reprojection(points, xy, members, P, focal):
+def _mean_reprojection(points: NDArray[np.float64], xy: NDArray[np.float64], members: NDArray[np.bool_], P: NDArray[np.float64], focal: ArrayLike) -> NDArray[np.float32]:
     """Mean over each candidate's cameras of its reprojection error, ideal-image px: (n, J, S)."""
     X = np.where(np.isfinite(points), points, 0.0).astype(np.float32)
     f = np.asarray(focal, dtype=np.float32)
