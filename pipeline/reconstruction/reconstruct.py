@@ -37,9 +37,13 @@ the seen cameras with the lowest reprojection error (as aniposelib's
 ``triangulate_ransac``). Both then share steps 5 and 6.
 """
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import check_pixels_in_images, load_keypoints2d, save_poses3d, validate_keypoints
@@ -56,6 +60,8 @@ from sportspose.pipeline.reconstruction.path_cost import (
 from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
 from sportspose.pipeline.reconstruction.triangulation import (
+    CandidateGenerator,
+    Candidates,
     candidate_generator,
     normal_terms,
     select_cameras,
@@ -63,8 +69,11 @@ from sportspose.pipeline.reconstruction.triangulation import (
     triangulate_masked,
 )
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import check_output_dir, output_path
+from sportspose.protocols.files import StrPath, check_output_dir, output_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
+
+if TYPE_CHECKING:
+    from sportspose.protocols.session import Session
 
 __all__ = ["METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams", "memory_estimate",
            "observations", "path_noise", "path_vertices", "reconstruct_session", "reconstruct_trial", "smooth_points"]
@@ -104,13 +113,13 @@ class Reconstruction:
     n_views: np.ndarray
     n_seen: np.ndarray
     unsmoothed: np.ndarray
-    cameras: tuple
+    cameras: tuple[str, ...]
     fps: float
     params: ReconstructionParams
-    log: list = field(default_factory=list)
+    log: list[str] = field(default_factory=list)
     noise: NoiseEstimate | None = None
 
-    def npz_extras(self):
+    def npz_extras(self) -> dict[str, NDArray[Any]]:
         """Provenance arrays for :func:`save_poses3d` (FORMATS.md: optional extra keys)."""
         extras = {"subsets": self.subsets, "reprojection_error": self.reprojection_error,
                   "n_views": self.n_views, "n_seen": self.n_seen, "cameras": np.array(self.cameras),
@@ -121,7 +130,8 @@ class Reconstruction:
         return extras
 
 
-def _check_inputs(keypoints, cameras, fps, params, source):
+def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params: ReconstructionParams,
+                  source: StrPath | None) -> NDArray[np.float64]:
     if not isinstance(cameras, CameraGroup):
         raise InputError(f"cameras must be a CameraGroup, got {type(cameras).__name__}")
     keypoints = validate_keypoints(keypoints, source=source)
@@ -133,14 +143,14 @@ def _check_inputs(keypoints, cameras, fps, params, source):
         raise InputError(f"{where}keypoints has shape {keypoints.shape}: no frames to reconstruct")
     if not (fps and np.isfinite(fps) and fps > 0):
         raise InputError(f"fps is {fps} but expected a finite positive rate in Hz")
-    check_pixels_in_images(keypoints, cameras, source=source)
+    check_pixels_in_images(keypoints, cameras.cameras, source=source)
     if params.min_cameras > len(cameras):
         raise InputError(f"{where}min_cameras is {params.min_cameras} but the calibration gives only "
                          f"{len(cameras)} cameras ({', '.join(cameras.names)})")
     return keypoints
 
 
-def _focal(cameras):
+def _focal(cameras: CameraGroup) -> NDArray[np.float64]:
     return np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])
 
 
@@ -154,14 +164,14 @@ NOISE_FRAMES = 2048
 _CONSENSUS_ROUNDS = 5
 
 
-def block_frames(n_joints, n_cams, n_candidates, kind, params):
+def block_frames(n_joints: int, n_cams: int, n_candidates: int, kind: str, params: ReconstructionParams) -> int:
     """Frames per block of the streamed reconstruction: ``params.chunk_frames``, fewer where a
     block of them would not fit :data:`BLOCK_BYTES`."""
     return max(1, min(int(params.chunk_frames), BLOCK_BYTES // _block_bytes_per_frame(n_joints, n_cams,
                                                                                        n_candidates, kind)))
 
 
-def _block_bytes_per_frame(n_joints, n_cams, n_candidates, kind):
+def _block_bytes_per_frame(n_joints: int, n_cams: int, n_candidates: int, kind: str) -> int:
     # Per candidate: its point (float64) and validity, node costs (float64 and float32), the path's
     # float32 distance rows and back-pointers, the node cost's float32 temporaries; per candidate
     # and camera: its membership and, for consensus sets, the float32 projections of the pairs.
@@ -169,12 +179,13 @@ def _block_bytes_per_frame(n_joints, n_cams, n_candidates, kind):
     return int(n_joints * n_candidates * (140 + per_camera * n_cams))
 
 
-def _frame_bytes(n_joints, n_cams):
+def _frame_bytes(n_joints: int, n_cams: int) -> int:
     """Bytes held per frame of the trial: the outputs, their smoothing, the noise sample's share."""
     return int(n_joints * (30 * 8 + 4 * n_cams * 8))
 
 
-def memory_estimate(n_frames, n_cams, params=None, *, n_joints=N_JOINTS):
+def memory_estimate(n_frames: int, n_cams: int, params: ReconstructionParams | None = None, *,
+                    n_joints: int = N_JOINTS) -> tuple[int, int]:
     """Bytes the reconstruction of a trial needs at most (beyond its input), and the candidate count.
 
     Parameters
@@ -201,7 +212,7 @@ def memory_estimate(n_frames, n_cams, params=None, *, n_joints=N_JOINTS):
     return int(max(work, noise) + n_frames * per_frame), gen.n_candidates
 
 
-def available_memory():
+def available_memory() -> int | None:
     """Bytes this process may still allocate: MemAvailable of /proc/meminfo, or the physical
     memory; None where neither can be read."""
     try:
@@ -217,7 +228,7 @@ def available_memory():
         return None
 
 
-def _check_memory(n_frames, n_cams, params, source):
+def _check_memory(n_frames: int, n_cams: int, params: ReconstructionParams, source: StrPath | None) -> None:
     need, n_cand = memory_estimate(n_frames, n_cams, params)
     have = available_memory()
     if have is not None and need > have:
@@ -228,18 +239,18 @@ def _check_memory(n_frames, n_cams, params, source):
                          "lower --max-candidates or --chunk-frames, or split the trial")
 
 
-def _size(n_bytes):
+def _size(n_bytes: float) -> str:
     return f"{n_bytes / 2**30:.2f} GiB" if n_bytes >= 2**30 else f"{n_bytes / 2**20:.1f} MiB"
 
 
-def noise_frames(n_frames):
+def noise_frames(n_frames: int) -> NDArray[np.int64]:
     """Indices of the frames the noise is estimated from (:data:`NOISE_FRAMES`), ascending."""
     if n_frames <= NOISE_FRAMES:
         return np.arange(n_frames)
     return np.unique(np.linspace(0, n_frames - 1, NOISE_FRAMES).round().astype(np.int64))
 
 
-def path_noise(xy, conf, active, cameras, params):
+def path_noise(xy: NDArray[np.float64], conf: NDArray[np.float64], active: NDArray[np.bool_], cameras: CameraGroup, params: ReconstructionParams) -> NoiseEstimate:
     """The :class:`NoiseEstimate` of the ``robust`` path cost and the consensus sets
     (``params.noise_px`` fixes sigma).
 
@@ -256,7 +267,8 @@ def path_noise(xy, conf, active, cameras, params):
     return noise
 
 
-def path_vertices(cand, xy, active, extrinsics, focal, params, noise):
+def path_vertices(cand: Candidates, xy: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: NDArray[np.float64], focal: NDArray[np.float64], params: ReconstructionParams,
+                  noise: NoiseEstimate | None) -> tuple[NDArray[np.bool_], NDArray[np.float64] | None]:
     """The path's vertices of a block of candidates: which may be chosen, and their node cost (mm).
 
     Parameters
@@ -279,10 +291,14 @@ def path_vertices(cand, xy, active, extrinsics, focal, params, noise):
     node : ndarray, shape (n, n_joints, n_candidates), or None for ``path_cost="distance"``
     """
     if params.path_cost == "robust":
+        if noise is None:
+            raise ValueError("path_cost='robust' needs the trial's NoiseEstimate (path_noise)")
         node = msac_node_cost(cand.points, cand.valid, xy, active, extrinsics, focal, noise,
                               outlier_threshold(params.outlier_significance))
         return cand.valid, node
     if params.path_cost == "distance+reprojection":
+        if cand.error is None:
+            raise ValueError("path_cost='distance+reprojection' needs the candidates' error (solve(error=True))")
         left_out = active.sum(axis=2)[..., None] - cand.size                    # (n, J, S)
         return cand.valid, params.reprojection_weight * np.where(cand.valid, cand.error, 0.0) \
             + params.missing_view_cost * left_out
@@ -292,12 +308,12 @@ def path_vertices(cand, xy, active, extrinsics, focal, params, noise):
 class _Trial:
     """A trial's detections, turned into the reconstruction's observations a block of frames at a time."""
 
-    def __init__(self, keypoints, cameras, params):
+    def __init__(self, keypoints: NDArray[np.float64], cameras: CameraGroup, params: ReconstructionParams) -> None:
         self.keypoints, self.cameras, self.params = keypoints, cameras, params
         self.P, self.focal = cameras.extrinsics, _focal(cameras)
         self.n_frames, self.n_cams = keypoints.shape[:2]
 
-    def observe(self, frames):
+    def observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """conf, seen, pixels, xy (:func:`observations`) and the active cameras of ``frames``."""
         conf, seen, pixels, xy = observations(self.keypoints[frames], self.cameras)
         p = self.params
@@ -306,12 +322,13 @@ class _Trial:
             min_cameras=p.min_cameras)
         return conf, seen, pixels, xy, active
 
-    def noise(self):
+    def noise(self) -> NoiseEstimate:
         conf, _, _, xy, active = self.observe(noise_frames(self.n_frames))
         return path_noise(xy, conf, active, self.cameras, self.params)
 
 
-def _choices(trial, gen, params, noise, block, bar=None):
+def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParams, noise: NoiseEstimate | None,
+             block: int, bar: Any = None) -> NDArray[np.int64]:
     """The chosen candidate (F, J) of the temporal path or of the best subset (-1 where none)."""
     n_frames = trial.n_frames
     stream = PathStream(n_frames, N_JOINTS, gen.n_candidates) if params.method == "subsets" else None
@@ -324,6 +341,7 @@ def _choices(trial, gen, params, noise, block, bar=None):
         cand = gen.solve(terms, xy, active, trial.P, trial.focal, error=need_error)
         if stream is None:
             # best-subset: lowest error; among equal errors the larger subset (later index).
+            assert best is not None and cand.error is not None
             err = np.where(cand.valid, cand.error, np.inf)
             pick = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
             best[sl] = np.where(cand.valid.any(axis=2), pick, -1)
@@ -332,10 +350,14 @@ def _choices(trial, gen, params, noise, block, bar=None):
             stream.advance(cand.points, valid, node_cost=node)
         if bar is not None:
             bar.update(sl.stop - sl.start)
-    return best if stream is None else stream.finish()
+    if stream is not None:
+        return stream.finish()
+    assert best is not None
+    return best
 
 
-def _chosen(trial, gen, choice, conf, seen, xy, active, params, noise):
+def _chosen(trial: _Trial, gen: CandidateGenerator | None, choice: NDArray[np.int64] | None, conf: NDArray[np.float64], seen: NDArray[np.bool_], xy: NDArray[np.float64],
+            active: NDArray[np.bool_], params: ReconstructionParams, noise: NoiseEstimate | None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Points (n, J, 3) and camera masks (n, J, C) of a block: the chosen candidates re-solved, then for
     the robust path over the cameras that agree with them (``method="all"``: every seen camera)."""
     P = trial.P
@@ -343,12 +365,14 @@ def _chosen(trial, gen, choice, conf, seen, xy, active, params, noise):
         used = seen & (seen.sum(axis=2, keepdims=True) >= params.min_cameras)
         pts = _solve(normal_terms(xy, np.where(seen, conf, 0.0), P), used)
         return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
+    assert gen is not None and choice is not None          # methods with candidates
     terms = normal_terms(xy, np.where(active, conf, 0.0), P)
     used = gen.cameras_of(choice, terms, xy, active, P)
     pts = _solve(terms, used)
     if params.method == "subsets" and params.path_cost == "robust":
         # Each point is re-solved over the cameras within tau sigma of it (dropped ones taken back),
         # until those cameras no longer change (at most _CONSENSUS_ROUNDS times).
+        assert noise is not None                        # estimated for the robust cost
         tau = outlier_threshold(params.outlier_significance)
         seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
         for _ in range(_CONSENSUS_ROUNDS):
@@ -361,22 +385,22 @@ def _chosen(trial, gen, choice, conf, seen, xy, active, params, noise):
     return pts, used
 
 
-def _solve(terms, used):
+def _solve(terms: NDArray[np.float64], used: NDArray[np.bool_]) -> NDArray[np.float64]:
     """The weighted DLT over the cameras of ``used`` (n, J, C); NaN where it has none."""
-    return np.where(used.any(axis=-1)[..., None], triangulate_masked(terms, used), np.nan)
+    return np.where(np.asarray(used.any(axis=-1))[..., None], triangulate_masked(terms, used), np.nan)
 
 
-def smooth_points(points, fps, params, log=None):
+def smooth_points(points: NDArray[np.float64], fps: float, params: ReconstructionParams, log: list[str] | None = None) -> NDArray[np.float64]:
     """Gap filling and Butterworth smoothing of points (F, n, 3) as the reconstruction does it.
 
     Interior gaps of at most ``params.max_gap_frames`` are bridged; longer ones
     stay NaN. ``log`` (a list), when given, receives the findings on joints:
     then the second axis must be the 17 joints.
     """
-    missing = ~np.isfinite(points).all(axis=-1)
+    missing = ~np.asarray(np.isfinite(points).all(axis=-1))
     filled = fill_short_gaps(points, params.max_gap_frames)
     if log is not None:
-        _log_long_gaps(~np.isfinite(filled).all(axis=-1), ~missing, params.max_gap_frames, log)
+        _log_long_gaps(~np.asarray(np.isfinite(filled).all(axis=-1)), ~missing, params.max_gap_frames, log)
     if not params.smooth:
         return filled
     need = min_filter_length(order=params.filter_order)
@@ -388,7 +412,7 @@ def smooth_points(points, fps, params, log=None):
     return butterworth_filter(filled, params.cutoff_hz, fs=fps, order=params.filter_order, axis=0)
 
 
-def _log_long_gaps(long_gap, present, max_gap, log):
+def _log_long_gaps(long_gap: NDArray[np.bool_], present: NDArray[np.bool_], max_gap: int, log: list[str]) -> None:
     """Findings on (F, J) NaN runs not filled: interior gaps longer than ``max_gap``,
     and frames without a point before a joint's first or after its last point."""
     n = long_gap.shape[0]
@@ -407,7 +431,9 @@ def _log_long_gaps(long_gap, present, max_gap, log):
                        "frames, left as NaN")
 
 
-def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, source=None, desc=None):
+def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
+                      params: ReconstructionParams | None = None, progress: bool = False,
+                      source: StrPath | None = None, desc: str | None = None) -> Reconstruction:
     """Reconstruct the 3D joints of one trial from its 2D keypoints.
 
     The trial streams through the candidates and the temporal path a block of
@@ -443,7 +469,7 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
     passes = 1 if params.method == "all" else 2
     bar = tqdm(total=passes * n_frames, desc=desc or "reconstruct", unit="frame", unit_scale=True,
                disable=not progress or None, leave=False)
-    log = []
+    log: list[str] = []
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):
@@ -452,7 +478,7 @@ def reconstruct_trial(keypoints, cameras, *, fps, params=None, progress=False, s
         bar.close()
 
 
-def observations(keypoints, cameras):
+def observations(keypoints: ArrayLike, cameras: CameraGroup) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
     """The detections as the reconstruction uses them, per point with the cameras last.
 
     Parameters
@@ -482,7 +508,8 @@ def observations(keypoints, cameras):
     return conf, seen, pixels, cameras.undistort(pixels)
 
 
-def _reconstruct(keypoints, cameras, fps, params, bar, log, source):
+def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: float, params: ReconstructionParams, bar: Any,
+                 log: list[str], source: StrPath | None) -> Reconstruction:
     n_frames, n_cams = keypoints.shape[:2]
     _check_memory(n_frames, n_cams, params, source)
     trial = _Trial(keypoints, cameras, params)
@@ -496,6 +523,7 @@ def _reconstruct(keypoints, cameras, fps, params, bar, log, source):
         if (params.method == "subsets" and params.path_cost == "robust") or gen.kind == "consensus":
             noise = trial.noise()
         if gen.kind == "consensus":
+            assert noise is not None
             gen = gen.with_threshold(outlier_threshold(params.outlier_significance) * noise.sigma_px, trial.focal)
         bar.set_postfix_str("candidates and path")
         choice = _choices(trial, gen, params, noise, block, bar)
@@ -536,7 +564,9 @@ def _reconstruct(keypoints, cameras, fps, params, bar, log, source):
                           params=params, log=log, noise=noise)
 
 
-def reconstruct_session(session, out_dir, *, trials=None, params=None, progress=True, log=None):
+def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trials: Sequence[str] | None = None,
+                        params: ReconstructionParams | None = None, progress: bool = True,
+                        log: Callable[[str], object] | None = None) -> dict[str, Path]:
     """Reconstruct every trial of a session that has keypoints2d.
 
     Parameters
@@ -580,12 +610,14 @@ def reconstruct_session(session, out_dir, *, trials=None, params=None, progress=
     calibration = CameraGroup.from_toml(session.require_calibration("reconstructing trials from keypoints2d"))
     # Every trial's size against the candidate cap and the memory at hand, before any work.
     for trial in chosen:
+        assert trial.keypoints2d is not None                # chosen for having them
         with NpzReader(trial.keypoints2d, "keypoints file") as npz:
             shape, _ = npz.header("keypoints")
         if len(shape) == 4:             # other shapes are refused, with their message, when read
             _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d)
     written = {}
     for trial in chosen:
+        assert trial.keypoints2d is not None
         kp = load_keypoints2d(trial.keypoints2d)
         cams = calibration.subset(kp.cameras, source=trial.keypoints2d)
         rec = reconstruct_trial(kp.keypoints, cams, fps=session.fps, params=params, progress=progress,

@@ -99,6 +99,7 @@ def measure_detections(keypoints: NDArray[np.float64], cameras: "CameraGroup", *
     res = proj - keypoints[..., :2]
     dist = np.linalg.norm(res, axis=-1)
     twin = np.linalg.norm(proj[:, :, list(FLIP_PERMUTATION)] - keypoints[..., :2], axis=-1)
+    assert rec.noise is not None                 # the default (robust) path cost estimates it
     limit = outlier_threshold(significance) * rec.noise.sigma_px
     scored = det & np.isfinite(dist)
     with np.errstate(invalid="ignore"):
