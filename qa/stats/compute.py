@@ -18,16 +18,26 @@ dataset smaller than ``n_poses``), a warning says so and the result keeps it
 in ``notes``.
 """
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 from tqdm import tqdm
 
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import write_text_atomic
-from sportspose.qa.stats.local_movement import DEFAULT_N_SIDES, PARTS, REQUIRED_JOINTS, local_movement
+from sportspose.protocols.files import StrPath, write_text_atomic
+from sportspose.qa.stats.local_movement import (
+    DEFAULT_N_SIDES,
+    PARTS,
+    REQUIRED_JOINTS,
+    LocalMovement,
+    Part,
+    local_movement,
+)
 from sportspose.qa.stats.options import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES
 from sportspose.qa.stats.speed import (
     CDF_LEVELS,
@@ -38,6 +48,8 @@ from sportspose.qa.stats.speed import (
     summary,
 )
 
+if TYPE_CHECKING:
+    from sportspose.qa.stats.datasets import Dataset
 
 KINEMATICS_COLUMNS = ("dataset", "joint", "n_samples", "mean_speed_m_s", "median_speed_m_s", "p95_speed_m_s",
                       "mean_acceleration_m_s2", "median_acceleration_m_s2", "p95_acceleration_m_s2")
@@ -73,11 +85,11 @@ class StatsResult:
     notes: tuple = ()
 
 
-def _valid_mask(joints):
-    return np.isfinite(joints[:, REQUIRED_JOINTS]).all(axis=(1, 2))
+def _valid_mask(joints: NDArray[np.float64]) -> NDArray[np.bool_]:
+    return np.asarray(np.isfinite(joints[:, REQUIRED_JOINTS]).all(axis=(1, 2)))
 
 
-def valid_poses(dataset, n_poses=None, *, seed=0):
+def valid_poses(dataset: "Dataset", n_poses: int | None = None, *, seed: int = 0) -> NDArray[np.float64]:
     """The poses of a dataset that local movement can use, pooled over sequences.
 
     Valid poses have every joint of ``REQUIRED_JOINTS``. With ``n_poses``, a
@@ -106,7 +118,7 @@ def valid_poses(dataset, n_poses=None, *, seed=0):
     return np.concatenate(chosen, axis=0) if chosen else np.empty((0, 17, 3))
 
 
-def draw_poses(poses, n_poses, *, seed):
+def draw_poses(poses: NDArray[np.float64], n_poses: int, *, seed: int) -> NDArray[np.float64]:
     """``min(n_poses, len(poses))`` poses drawn without replacement, seeded, in their original order.
 
     Parameters
@@ -124,7 +136,7 @@ def draw_poses(poses, n_poses, *, seed):
     return poses[np.sort(np.random.default_rng(seed).choice(len(poses), size=n_poses, replace=False))]
 
 
-def sequence_movement(dataset, *, n_sides=DEFAULT_N_SIDES):
+def sequence_movement(dataset: "Dataset", *, n_sides: int = DEFAULT_N_SIDES) -> dict[str, dict[str, LocalMovement]]:
     """Local movement of each sequence on its own, every pose (the paper's Fig. 6).
 
     Returns
@@ -133,14 +145,14 @@ def sequence_movement(dataset, *, n_sides=DEFAULT_N_SIDES):
         ``{sequence name: {part: LocalMovement}}``, for
         :func:`sportspose.qa.stats_plots.plot_local_movement`.
     """
-    out = {}
+    out: dict[str, dict[str, LocalMovement]] = {}
     for seq in dataset.sequences:
         poses = seq.joints[_valid_mask(seq.joints)]
         out[seq.name] = {part: local_movement(poses, part, n_sides=n_sides) for part in PARTS}
     return out
 
 
-def _check_sizes(sizes, ratio, *, subsample):
+def _check_sizes(sizes: dict[str, int], ratio: float, *, subsample: bool) -> str | None:
     named = sorted(sizes.items(), key=lambda kv: kv[1])
     (small, n_small), (big, n_big) = named[0], named[-1]
     if n_big <= ratio * max(n_small, 1) and n_small > 0:
@@ -159,9 +171,10 @@ def _check_sizes(sizes, ratio, *, subsample):
             f"comparable: pass {equal} for subsets of equal size")
 
 
-def compute_stats(datasets, *, n_poses=DEFAULT_N_POSES, seed=0, subsample=True, n_sides=DEFAULT_N_SIDES,
-                  cutoff_hz=DEFAULT_CUTOFF_HZ, order=DEFAULT_ORDER, max_size_ratio=DEFAULT_MAX_SIZE_RATIO,
-                  progress=False):
+def compute_stats(datasets: Sequence["Dataset"], *, n_poses: int = DEFAULT_N_POSES, seed: int = 0,
+                  subsample: bool = True, n_sides: int = DEFAULT_N_SIDES, cutoff_hz: float = DEFAULT_CUTOFF_HZ,
+                  order: int = DEFAULT_ORDER, max_size_ratio: float = DEFAULT_MAX_SIZE_RATIO,
+                  progress: bool = False) -> StatsResult:
     """Speed/acceleration statistics and local movement of each dataset.
 
     Parameters
@@ -209,8 +222,12 @@ def compute_stats(datasets, *, n_poses=DEFAULT_N_POSES, seed=0, subsample=True, 
             warnings.warn(note, stacklevel=2)
             notes.append(note)
 
-    kin_rows, lm_rows, curve_rows = [], [], []
-    speed_cdf, accel_cdf, movement = {}, {}, {}
+    kin_rows: list[tuple[object, ...]] = []
+    lm_rows: list[tuple[object, ...]] = []
+    curve_rows: list[tuple[object, ...]] = []
+    speed_cdf: dict[str, dict[str, NDArray[np.float64]]] = {}
+    accel_cdf: dict[str, dict[str, NDArray[np.float64]]] = {}
+    movement: dict[str, dict[Part, LocalMovement]] = {}
     for d in tqdm(datasets, desc="statistics", unit="dataset", disable=not progress or None):
         samples = dataset_kinematics(d, cutoff_hz=cutoff_hz, order=order)
         speed_cdf[d.name], accel_cdf[d.name] = {}, {}
@@ -229,7 +246,7 @@ def compute_stats(datasets, *, n_poses=DEFAULT_N_POSES, seed=0, subsample=True, 
         speed_cdf=speed_cdf, acceleration_cdf=accel_cdf, movement=movement, notes=tuple(notes))
 
 
-def write_stats(result, out_dir):
+def write_stats(result: StatsResult, out_dir: StrPath) -> list[Path]:
     """Write the tables and plots of FORMATS.md into ``out_dir`` (atomically, each file).
 
     Returns
@@ -246,7 +263,7 @@ def write_stats(result, out_dir):
         write_text_atomic(out / name, table.to_csv(index=False, lineterminator="\n"))
     from sportspose.qa.stats.plots import plot_cdfs, plot_local_movement  # matplotlib: not at CLI start-up
 
-    means = {}
+    means: dict[str, dict[str, tuple[float, float]]] = {}
     for row in result.kinematics.itertuples(index=False):
         means.setdefault(row.dataset, {})[row.joint] = (row.mean_speed_m_s, row.mean_acceleration_m_s2)
     plot_cdfs(result.speed_cdf, {d: {g: v[0] for g, v in m.items()} for d, m in means.items()},
@@ -257,7 +274,7 @@ def write_stats(result, out_dir):
     return [out / f for f in OUTPUT_FILES]
 
 
-def write_sequence_movement(dataset, out_dir, *, n_sides=DEFAULT_N_SIDES):
+def write_sequence_movement(dataset: "Dataset", out_dir: StrPath, *, n_sides: int = DEFAULT_N_SIDES) -> Path:
     """The paper's Fig. 6 for one dataset: local movement of each of its sequences.
 
     Writes ``out_dir/local_movement_sequences_<dataset>.png`` (an extension of
