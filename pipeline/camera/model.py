@@ -82,6 +82,8 @@ class Camera:
     rotation: NDArray[np.float64]
     translation: NDArray[np.float64]
     fisheye: bool = False
+    # The rotation matrix, set once by __post_init__ (every projection needs it).
+    _R: NDArray[np.float64] = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_plain_name("camera name", self.name)
@@ -115,12 +117,13 @@ class Camera:
                              f"but its norm is the rotation angle in radians (at most 2 pi)")
         set_(self, "translation", _frozen_array(np.ravel(self.translation), (3,), f"{what}: translation"))
         check_finite(f"{what}: translation (mm)", self.translation, limit=MAX_TRANSLATION_MM, allow_nan=False)
+        set_(self, "_R", _frozen_array(rodrigues_to_matrix(self.rotation), (3, 3), f"{what}: rotation matrix"))
 
     # -- derived geometry -------------------------------------------------
     @property
     def R(self) -> NDArray[np.float64]:
-        """Rotation matrix world -> camera, shape (3, 3)."""
-        return rodrigues_to_matrix(self.rotation)
+        """Rotation matrix world -> camera, shape (3, 3) (read-only, computed once)."""
+        return self._R
 
     @property
     def center(self) -> NDArray[np.float64]:

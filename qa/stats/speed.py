@@ -30,11 +30,11 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.reconstruction.filtering import butterworth_filter
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_INDEX
+from sportspose.qa.stats.options import DEFAULT_CUTOFF_HZ
 
 if TYPE_CHECKING:
     from sportspose.qa.stats.datasets import Dataset
 
-DEFAULT_CUTOFF_HZ = 6.0
 DEFAULT_ORDER = 4
 
 # Joint group -> (left, right) COCO-17 indices, the order of the output tables.

@@ -47,7 +47,7 @@ def subject_plan(n_subjects, *, seed=0, activities=ACTIVITIES):
 
 
 def write_dataset(out_dir, *, n_subjects, seed=0, activities=ACTIVITIES, reps=1, n_frames=None,
-                  errors=DetectorErrors(), subject_prefix=None, overwrite=False, progress=None):
+                  errors=DetectorErrors(), subject_prefix=None, overwrite=False, progress=None, cameras=7):
     """Write ``n_subjects`` synthetic sessions and ``dataset.toml`` into ``out_dir``.
 
     Parameters
@@ -57,8 +57,8 @@ def write_dataset(out_dir, *, n_subjects, seed=0, activities=ACTIVITIES, reps=1,
     n_subjects : int
     seed : int
         Seeds the rig and, through :func:`subject_plan`, every subject.
-    activities, reps, n_frames, errors, subject_prefix :
-        As :func:`~sportspose.qa.synth.session_writer.write_session`.
+    activities, reps, n_frames, errors, subject_prefix, cameras :
+        As :func:`~sportspose.qa.synth.session_writer.write_session` (``cameras``: the one rig's).
     progress : callable, optional
         Wraps the iterable of subjects (e.g. ``tqdm``).
 
@@ -79,7 +79,8 @@ def write_dataset(out_dir, *, n_subjects, seed=0, activities=ACTIVITIES, reps=1,
              f"name = {toml_string(f'synthetic lab, seed {int(seed)}')}", ""]
     for name, subject_seed, acts in (progress(plan) if progress else plan):
         write_session(out / name, seed=subject_seed, activities=acts, reps=reps, n_frames=n_frames, errors=errors,
-                      subject_prefix=subject_prefix, overwrite=overwrite, subject_name=name, rig_seed=seed)
+                      subject_prefix=subject_prefix, overwrite=overwrite, subject_name=name, rig_seed=seed,
+                      cameras=cameras)
         lines += ["[[session]]", f"name = {toml_string(name)}", f"path = {toml_string(name)}",
                   f"# subject seed {subject_seed}; activities {', '.join(acts)}", ""]
     path = out / "dataset.toml"
