@@ -419,13 +419,13 @@ def test_synth_subjects_writes_a_dataset_of_one_rig(tmp_path, capsys):
 
 
 def test_thread_budget_is_set_per_process(monkeypatch):
-    from sportspose.pipeline.reconstruction import temporal_path, triangulation
+    # (The reconstruction itself runs on one thread since issue 15 dropped its pools.)
     from sportspose.pipeline.threads import THREADS_ENV, thread_budget
 
     monkeypatch.setenv(THREADS_ENV, "1")
-    assert thread_budget() == 1 and temporal_path._workers(17) == 1 and triangulation._chunk_workers(16) == 1
+    assert thread_budget() == 1
     monkeypatch.setenv(THREADS_ENV, "3")
-    assert thread_budget() == 3 and temporal_path._workers(17) == min(3, temporal_path._MAX_THREADS)
+    assert thread_budget() == 3
     for bad in ("0", "-2", "many", ""):
         monkeypatch.setenv(THREADS_ENV, bad)
         assert thread_budget() == len(os.sched_getaffinity(0))

@@ -39,8 +39,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.skeleton import JOINT_INDEX
+from sportspose.qa.stats.options import DEFAULT_N_SIDES
 
-DEFAULT_N_SIDES = 50
 _EPS_MM = 1e-6
 Part = Literal["wrist", "ankle"]
 

@@ -4,7 +4,9 @@ Layout: session.toml, calibration.toml, markerset.toml, trials/<trial>/
 keypoints2d.npz and markers.c3d (written with ezc3d, as Qualisys exports
 them), and ground_truth.npz with the truth the QA is checked against.
 """
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -13,19 +15,19 @@ from sportspose.pipeline.io.exports import write_c3d
 from sportspose.pipeline.io.npz import save_npz
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import atomic_path, write_text_atomic
+from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 from sportspose.protocols.markerset import default_markerset
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.protocols.tomlfile import toml_string
 from sportspose.qa.synth.body import make_subject
 from sportspose.qa.synth.detector import ERROR_KINDS, DetectorErrors
-from sportspose.qa.synth.rig import make_rig
+from sportspose.qa.synth.rig import MAX_CAMERAS, make_rig
 from sportspose.qa.synth.trial import synth_trial, true_protocol_weights
 
 CALIBRATION_TRIALS = (("static_01", "static"), ("rom_01", "range_of_motion"))
 
 
-def _trial_plan(activities, reps):
+def _trial_plan(activities: Iterable[str], reps: int) -> list[tuple[str, str, str]]:
     plan = [(name, "calibration", act) for name, act in CALIBRATION_TRIALS]
     for act in activities:
         for rep in range(1, reps + 1):
@@ -33,7 +35,7 @@ def _trial_plan(activities, reps):
     return plan
 
 
-def _check_out_dir(out_dir, overwrite):
+def _check_out_dir(out_dir: StrPath, overwrite: bool) -> Path:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} exists and is not a folder")
@@ -42,9 +44,11 @@ def _check_out_dir(out_dir, overwrite):
     return out
 
 
-def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=None, errors=DetectorErrors(),
-                  subject_prefix=None, overwrite=False, subject_name="S01", marker_lead=5, progress=None,
-                  rig_seed=None):
+def write_session(out_dir: StrPath, *, seed: int = 0, activities: Iterable[str] = ACTIVITIES, reps: int = 1,
+                  n_frames: int | None = None, errors: DetectorErrors = DetectorErrors(),
+                  subject_prefix: str | None = None, overwrite: bool = False, subject_name: str = "S01",
+                  marker_lead: int = 5, progress: Callable[[Any], Iterable[Any]] | None = None,
+                  rig_seed: int | None = None, cameras: int = 7) -> Path:
     """Write a synthetic session folder and ground_truth.npz.
 
     Parameters
@@ -65,6 +69,9 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         Marker frames before the first markerless frame (``marker_frame_offset``).
     progress : callable, optional
         Wraps the iterable of trials (e.g. ``tqdm``).
+    cameras : int
+        Cameras of the rig: 7 is the paper's lab; another count is spread
+        around the volume on its pattern (``make_rig(layout="ring")``).
     rig_seed : int, optional
         Seeds the camera rig instead of ``seed`` (the subjects of one lab share a rig).
 
@@ -79,10 +86,14 @@ def write_session(out_dir, *, seed=0, activities=ACTIVITIES, reps=1, n_frames=No
         raise InputError(f"unknown activities {', '.join(map(repr, unknown))}; expected some of {', '.join(ACTIVITIES)}")
     if int(reps) < 1:
         raise InputError(f"reps is {reps} but expected at least 1")
+    if isinstance(cameras, bool) or not isinstance(cameras, (int, np.integer)) or not 2 <= cameras <= MAX_CAMERAS:
+        raise InputError(f"cameras is {cameras!r} but expected a whole number of cameras in 2..{MAX_CAMERAS}")
     out.mkdir(parents=True, exist_ok=True)
-    rig = make_rig(seed=seed if rig_seed is None else rig_seed)
+    rig = make_rig(seed=seed if rig_seed is None else rig_seed, n_cams=int(cameras),
+                   layout="paper" if cameras == 7 else "ring")
     subject = make_subject(seed=seed, name=subject_name)
     ms = default_markerset()
+    assert ms.source is not None                # the packaged default is a file
     rig.to_toml(out / "calibration.toml")
     with ms.source.open("rb") as f:
         markerset_bytes = f.read()
