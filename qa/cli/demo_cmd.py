@@ -5,6 +5,7 @@ A clone has ``data_samples/`` (``sportspose synth data_samples --seed 0
 Without it the demo writes that same synthetic session into a temporary
 folder, says so, runs on it and removes it afterwards.
 """
+import argparse
 import os
 import sys
 import tempfile
@@ -20,7 +21,7 @@ DEMO_SEED = 0
 DEMO_FRAMES = 150
 
 
-def default_session():
+def default_session() -> Path | None:
     """The sample session folder, or None.
 
     ``$SPORTSPOSE_DATA_SAMPLES`` when set; otherwise ``data_samples/`` beside
@@ -35,7 +36,7 @@ def default_session():
     return next((c for c in candidates if (c / "session.toml").is_file()), None)
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "demo", help="run reconstruction and QA on the sample session (or a synthetic one), print Table 2",
         description="Run the whole chain on a session: reconstruct every trial that lacks poses3d into "
@@ -56,7 +57,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     import warnings
 
     from sportspose.qa.cli.qa_cmd import print_result
@@ -78,7 +79,7 @@ def run(args):
     return 0
 
 
-def _synthetic_session(stack, frames):
+def _synthetic_session(stack: ExitStack, frames: int) -> Path:
     """Write the demo's synthetic session into a temporary folder that ``stack`` removes."""
     from tqdm import tqdm
 
