@@ -16,23 +16,42 @@ Keypoints are image pixels (OpenCV convention: integer coordinates at pixel
 centres) with confidence in [0, 1], NaN x/y where nothing was detected.
 """
 
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Protocol
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.detection.topdown import load_detector
 from sportspose.pipeline.detection.video import SyncedVideos, find_camera_videos
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import check_output_dir, output_path
+from sportspose.protocols.files import StrPath, check_output_dir, output_path
 from sportspose.protocols.skeleton import N_JOINTS
 
 
-def detect_videos(videos, detector, *, max_frames=None, progress=False):
+class Detector(Protocol):
+    """What :func:`detect_videos` needs of a detector (TopDownDetector and BlazePoseDetector have it)."""
+
+    def detect(self, frames: Sequence[NDArray[np.uint8]], cameras: Sequence[str]) -> ArrayLike:
+        """COCO-17 keypoints ``(n_cams, 17, 3)`` of one synchronised frame."""
+        ...
+
+    def reset(self) -> None:
+        """Forget what was tracked (start of a new trial)."""
+        ...
+
+
+def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_frames: int | None = None,
+                  progress: bool = False) -> tuple[NDArray[np.float64], float]:
     """Detect every frame of synchronised videos.
 
     Parameters
     ----------
     videos : dict of str -> path
         One video per camera, in output order.
-    detector : object with ``detect(frames, cameras)`` and ``reset()``
+    detector : Detector
+        Any object with ``detect(frames, cameras)`` and ``reset()``.
     max_frames : int, optional
 
     Returns
@@ -46,7 +65,7 @@ def detect_videos(videos, detector, *, max_frames=None, progress=False):
     with SyncedVideos(videos, max_frames=max_frames) as vids:
         cameras = vids.cameras
         # Grown frame by frame, not allocated from the container's frame count, which a corrupt header inflates.
-        rows = []
+        rows: list[NDArray[np.float64]] = []
         bar = tqdm(vids, total=len(vids), desc="detect", unit="frame", disable=not progress or None,
                    leave=False)
         for _, frames in bar:
@@ -56,8 +75,9 @@ def detect_videos(videos, detector, *, max_frames=None, progress=False):
     return out, vids.fps
 
 
-def detect_session(session_path, out_dir, *, trial=None, model=None, max_frames=None, progress=False,
-                   detector=None):
+def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None = None,
+                   model: StrPath | None = None, max_frames: int | None = None, progress: bool = False,
+                   detector: Detector | None = None) -> list[Path]:
     """Run detection on the trials of a session that have ``videos``.
 
     Writes ``out_dir/<trial>/keypoints2d.npz`` (FORMATS.md "Detection outputs"),
@@ -75,7 +95,7 @@ def detect_session(session_path, out_dir, *, trial=None, model=None, max_frames=
         ONNX COCO-17 model; default BlazePose.
     max_frames : int, optional
         Only the first frames of each trial (quick looks).
-    detector : object, optional
+    detector : Detector, optional
         A ready detector (overrides ``model``).
 
     Returns
@@ -88,7 +108,7 @@ def detect_session(session_path, out_dir, *, trial=None, model=None, max_frames=
     from sportspose.protocols.session import load_session
 
     session = load_session(session_path)
-    out_dir = check_output_dir(out_dir, (session.root,) + session.inputs)
+    out = check_output_dir(out_dir, (session.root,) + session.inputs)
     if trial is not None:
         trials = [session.trial(trial)]
         if trials[0].videos is None:
@@ -98,12 +118,14 @@ def detect_session(session_path, out_dir, *, trial=None, model=None, max_frames=
         if not trials:
             raise InputError(f"{session.source}: no trial has a 'videos' folder; nothing to detect")
     cameras = CameraGroup.from_toml(session.calibration).names
-    plan = [(t, find_camera_videos(t.videos, cameras)) for t in trials]   # fail before any work
-    detector = detector if detector is not None else load_detector(model)
-    written = []
+    # Fail before any work; every trial left has videos (checked above).
+    plan = [(t, find_camera_videos(t.videos, cameras)) for t in trials if t.videos is not None]
+    if detector is None:
+        detector = load_detector(model)
+    written: list[Path] = []
     for t, videos in plan:
         keypoints, _ = detect_videos(videos, detector, max_frames=max_frames, progress=progress)
-        path = output_path(out_dir, t.name, "keypoints2d.npz")
-        save_keypoints2d(path, keypoints, cameras, fps=session.fps, within=out_dir)
+        path = output_path(out, t.name, "keypoints2d.npz")
+        save_keypoints2d(path, keypoints, cameras, fps=session.fps, within=out)
         written.append(path)
     return written
