@@ -450,8 +450,37 @@ def test_a_hostile_or_broken_manifest_never_skips_work(tmp_path):
     assert not up_to_date(good, {"a": 2}, inputs, tmp_path)                       # other parameters
     assert not up_to_date(good, {"a": 1}, {"dataset:x": dict(inputs["dataset:x"], sha256="ff")}, tmp_path)
     assert not up_to_date(good, {"a": 1}, {**inputs, "dataset:y": inputs["dataset:x"]}, tmp_path)
+    assert not up_to_date(good, {"a": 1}, {"dataset:x": None}, tmp_path)          # an input gone
     (tmp_path / "stats" / "kinematics.csv").unlink()
     assert not up_to_date(good, {"a": 1}, inputs, tmp_path)                       # output gone
     (tmp_path / MANIFEST).write_text("{not json")
     with pytest.raises(InputError, match="not a batch manifest.*--force"):
         load_manifest(tmp_path)
+
+
+def test_a_detect_task_whose_trial_lost_its_videos_fails_with_a_message(dataset, tmp_path):
+    # Planned from a session.toml with videos, run on one without (edited in between): a failed record
+    # naming the trial, not a TypeError that Dask retries and records as "TypeError: expected str ...".
+    from sportspose.protocols.session import load_session
+    from sportspose.qa.batch.tasks import execute
+
+    session = load_session(dataset / "S01")
+    trial = session.trials[0]
+    assert trial.videos is None
+    spec = {"key": f"detect/S01/{trial.name}", "step": "detect", "session": "S01", "trial": trial.name,
+            "session_path": str(session.source), "out": str(tmp_path / "out"), "roots": {}, "previous": None,
+            "force": False, "files": {}, "options": {"detect": {"model": None, "max_frames": None}}}
+    record = execute(spec)
+    assert record["status"] == "failed" and record["outputs"] == {}
+    assert f"trial {trial.name!r} has no 'videos' folder" in record["message"]
+
+
+def test_dataset_report_shows_a_verdict_that_is_not_text_as_missing():
+    # A skipped qa task's summary comes from the manifest on disk, which may hold anything.
+    from sportspose.qa.batch.dataset_report import _verdict, _verdict_class
+
+    for verdict in (3, ["PASS"], {"a": 1}, None):
+        s = {"name": "S01", "summary": {"verdict": verdict}}
+        assert _verdict(s) == "—" and _verdict_class(s) is None
+    s = {"name": "S01", "summary": {"verdict": "FAIL"}}
+    assert _verdict(s) == "FAIL" and _verdict_class(s) == "fail"

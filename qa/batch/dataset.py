@@ -17,11 +17,13 @@ plain names and distinct (also ignoring case, for case-insensitive disks).
 A session whose session.toml cannot be read is kept with its error: the batch
 records it and runs the others.
 """
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 from sportspose.protocols.errors import InputError, check_plain_name, check_text
-from sportspose.protocols.session import load_session
+from sportspose.protocols.files import StrPath
+from sportspose.protocols.session import Session, load_session
 from sportspose.protocols.tomlfile import get_key, read_toml
 
 DATASET_FILE = "dataset.toml"
@@ -37,11 +39,11 @@ class DatasetSession:
 
     name: str
     path: Path
-    session: object = None
+    session: Session | None = None
     error: str | None = None
 
     @property
-    def inputs(self):
+    def inputs(self) -> tuple[Path, ...]:
         """The folder and every file the session declares (outputs may not touch them)."""
         if self.session is None:
             return (self.path,)
@@ -54,15 +56,16 @@ class BatchDataset:
 
     source: Path
     title: str
-    sessions: tuple
+    sessions: tuple[DatasetSession, ...]
 
     @property
-    def inputs(self):
+    def inputs(self) -> tuple[Path, ...]:
+        """dataset.toml (if one) and every session's inputs."""
         return ((self.source,) if self.source.is_file() else ()) + tuple(
             p for s in self.sessions for p in s.inputs)
 
 
-def load_batch_dataset(path):
+def load_batch_dataset(path: StrPath) -> BatchDataset:
     """Find and load the sessions of DATASET (a folder of session folders or a dataset.toml).
 
     Raises
@@ -96,14 +99,14 @@ def load_batch_dataset(path):
                         sessions=tuple(_load(name, folder) for name, folder in entries))
 
 
-def _read_dataset_toml(source):
+def _read_dataset_toml(source: Path) -> tuple[str, list[tuple[str, Path]]]:
     data = read_toml(source, "dataset file")
     title = check_text("key 'name'", get_key(data, "name", str, source=source, default=source.parent.resolve().name),
                        source=source, max_length=200)
     raw = get_key(data, "session", list, source=source, default=[])
     if not raw:
         raise InputError(f"{source}: holds no session: add [[session]] tables with path = \"<session folder>\"")
-    entries = []
+    entries: list[tuple[str, Path]] = []
     for i, item in enumerate(raw):
         where = f"session[{i}]"
         if not isinstance(item, dict):
@@ -120,8 +123,8 @@ def _read_dataset_toml(source):
     return title, entries
 
 
-def _check_names(entries, source):
-    seen = {}
+def _check_names(entries: Iterable[tuple[str, Path]], source: Path) -> None:
+    seen: dict[str, tuple[str, Path]] = {}
     for name, folder in entries:
         check_plain_name("session name", name, source=source)
         key = name.casefold()
@@ -133,7 +136,7 @@ def _check_names(entries, source):
         seen[key] = (name, folder)
 
 
-def _load(name, folder):
+def _load(name: str, folder: Path) -> DatasetSession:
     try:
         return DatasetSession(name=name, path=Path(folder).resolve(), session=load_session(folder))
     except InputError as exc:

@@ -22,14 +22,17 @@ joints (a subject x joint map of the mean error), the camera check per
 subject, and everything that failed or was not scored.
 """
 import html
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any, TypeAlias
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from sportspose.protocols.activities import activity_label
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import write_text_atomic
+from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.camera_check import ALL_TRIALS
 from sportspose.qa.validation.report import _img  # the QA report's embedded PNG, shared
@@ -43,8 +46,14 @@ CAMERA_CHECK_COLUMNS = ("camera", "trial", "points", "mean_px", "median_px", "p9
 _LABELS = {"mean_error_mm": "Mean error", "mpjpe_mm": "MPJPE", "pa_mpjpe_mm": "PA-MPJPE"}
 WORST = 5
 
+_F = NDArray[np.float64]
+SessionFiles: TypeAlias = Mapping[str, Any]
+"""One session's entry of the report's ``files`` (keys in :func:`write_dataset_outputs`)."""
+ReportFiles: TypeAlias = Mapping[str, Any]
+"""``title``, ``sessions`` (a list of :data:`SessionFiles`) and ``stats``, as the runner sends them."""
 
-def _read_table(path, columns):
+
+def _read_table(path: Path, columns: Iterable[str]) -> pd.DataFrame:
     """A CSV the batch wrote, checked: the columns expected, numbers where numbers belong."""
     try:
         table = pd.read_csv(path, keep_default_na=True)
@@ -56,7 +65,7 @@ def _read_table(path, columns):
     return table
 
 
-def _numeric(table, columns, path):
+def _numeric(table: pd.DataFrame, columns: Iterable[str], path: Path) -> pd.DataFrame:
     for c in columns:
         values = pd.to_numeric(table[c], errors="coerce")
         if (values.isna() & table[c].notna() & (table[c].astype(str).str.lower() != "nan")).any():
@@ -67,7 +76,7 @@ def _numeric(table, columns, path):
     return table
 
 
-def dataset_table(per_subject):
+def dataset_table(per_subject: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
     """Table-2 rows per subject, then mean and sd across subjects per activity.
 
     Parameters
@@ -80,7 +89,7 @@ def dataset_table(per_subject):
     pandas.DataFrame
         Columns :data:`TABLE_COLUMNS`.
     """
-    rows = []
+    rows: list[dict[str, Any]] = []
     for subject, table in per_subject.items():
         for rec in table.itertuples(index=False):
             rows.append({"row": "subject", "subject": subject, "activity": rec.activity, "n_subjects": 1,
@@ -88,7 +97,7 @@ def dataset_table(per_subject):
                          **{m: float(getattr(rec, m)) for m in METRICS}})
     subjects = pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
     activities = [a for a in dict.fromkeys(subjects["activity"]) if a != TOTAL]
-    summary = []
+    summary: list[dict[str, Any]] = []
     for activity in activities + ([TOTAL] if (subjects["activity"] == TOTAL).any() else []):
         group = subjects[subjects["activity"] == activity]
         values = {m: group[m].to_numpy(dtype=float) for m in METRICS}
@@ -102,7 +111,7 @@ def dataset_table(per_subject):
     return pd.concat([subjects, pd.DataFrame(summary, columns=list(TABLE_COLUMNS))], ignore_index=True)
 
 
-def joint_errors(per_joint):
+def joint_errors(per_joint: pd.DataFrame) -> _F:
     """Mean error per joint of one subject, frame-weighted over its trials: ndarray (17,), mm."""
     out = np.full(len(JOINT_NAMES), np.nan)
     for j, name in enumerate(JOINT_NAMES):
@@ -114,19 +123,19 @@ def joint_errors(per_joint):
     return out
 
 
-def report_inputs(out, files):
+def report_inputs(out: StrPath, files: ReportFiles) -> list[Path]:
     """The files the report reads (for the manifest's hashes)."""
-    out = Path(out)
-    paths = []
+    root = Path(out)
+    paths: list[Path] = []
     for s in files["sessions"]:
         if s.get("qa") == "done":
-            paths += [out / s["qa_dir"] / "per_activity.csv", out / s["qa_dir"] / "per_joint.csv"]
+            paths += [root / s["qa_dir"] / "per_activity.csv", root / s["qa_dir"] / "per_joint.csv"]
         if s.get("camera_check") == "done":
-            paths.append(out / s["camera_check_dir"] / "camera_check.csv")
+            paths.append(root / s["camera_check_dir"] / "camera_check.csv")
     return paths
 
 
-def write_dataset_outputs(out, files):
+def write_dataset_outputs(out: StrPath, files: ReportFiles) -> list[Path]:
     """Write dataset_table.csv and dataset_report.html into ``out`` (atomically).
 
     Parameters
@@ -139,43 +148,49 @@ def write_dataset_outputs(out, files):
         relative to DIR, the qa ``summary`` (verdict, not_scored) and
         ``failures`` (``[step, trial, message]``); ``stats`` (folder or None).
     """
-    out = Path(out)
-    per_activity, per_joint, cameras = {}, {}, {}
+    root = Path(out)
+    per_activity: dict[str, pd.DataFrame] = {}
+    per_joint: dict[str, pd.DataFrame] = {}
+    cameras: dict[str, pd.DataFrame] = {}
     for s in files["sessions"]:
         if s.get("qa") == "done":
-            path = out / s["qa_dir"] / "per_activity.csv"
+            path = root / s["qa_dir"] / "per_activity.csv"
             per_activity[s["name"]] = _numeric(_read_table(path, PER_ACTIVITY_COLUMNS),
                                                ("n_trials", "n_frames") + METRICS, path)
-            path = out / s["qa_dir"] / "per_joint.csv"
+            path = root / s["qa_dir"] / "per_joint.csv"
             per_joint[s["name"]] = _numeric(_read_table(path, PER_JOINT_COLUMNS), ("n_frames",) + METRICS, path)
         if s.get("camera_check") == "done":
-            path = out / s["camera_check_dir"] / "camera_check.csv"
+            path = root / s["camera_check_dir"] / "camera_check.csv"
             cameras[s["name"]] = _numeric(_read_table(path, CAMERA_CHECK_COLUMNS),
                                           ("points", "mean_px", "median_px", "p90_px"), path)
     table = dataset_table(per_activity)
-    write_text_atomic(out / DATASET_TABLE, table.to_csv(index=False, float_format="%.4f", lineterminator="\n"),
-                      within=out)
-    write_text_atomic(out / DATASET_REPORT, build_dataset_html(files, table, per_joint, cameras), within=out)
-    return [out / DATASET_TABLE, out / DATASET_REPORT]
+    write_text_atomic(root / DATASET_TABLE, table.to_csv(index=False, float_format="%.4f", lineterminator="\n"),
+                      within=root)
+    write_text_atomic(root / DATASET_REPORT, build_dataset_html(files, table, per_joint, cameras), within=root)
+    return [root / DATASET_TABLE, root / DATASET_REPORT]
 
 
 # ---------------------------------------------------------------- HTML
 
 
-def _f(v, digits=1):
+def _f(v: float | None, digits: int = 1) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
 
 
-def _cells(row, classes=None, header=False):
+def _cells(row: Sequence[str], classes: Sequence[str | None] | None = None, header: bool = False) -> str:
     tag = "th" if header else "td"
-    return "<tr>" + "".join(
-        f"<{tag}{' class=' + chr(34) + classes[i] + chr(34) if classes and classes[i] else ''}>{c}</{tag}>"
-        for i, c in enumerate(row)) + "</tr>"
+    return "<tr>" + "".join(_cell(tag, c, classes[i] if classes else None) for i, c in enumerate(row)) + "</tr>"
 
 
-def _table(header, rows, *, cell_classes=None, row_classes=None):
+def _cell(tag: str, content: str, cls: str | None) -> str:
+    return f"<{tag}{' class=' + chr(34) + cls + chr(34) if cls else ''}>{content}</{tag}>"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], *,
+           cell_classes: Sequence[Sequence[str | None] | None] | None = None,
+           row_classes: Sequence[str] | None = None) -> str:
     """An HTML table; cells are already escaped HTML."""
-    body = []
+    body: list[str] = []
     for i, r in enumerate(rows):
         tr = _cells(r, cell_classes[i] if cell_classes else None)
         if row_classes and row_classes[i]:
@@ -184,7 +199,7 @@ def _table(header, rows, *, cell_classes=None, row_classes=None):
     return f"<table><thead>{_cells(header, header=True)}</thead><tbody>{''.join(body)}</tbody></table>"
 
 
-def _errors_figure(table, subjects):
+def _errors_figure(table: pd.DataFrame, subjects: Sequence[str]) -> bytes:
     """Grouped bars: per activity (and Total) one bar per subject, a panel per metric."""
     from matplotlib.figure import Figure
 
@@ -214,7 +229,8 @@ def _errors_figure(table, subjects):
     return _png(fig)
 
 
-def _heatmap(values, rows, cols, *, title, unit, flagged=None):
+def _heatmap(values: _F, rows: Sequence[str], cols: Sequence[str], *, title: str, unit: str,
+             flagged: NDArray[np.bool_] | None = None) -> bytes:
     """A subject x column map of ``values`` (rows x cols), numbers written in the cells."""
     from matplotlib.figure import Figure
 
@@ -251,7 +267,8 @@ td.incomplete,td.missing{background:#fff1cc;color:#7a4b00}img{max-width:100%;dis
 """
 
 
-def build_dataset_html(files, table, per_joint, cameras):
+def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mapping[str, pd.DataFrame],
+                       cameras: Mapping[str, pd.DataFrame]) -> str:
     """The dataset report as one HTML string (sections in the module docstring)."""
     sessions = files["sessions"]
     scored = [s for s in sessions if s["name"] in set(table["subject"])]
@@ -266,7 +283,9 @@ def build_dataset_html(files, table, per_joint, cameras):
     header = ["", *(_link(s) for s in scored), "mean", "sd"]
     verdict_row = ["verdict", *(_verdict(s) for s in scored), "", ""]
     verdict_cls = [None, *(_verdict_class(s) for s in scored), None, None]
-    body, body_cls, row_cls = [verdict_row], [verdict_cls], [""]
+    body: list[list[str]] = [verdict_row]
+    body_cls: list[list[str | None] | None] = [verdict_cls]
+    row_cls = [""]
     subj = table[table["row"] == "subject"]
     activities = list(dict.fromkeys(subj["activity"]))
     for activity in activities:
@@ -306,7 +325,7 @@ def build_dataset_html(files, table, per_joint, cameras):
         labels = [n for n in names if n in per_joint]
         mean_joint = np.array([np.nanmean(c) if np.isfinite(c).any() else np.nan for c in grid.T])
         order = [j for j in np.argsort(-np.nan_to_num(mean_joint, nan=-np.inf)) if np.isfinite(mean_joint[j])]
-        jrows = []
+        jrows: list[tuple[str, str, str, str]] = []
         for j in order[:WORST]:
             col = grid[:, j]
             k = int(np.nanargmax(col))
@@ -323,7 +342,7 @@ def build_dataset_html(files, table, per_joint, cameras):
 
     # Failures and what was not scored.
     parts.append("<h2>Failed or not scored</h2>")
-    items = []
+    items: list[str] = []
     for s in sessions:
         for step, trial, message in s.get("failures", []):
             where = f"{s['name']}" + (f" / {trial}" if trial else "")
@@ -339,12 +358,12 @@ def build_dataset_html(files, table, per_joint, cameras):
                      f'<a href="{html.escape(files["stats"])}/kinematics.csv">kinematics.csv</a>, '
                      f'<a href="{html.escape(files["stats"])}/speed_cdf.png">speed CDF</a>, '
                      f'<a href="{html.escape(files["stats"])}/local_movement.png">local movement</a>.</p>')
-    body = "\n".join(parts)
+    text = "\n".join(parts)
     return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>Dataset report {title}"
-            f"</title><style>{_CSS}</style></head><body>\n{body}\n</body></html>\n")
+            f"</title><style>{_CSS}</style></head><body>\n{text}\n</body></html>\n")
 
 
-def _link(s):
+def _link(s: SessionFiles) -> str:
     name = html.escape(s["name"])
     if s.get("qa") != "done":
         return name
@@ -352,17 +371,17 @@ def _link(s):
     return f'<a href="{href}">{name}</a>'
 
 
-def _verdict(s):
+def _verdict(s: SessionFiles) -> str:
     v = (s.get("summary") or {}).get("verdict")
-    return html.escape(v) if v else "—"
+    return html.escape(v) if isinstance(v, str) and v else "—"
 
 
-def _verdict_class(s):
+def _verdict_class(s: SessionFiles) -> str | None:
     v = (s.get("summary") or {}).get("verdict")
-    return {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete"}.get(v)
+    return {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete"}.get(v) if isinstance(v, str) else None
 
 
-def _worst_joint(per_joint):
+def _worst_joint(per_joint: pd.DataFrame | None) -> str:
     if per_joint is None:
         return "n/a"
     errs = joint_errors(per_joint)
@@ -372,7 +391,7 @@ def _worst_joint(per_joint):
     return f"{html.escape(JOINT_NAMES[j].replace('_', ' '))} ({_f(errs[j])})"
 
 
-def _camera_section(sessions, cameras):
+def _camera_section(sessions: Sequence[SessionFiles], cameras: Mapping[str, pd.DataFrame]) -> str:
     if not cameras:
         ran = [s for s in sessions if s.get("camera_check") not in (None, "none")]
         why = "failed for every session (see below)" if ran else "was not run (the check-cameras step)"
@@ -394,7 +413,7 @@ def _camera_section(sessions, cameras):
             flagged[i, j] = bool((rows["flag"].astype(str) == "outlier").any())
     dirs = {s["name"]: s.get("camera_check_dir") for s in sessions}
 
-    def link(n):
+    def link(n: str) -> str:
         report = dirs.get(n) and f"{dirs[n]}/report.html"
         return f'<a href="{html.escape(report)}">{html.escape(n)}</a>' if report else html.escape(n)
 

@@ -17,13 +17,22 @@ Output layout under DIR::
     dataset_table.csv, dataset_report.html                   report
     batch_manifest.json, batch_errors.csv                    the runner
 """
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Final, Literal, TypeAlias, get_args
 
 from sportspose.protocols.errors import InputError
+from sportspose.protocols.files import StrPath
+from sportspose.protocols.session import Session
 
-STEPS = ("detect", "reconstruct", "qa", "check-cameras", "stats")
-REPORT = "report"
+if TYPE_CHECKING:
+    from sportspose.qa.batch.dataset import BatchDataset
+
+Step: TypeAlias = Literal["detect", "reconstruct", "qa", "check-cameras", "stats"]
+TaskStep: TypeAlias = Step | Literal["report"]
+STEPS: tuple[Step, ...] = get_args(Step)
+REPORT: Final = "report"
 SESSIONS = "sessions"
 
 
@@ -32,37 +41,38 @@ class Task:
     """One node of the graph; ``deps`` are the keys it waits for."""
 
     key: str
-    step: str
+    step: TaskStep
     session: str | None = None
     trial: str | None = None
-    deps: tuple = ()
+    deps: tuple[str, ...] = ()
 
 
-def session_dir(out, session):
+def session_dir(out: StrPath, session: str) -> Path:
+    """``DIR/sessions/<session>``; the files of each step lie below it (the module docstring)."""
     return Path(out) / SESSIONS / session
 
 
-def keypoints2d_output(out, session, trial):
+def keypoints2d_output(out: StrPath, session: str, trial: str) -> Path:
     return session_dir(out, session) / "keypoints2d" / trial / "keypoints2d.npz"
 
 
-def poses3d_output(out, session, trial):
+def poses3d_output(out: StrPath, session: str, trial: str) -> Path:
     return session_dir(out, session) / "poses3d" / trial / "poses3d.npz"
 
 
-def qa_dir(out, session):
+def qa_dir(out: StrPath, session: str) -> Path:
     return session_dir(out, session) / "qa"
 
 
-def camera_check_dir(out, session):
+def camera_check_dir(out: StrPath, session: str) -> Path:
     return session_dir(out, session) / "camera_check"
 
 
-def stats_dir(out):
+def stats_dir(out: StrPath) -> Path:
     return Path(out) / "stats"
 
 
-def parse_steps(text, available=STEPS):
+def parse_steps(text: str, available: Collection[str] = STEPS) -> tuple[Step, ...]:
     """``"detect,reconstruct"`` -> the steps in graph order; InputError names an unknown one."""
     given = [s.strip() for s in str(text).split(",") if s.strip()]
     unknown = [s for s in given if s not in STEPS]
@@ -75,24 +85,26 @@ def parse_steps(text, available=STEPS):
     return tuple(s for s in STEPS if s in given)
 
 
-def has_markers(session):
+def has_markers(session: Session) -> bool:
+    """True if a calibration or evaluation trial of ``session`` has markers (qa has something to score)."""
     return any(t.markers is not None and t.kind in ("calibration", "evaluation") for t in session.trials)
 
 
-def plan_tasks(dataset, steps):
+def plan_tasks(dataset: "BatchDataset", steps: Collection[str]) -> list[Task]:
     """The tasks of ``steps`` over the loaded sessions of ``dataset``, dependencies before dependents.
 
     Sessions whose session.toml failed to load get no tasks (the runner records them).
     """
-    tasks = []
-    recon_keys, session_keys = [], []
+    tasks: list[Task] = []
+    recon_keys: list[str] = []
+    session_keys: list[str] = []
     for entry in dataset.sessions:
         s = entry.session
         if s is None:
             continue
-        trial_keys = []
+        trial_keys: list[str] = []
         for t in s.trials:
-            deps = ()
+            deps: tuple[str, ...] = ()
             if "detect" in steps and t.videos is not None:
                 key = f"detect/{entry.name}/{t.name}"
                 tasks.append(Task(key, "detect", entry.name, t.name))

@@ -25,15 +25,24 @@ import io
 import logging
 import uuid
 import warnings
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import check_output_dir, write_text_atomic
+from sportspose.protocols.files import StrPath, check_output_dir, write_text_atomic
 from sportspose.qa.batch import plan
-from sportspose.qa.batch.dataset import load_batch_dataset
-from sportspose.qa.batch.manifest import MANIFEST, load_manifest, write_manifest
-from sportspose.qa.batch.tasks import available_steps, execute, one_line, qa_options
+from sportspose.qa.batch.dataset import BatchDataset, load_batch_dataset
+from sportspose.qa.batch.manifest import MANIFEST, Record, load_manifest, write_manifest
+from sportspose.qa.batch.tasks import Spec, available_steps, execute, one_line, qa_options
+
+if TYPE_CHECKING:
+    from dask.typing import Key
+    from distributed import Client, Future, as_completed
+    from tqdm import tqdm
+
+    from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams
 
 ERRORS = "batch_errors.csv"
 ERROR_COLUMNS = ("session", "trial", "step", "message")
@@ -48,12 +57,12 @@ class BatchOptions:
 
     model: str | None = None
     max_frames: int | None = None
-    reconstruction: object = None
-    qa: dict = field(default_factory=qa_options)
-    stats: dict = field(default_factory=dict)
-    check_cameras: dict = field(default_factory=dict)
+    reconstruction: "ReconstructionParams | None" = None
+    qa: dict[str, Any] = field(default_factory=qa_options)
+    stats: dict[str, Any] = field(default_factory=dict)
+    check_cameras: dict[str, Any] = field(default_factory=dict)
 
-    def per_step(self, steps=()):
+    def per_step(self, steps: Collection[str] = ()) -> dict[str, dict[str, Any]]:
         """Options per step; with a check-cameras step, qa leaves the rig check to it (run once per session)."""
         from dataclasses import asdict
 
@@ -62,10 +71,10 @@ class BatchOptions:
         from sportspose.qa.stats.local_movement import DEFAULT_N_SIDES
         from sportspose.qa.stats.speed import DEFAULT_CUTOFF_HZ
 
-        stats = {"n_poses": DEFAULT_N_POSES, "seed": 0, "subsample": True, "n_sides": DEFAULT_N_SIDES,
+        stats: dict[str, Any] = {"n_poses": DEFAULT_N_POSES, "seed": 0, "subsample": True, "n_sides": DEFAULT_N_SIDES,
                  "cutoff_hz": DEFAULT_CUTOFF_HZ}
         stats.update(self.stats)
-        check = {"min_confidence": None, "ablation": True}
+        check: dict[str, Any] = {"min_confidence": None, "ablation": True}
         check.update(self.check_cameras)
         qa = dict(self.qa, camera_check=False) if "check-cameras" in steps else dict(self.qa)
         return {"detect": {"model": str(Path(self.model).resolve()) if self.model else None,
@@ -79,17 +88,21 @@ class BatchResult:
     """What a run did: every task's record (this run's), counts and failures."""
 
     out: Path
-    records: dict
-    failures: list
-    counts: dict
+    records: dict[str, Record]
+    failures: list[tuple[str, str, str, str]]
+    """``(session, trial, step, message)``, the rows of batch_errors.csv."""
+    counts: dict[str, int]
 
     @property
-    def exit_code(self):
+    def exit_code(self) -> int:
+        """1 if anything failed, else 0."""
         return 1 if self.failures else 0
 
 
-def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=None, force=False,
-              options=None, progress=True, echo=print):
+def run_batch(dataset: StrPath, out: StrPath, *, steps: Iterable[plan.Step] | None = None, workers: int | None = None,
+              scheduler: str | None = None, client: "Client | None" = None, force: bool = False,
+              options: BatchOptions | None = None, progress: bool = True,
+              echo: Callable[[str], object] = print) -> BatchResult:
     """Run ``steps`` over every session of ``dataset`` on Dask; write DIR's files.
 
     Parameters
@@ -124,8 +137,8 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
     if options.model is not None and not Path(options.model).is_file():
         raise InputError(f"--model {options.model}: file not found")
     check_output_dir(out, ds.inputs + ((Path(options.model),) if options.model else ()))
-    steps = tuple(steps) if steps is not None else available_steps()
-    tasks = plan.plan_tasks(ds, steps)
+    chosen = tuple(steps) if steps is not None else available_steps()
+    tasks = plan.plan_tasks(ds, chosen)
     try:
         manifest = load_manifest(out)
     except InputError:
@@ -134,7 +147,7 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
         manifest = {}                              # --force: an unreadable manifest is replaced
     out.mkdir(parents=True, exist_ok=True)
     out = out.resolve()
-    driver = _Driver(ds, out, tasks, manifest, options, steps=steps, force=force)
+    driver = _Driver(ds, out, tasks, manifest, options, steps=chosen, force=force)
     with _connect(client, scheduler, workers, echo) as dask_client:
         driver.run(dask_client, progress=progress)
     result = BatchResult(out, driver.records, driver.failures, driver.counts)
@@ -150,7 +163,8 @@ def run_batch(dataset, out, *, steps=None, workers=None, scheduler=None, client=
 
 
 @contextlib.contextmanager
-def _connect(client, scheduler, workers, echo):
+def _connect(client: "Client | None", scheduler: str | None, workers: int | None,
+             echo: Callable[[str], object]) -> Iterator["Client"]:
     if client is not None:
         yield client
         return
@@ -197,26 +211,29 @@ def _connect(client, scheduler, workers, echo):
 class _Driver:
     """The client's walk over the graph: readiness, specs, records, the manifest and the error list."""
 
-    def __init__(self, ds, out, tasks, manifest, options, *, steps, force):
+    _bar: "tqdm"
+
+    def __init__(self, ds: BatchDataset, out: Path, tasks: list[plan.Task], manifest: Mapping[str, Record],
+                 options: BatchOptions, *, steps: Collection[str], force: bool) -> None:
         self.ds, self.out, self.tasks, self.force = ds, out, tasks, force
         self.by_key = {t.key: t for t in tasks}
         self.entries = {e.name: e for e in ds.sessions}
         self.manifest = dict(manifest)       # every record, this run's replacing the last run's
         self.previous = manifest
         self.options = options.per_step(steps)
-        self.records = {}                     # this run's
-        self.failures = []
+        self.records: dict[str, Record] = {}                     # this run's
+        self.failures: list[tuple[str, str, str, str]] = []
         self.counts = {"ran": 0, "skipped": 0, "failed": 0}
         self.token = uuid.uuid4().hex[:8]
         root = ds.source.parent if ds.source.is_file() else ds.source
         self.roots = {"out": str(out), "dataset": str(Path(root).resolve())}
         for e in ds.sessions:
             if e.session is None:
-                self.failures.append((e.name, "", "session", e.error))
+                self.failures.append((e.name, "", "session", e.error or ""))
                 self.counts["failed"] += 1
 
     # ------------------------------------------------------------ the walk
-    def run(self, client, *, progress):
+    def run(self, client: "Client", *, progress: bool) -> None:
         from distributed import as_completed
         from tqdm import tqdm
 
@@ -224,7 +241,7 @@ class _Driver:
         self._bar = bar
         self._postfix()
         waiting = list(self.tasks)
-        futures = {}
+        futures: dict[Key, plan.Task] = {}
         ac = as_completed()
         try:
             waiting = self._submit_ready(client, waiting, futures, ac)
@@ -242,8 +259,9 @@ class _Driver:
                     client.cancel(fut)
             self._save()
 
-    def _submit_ready(self, client, waiting, futures, ac):
-        still = []
+    def _submit_ready(self, client: "Client", waiting: list[plan.Task], futures: dict["Key", plan.Task],
+                      ac: "as_completed") -> list[plan.Task]:
+        still: list[plan.Task] = []
         for task in waiting:
             if not all(d in self.records for d in task.deps):
                 still.append(task)
@@ -260,7 +278,7 @@ class _Driver:
             return self._submit_ready(client, still, futures, ac)   # tasks finished without a worker
         return still
 
-    def _collect(self, task, fut):
+    def _collect(self, task: plan.Task, fut: "Future[Record]") -> Record:
         if fut.status == "finished":
             return fut.result()
         exc = fut.exception()
@@ -271,7 +289,7 @@ class _Driver:
             msg = f"{type(exc).__name__}: {one_line(exc)} (after {RETRIES + 1} attempts)"
         return self._not_run(task, msg, action="ran")
 
-    def _finish(self, task, record):
+    def _finish(self, task: plan.Task, record: Record) -> None:
         self.records[task.key] = record
         self.manifest[task.key] = record
         if record["status"] == "failed":
@@ -283,11 +301,11 @@ class _Driver:
         self._bar.update(1)
         self._postfix()
 
-    def _postfix(self):
+    def _postfix(self) -> None:
         c = self.counts
         self._bar.set_postfix_str(f"done={c['ran']} skipped={c['skipped']} failed={c['failed']}", refresh=False)
 
-    def _save(self):
+    def _save(self) -> None:
         write_manifest(self.out, self.ds.source, self.manifest)
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
@@ -297,45 +315,50 @@ class _Driver:
 
     # ------------------------------------------------------------ specs
     @staticmethod
-    def _not_run(task, message, *, action="not-run"):
+    def _not_run(task: plan.Task, message: str, *, action: str = "not-run") -> Record:
         return {"step": task.step, "session": task.session, "trial": task.trial, "status": "failed",
                 "action": action, "message": message, "params": {}, "inputs": {}, "outputs": {}, "summary": {}}
 
-    def _outputs(self, key):
+    def _outputs(self, key: str) -> list[str] | None:
         rec = self.records.get(key)
         if rec is None or rec["status"] != "done":
             return None
         return [str(self.out / rel) for rel in rec["outputs"]]
 
-    def _failed_trials(self, session):
+    def _failed_trials(self, session: str | None) -> list[str]:
         return sorted({r["trial"] for k, r in self.records.items()
                        if r["session"] == session and r["trial"] and r["status"] == "failed"})
 
-    def _spec(self, task):
-        entry = self.entries.get(task.session)
-        spec = {"key": task.key, "step": task.step, "session": task.session, "trial": task.trial,
-                "session_path": str(entry.session.source) if entry else None, "out": str(self.out),
-                "options": self.options, "force": self.force, "roots": self.roots,
-                "previous": None if self.force else self.previous.get(task.key), "files": {}}
+    def _spec(self, task: plan.Task) -> Spec | Record:
+        # Tasks of a session are planned only for sessions that loaded (plan_tasks).
+        entry = self.entries.get(task.session) if task.session is not None else None
+        session = entry.session if entry is not None else None
+        files: dict[str, Any] = {}
+        spec: Spec = {"key": task.key, "step": task.step, "session": task.session, "trial": task.trial,
+                      "session_path": str(session.source) if session is not None else None, "out": str(self.out),
+                      "options": self.options, "force": self.force, "roots": self.roots,
+                      "previous": None if self.force else self.previous.get(task.key), "files": files}
         if task.step == "reconstruct" and task.deps:
             outs = self._outputs(task.deps[0])
             if outs is None:
                 return self._not_run(task, f"not run: detect of {task.trial} failed")
-            spec["files"]["keypoints2d"] = outs[0]
+            files["keypoints2d"] = outs[0]
         elif task.step == "qa":
-            needed = {t.name for t in entry.session.trials
+            assert session is not None
+            needed = {t.name for t in session.trials
                       if t.markers is not None and t.kind in ("calibration", "evaluation")}
             failed = sorted(needed & set(self._failed_trials(task.session)))
             if failed:
                 return self._not_run(task, f"not run: the earlier steps of trial(s) {', '.join(failed)} failed")
-            spec["files"]["poses3d"] = {self.by_key[d].trial: self._outputs(d)[0] for d in task.deps
-                                        if d.startswith("reconstruct/") and self._outputs(d)}
+            files["poses3d"] = {self.by_key[d].trial: outs[0] for d in task.deps
+                                if d.startswith("reconstruct/") and (outs := self._outputs(d))}
         elif task.step == "check-cameras":
-            spec["files"]["keypoints2d"] = {self.by_key[d].trial: self._outputs(d)[0] for d in task.deps
-                                            if d.startswith("detect/") and self._outputs(d)}
-            spec["files"]["failed"] = self._failed_trials(task.session)
+            files["keypoints2d"] = {self.by_key[d].trial: outs[0] for d in task.deps
+                                    if d.startswith("detect/") and (outs := self._outputs(d))}
+            files["failed"] = self._failed_trials(task.session)
         elif task.step == "stats":
-            datasets, failed = {}, []
+            datasets: dict[str | None, list[list[str | None]]] = {}
+            failed = []
             for d in task.deps:
                 t = self.by_key[d]
                 outs = self._outputs(d)
@@ -348,13 +371,13 @@ class _Driver:
             spec["files"] = self._report_files()
         return spec
 
-    def _report_files(self):
-        sessions = []
+    def _report_files(self) -> dict[str, Any]:
+        sessions: list[dict[str, Any]] = []
         for e in self.ds.sessions:
             failures = [[step, trial, msg] for s, trial, step, msg in self.failures if s == e.name]
-            item = {"name": e.name, "subject": e.session.subject if e.session else "", "failures": failures,
-                    "qa_dir": plan.qa_dir(".", e.name).as_posix(),
-                    "camera_check_dir": plan.camera_check_dir(".", e.name).as_posix()}
+            item: dict[str, Any] = {"name": e.name, "subject": e.session.subject if e.session else "",
+                                    "failures": failures, "qa_dir": plan.qa_dir(".", e.name).as_posix(),
+                                    "camera_check_dir": plan.camera_check_dir(".", e.name).as_posix()}
             for step, label in (("qa", "qa"), ("check-cameras", "camera_check")):
                 rec = self.records.get(f"{step}/{e.name}")
                 item[label] = "none" if rec is None else rec["status"]

@@ -21,21 +21,32 @@ import json
 import os
 import time
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from sportspose.protocols.errors import InputError
+from sportspose.protocols.files import StrPath
 from sportspose.qa.batch import plan
-from sportspose.qa.batch.manifest import input_states, output_states, up_to_date
+from sportspose.qa.batch.manifest import Record, input_states, output_states, up_to_date
+
+if TYPE_CHECKING:
+    from sportspose.protocols.session import Session, Trial
+    from sportspose.qa.validation.report import Thresholds
+
+Spec: TypeAlias = dict[str, Any]
+"""A task's spec, JSON-able (keys in :func:`execute`)."""
+Summary: TypeAlias = dict[str, Any]
 
 
-def _json(value):
+def _json(value: Any) -> Any:
     """``value`` as it reads back from JSON (tuples as lists), so records compare equal across runs."""
     return json.loads(json.dumps(value, sort_keys=True))
 
 
-def one_line(exc):
-    """An exception as one line: its message, newlines folded."""
+def one_line(exc: BaseException | str) -> str:
+    """An exception (or a warning's message) as one line: its message, newlines folded."""
     text = str(exc).strip() or type(exc).__name__
     return " ".join(text.split())
 
@@ -43,11 +54,12 @@ def one_line(exc):
 class Work:
     """What a step will read and write, and the call that does it (returning a summary dict)."""
 
-    def __init__(self, inputs, params, outputs, run):
+    def __init__(self, inputs: Iterable[StrPath], params: Any, outputs: Iterable[Path],
+                 run: Callable[[], Summary]) -> None:
         self.inputs, self.params, self.outputs, self.run = list(inputs), _json(params), list(outputs), run
 
 
-def execute(spec):
+def execute(spec: Spec) -> Record:
     """Run (or skip) one task; the manifest record of what happened.
 
     Parameters
@@ -66,8 +78,8 @@ def execute(spec):
     from sportspose.pipeline.threads import THREADS_ENV
 
     start = time.perf_counter()
-    record = {"step": spec["step"], "session": spec.get("session"), "trial": spec.get("trial")}
-    previous = spec.get("previous")
+    record: Record = {"step": spec["step"], "session": spec.get("session"), "trial": spec.get("trial")}
+    previous: Record | None = spec.get("previous")
     # One task per worker thread: the pipeline's own thread pools would only contend with the
     # other workers (the results do not depend on it).
     os.environ[THREADS_ENV] = "1"
@@ -77,7 +89,8 @@ def execute(spec):
             work = _STEPS[spec["step"]](spec)
             inputs = input_states(work.inputs, (previous or {}).get("inputs"), spec.get("roots"))
             record.update(params=work.params, inputs=inputs)
-            if not spec.get("force") and up_to_date(previous, work.params, inputs, spec["out"]):
+            if not spec.get("force") and previous is not None and up_to_date(previous, work.params, inputs,
+                                                                               spec["out"]):
                 record.update(status="done", action="skipped", outputs=previous["outputs"],
                               summary=previous.get("summary", {}), message="")
                 record["seconds"] = round(time.perf_counter() - start, 3)
@@ -98,7 +111,7 @@ def execute(spec):
     return record
 
 
-def _message(exc):
+def _message(exc: OSError | InputError) -> str:
     if isinstance(exc, InputError):
         return one_line(exc)
     if isinstance(exc, FileNotFoundError):
@@ -107,13 +120,13 @@ def _message(exc):
     return f"{exc.strerror or one_line(exc)}{where}"
 
 
-def _session(spec):
+def _session(spec: Spec) -> "Session":
     from sportspose.protocols.session import load_session
 
     return load_session(spec["session_path"])
 
 
-def _detect(spec):
+def _detect(spec: Spec) -> Work:
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.detection.detect import detect_session
     from sportspose.pipeline.detection.video import find_camera_videos
@@ -121,13 +134,17 @@ def _detect(spec):
     session = _session(spec)
     trial = session.trial(spec["trial"])
     opts = spec["options"]["detect"]
+    source = session.source
+    assert source is not None           # load_session sets it
+    if trial.videos is None:            # planned with videos; the session.toml changed since
+        raise InputError(f"{session.source}: trial {trial.name!r} has no 'videos' folder")
     cameras = CameraGroup.from_toml(session.calibration).names
     videos = find_camera_videos(trial.videos, cameras)
     model = opts.get("model")
     out = plan.keypoints2d_output(spec["out"], spec["session"], trial.name).parents[1]
 
-    def run():
-        (path,) = detect_session(session.source, out, trial=trial.name, model=model,
+    def run() -> Summary:
+        (path,) = detect_session(source, out, trial=trial.name, model=model,
                                  max_frames=opts.get("max_frames"))
         return {"keypoints2d": str(path)}
 
@@ -137,7 +154,7 @@ def _detect(spec):
     return Work(inputs, params, [out / trial.name / "keypoints2d.npz"], run)
 
 
-def effective_keypoints2d(spec, trial):
+def effective_keypoints2d(spec: Spec, trial: "Trial") -> Path:
     """The keypoints2d a trial's reconstruction reads: this batch's detection, else the session's.
 
     A trial that only gives videos takes an earlier batch's detection under
@@ -155,7 +172,7 @@ def effective_keypoints2d(spec, trial):
                      "run the batch with the detect step (--steps detect,reconstruct,...)")
 
 
-def _reconstruct(spec):
+def _reconstruct(spec: Spec) -> Work:
     from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_session
 
     session = _session(spec)
@@ -165,8 +182,8 @@ def _reconstruct(spec):
     params = ReconstructionParams(**spec["options"]["reconstruct"])
     out = plan.poses3d_output(spec["out"], spec["session"], trial.name).parents[1]
 
-    def run():
-        findings = []
+    def run() -> Summary:
+        findings: list[str] = []
         reconstruct_session(session, out, trials=[trial.name], params=params, progress=False, log=findings.append)
         return {"findings": findings}
 
@@ -175,7 +192,7 @@ def _reconstruct(spec):
                 [out / trial.name / "poses3d.npz"], run)
 
 
-def _qa(spec):
+def _qa(spec: Spec) -> Work:
     from sportspose.qa.validation.report import Thresholds
     from sportspose.qa.validation.workbench import run_qa
 
@@ -192,10 +209,10 @@ def _qa(spec):
         inputs += [t.poses3d] if t.poses3d is not None else [t.keypoints2d, session.calibration]
     if opts.get("camera_check"):          # qa's own rig check reads every trial's keypoints2d
         inputs += [session.calibration] + [t.keypoints2d for t in session.trials]
-    inputs = [p for p in dict.fromkeys(inputs) if p is not None]
+    read = [p for p in dict.fromkeys(inputs) if p is not None]
     outputs = [out / name for name in ("per_activity.csv", "per_joint.csv", "protocol_fit.csv", "report.html")]
 
-    def run():
+    def run() -> Summary:
         result = run_qa(session, out, thresholds=thresholds, progress=False, **opts)
         outputs.extend(Path(p) for p in result.files.values() if Path(p) not in outputs)
         outputs.extend(p for p in sorted((out / "poses3d").rglob("poses3d.npz")) if p not in outputs)
@@ -203,10 +220,10 @@ def _qa(spec):
         return {"subject": session.subject, "verdict": v.status, "line": v.line(),
                 "not_scored": list(v.not_scored), "notes": list(result.warnings)}
 
-    return Work(inputs, {"qa": spec["options"]["qa"], "poses3d": sorted(poses)}, outputs, run)
+    return Work(read, {"qa": spec["options"]["qa"], "poses3d": sorted(poses)}, outputs, run)
 
 
-def _stats(spec):
+def _stats(spec: Spec) -> Work:
     from sportspose.qa.stats.compute import OUTPUT_FILES, compute_stats, write_stats
     from sportspose.qa.stats.datasets import poses3d_dataset
 
@@ -218,7 +235,7 @@ def _stats(spec):
     opts = spec["options"]["stats"]
     out = plan.stats_dir(spec["out"])
 
-    def run():
+    def run() -> Summary:
         datasets = [poses3d_dataset(name, sorted(trials)) for name, trials in named]
         result = compute_stats(datasets, progress=False, **opts)
         write_stats(result, out)
@@ -230,20 +247,20 @@ def _stats(spec):
     return Work(inputs, params, [out / f for f in OUTPUT_FILES], run)
 
 
-def _report(spec):
+def _report(spec: Spec) -> Work:
     from sportspose.qa.batch.dataset_report import DATASET_FILES, report_inputs, write_dataset_outputs
 
     files = spec["files"]
     out = Path(spec["out"])
 
-    def run():
+    def run() -> Summary:
         write_dataset_outputs(out, files)
         return {}
 
     return Work(report_inputs(out, files), {"files": files}, [out / f for f in DATASET_FILES], run)
 
 
-def _check_cameras(spec):
+def _check_cameras(spec: Spec) -> Work:
     from sportspose.qa.validation.camera_report import check_session_cameras
 
     session = _session(spec)
@@ -259,27 +276,29 @@ def _check_cameras(spec):
     names = [t.name for t in trials]
     outputs = [out / f for f in ("camera_check.csv", "camera_check_joints.csv", "report.html")]
 
-    def run():
+    def run() -> Summary:
         # every trial with keypoints2d, as the command does; named only when some are left out
         check, _, written = check_session_cameras(session, out, trials=names if failed else None, progress=False,
                                                   **opts)
         outputs.extend(p for p in written.values() if p not in outputs)
         return {"flagged": list(check.flagged), "left_out": sorted(failed), "notes": list(check.notes)}
 
-    inputs = [session.calibration] + [t.keypoints2d for t in trials]
+    inputs = [session.calibration] + [t.keypoints2d for t in trials if t.keypoints2d is not None]   # all of them
     return Work(inputs, {"check": opts, "trials": names}, outputs, run)
 
 
-def available_steps():
+def available_steps() -> tuple[plan.Step, ...]:
     """The steps of :data:`.plan.STEPS` (each has its command in this installation)."""
     return plan.STEPS
 
 
-_STEPS = {"detect": _detect, "reconstruct": _reconstruct, "qa": _qa, "check-cameras": _check_cameras,
-          "stats": _stats, plan.REPORT: _report}
+_STEPS: dict[str, Callable[[Spec], Work]] = {
+    "detect": _detect, "reconstruct": _reconstruct, "qa": _qa, "check-cameras": _check_cameras, "stats": _stats,
+    plan.REPORT: _report}
 
 
-def qa_options(*, thresholds=None, resample_markers=False, strip_prefix=True, max_lag=10, camera_check=True):
+def qa_options(*, thresholds: "Thresholds | None" = None, resample_markers: bool = False, strip_prefix: bool = True,
+               max_lag: int = 10, camera_check: bool = True) -> dict[str, Any]:
     """The ``qa`` options of a batch, as the spec carries them (``camera_check``: ``qa``'s own rig check)."""
     from sportspose.qa.validation.report import Thresholds
 
