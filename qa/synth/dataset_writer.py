@@ -12,42 +12,49 @@ each a session of :func:`.session_writer.write_session` with
 
 and ``out/dataset.toml`` (README: "Datasets") listing them with their names.
 """
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import TypeAlias
 
 import numpy as np
 
 from sportspose.protocols.activities import ACTIVITIES
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import write_text_atomic
+from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.tomlfile import toml_string
 from sportspose.qa.synth.detector import DetectorErrors
 from sportspose.qa.synth.session_writer import write_session
 
 MAX_SUBJECTS = 999
 
+SubjectPlan: TypeAlias = tuple[str, int, tuple[str, ...]]
+"""A subject's name, seed and activities."""
 
-def subject_plan(n_subjects, *, seed=0, activities=ACTIVITIES):
+
+def subject_plan(n_subjects: int, *, seed: int = 0, activities: Iterable[str] = ACTIVITIES) -> list[SubjectPlan]:
     """Name, seed and activities of each subject: list of (str, int, tuple of str)."""
     n_subjects = int(n_subjects)
     if not 1 <= n_subjects <= MAX_SUBJECTS:
         raise InputError(f"subjects is {n_subjects} but expected 1 to {MAX_SUBJECTS}")
-    activities = tuple(activities)
-    if not activities:
+    acts = tuple(activities)
+    if not acts:
         raise InputError("no activities given; a subject needs at least one evaluation activity")
     width = max(2, len(str(n_subjects)))
-    plan = []
+    plan: list[SubjectPlan] = []
     for i in range(n_subjects):
         ss = np.random.SeedSequence([int(seed), i])
         subject_seed = int(ss.generate_state(1)[0])
         rng = np.random.default_rng(ss)
-        k = int(rng.integers(min(2, len(activities)), len(activities) + 1))
-        chosen = sorted(rng.choice(len(activities), size=k, replace=False))
-        plan.append((f"S{i + 1:0{width}d}", subject_seed, tuple(activities[j] for j in chosen)))
+        k = int(rng.integers(min(2, len(acts)), len(acts) + 1))
+        chosen = sorted(rng.choice(len(acts), size=k, replace=False))
+        plan.append((f"S{i + 1:0{width}d}", subject_seed, tuple(acts[j] for j in chosen)))
     return plan
 
 
-def write_dataset(out_dir, *, n_subjects, seed=0, activities=ACTIVITIES, reps=1, n_frames=None,
-                  errors=DetectorErrors(), subject_prefix=None, overwrite=False, progress=None):
+def write_dataset(out_dir: StrPath, *, n_subjects: int, seed: int = 0, activities: Iterable[str] = ACTIVITIES,
+                  reps: int = 1, n_frames: int | None = None, errors: DetectorErrors = DetectorErrors(),
+                  subject_prefix: str | None = None, overwrite: bool = False,
+                  progress: Callable[[Sequence[SubjectPlan]], Iterable[SubjectPlan]] | None = None) -> Path:
     """Write ``n_subjects`` synthetic sessions and ``dataset.toml`` into ``out_dir``.
 
     Parameters

@@ -4,20 +4,28 @@ Frame alignment: the marker stream starts ``marker_lead`` frames before the
 markerless one and runs ``marker_tail`` frames past it, so marker frame
 ``i + marker_frame_offset`` belongs to markerless frame ``i`` (FORMATS.md).
 """
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.markerset import default_markerset
+from sportspose.protocols.markerset import MarkerSet, default_markerset
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.synth.activities import SCRIPTS
-from sportspose.qa.synth.body import KEYPOINT_OWN_SEGMENTS, SEGMENT_INDEX, make_subject
+from sportspose.qa.synth.body import KEYPOINT_OWN_SEGMENTS, SEGMENT_INDEX, Subject, make_subject
 from sportspose.qa.synth.detector import DetectorErrors, simulate_detections
 from sportspose.qa.synth.forward_kinematics import to_world
 from sportspose.qa.synth.motion import _smooth_noise, build_motion
 from sportspose.qa.synth.rig import make_rig
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
+
+_F = NDArray[np.float64]  # shapes are in the docstrings
 
 SOFT_TISSUE_CUTOFF_HZ = 3.0   # skin moves over bone slowly compared with the 90 Hz sampling
 MARKER_TAIL = 3               # marker frames recorded after the last markerless frame
@@ -62,43 +70,46 @@ class SynthTrial:
 
     activity: str
     fps: float
-    rig: object
-    subject: object
+    rig: "CameraGroup"
+    subject: Subject
     errors: DetectorErrors
     seed: int
-    keypoints3d: np.ndarray
-    joint_centres: np.ndarray
-    keypoints2d: np.ndarray
-    error_kind: np.ndarray
-    markers: np.ndarray
-    markers_clean: np.ndarray
-    marker_labels: tuple
+    keypoints3d: _F
+    joint_centres: _F
+    keypoints2d: _F
+    error_kind: NDArray[np.int8]
+    markers: _F
+    markers_clean: _F
+    marker_labels: tuple[str, ...]
     marker_frame_offset: int
-    segment_rotations: np.ndarray
-    segment_origins: np.ndarray
+    segment_rotations: _F
+    segment_origins: _F
 
     @property
-    def n_frames(self):
+    def n_frames(self) -> int:
+        """Markerless frames."""
         return self.keypoints3d.shape[0]
 
     @property
-    def cameras(self):
+    def cameras(self) -> tuple[str, ...]:
+        """The rig's camera names, in order."""
         return self.rig.names
 
 
-def natural_frames(activity, *, fps=90.0):
+def natural_frames(activity: str, *, fps: float = 90.0) -> int:
     """Frames of an activity's whole script at ``fps``."""
     _check_activity(activity)
     return int(round(SCRIPTS[activity].duration * fps))
 
 
-def _check_activity(activity):
+def _check_activity(activity: str) -> None:
     if activity not in SCRIPTS:
         raise InputError(f"unknown activity {activity!r}; the synthetic lab scripts "
                          f"{', '.join(ACTIVITIES + CALIBRATION_ACTIVITIES)}")
 
 
-def _gaps(rng, n_frames, n_markers, *, mean_count=3.0, length=(3, 15)):
+def _gaps(rng: np.random.Generator, n_frames: int, n_markers: int, *, mean_count: float = 3.0,
+          length: tuple[int, int] = (3, 15)) -> NDArray[np.bool_]:
     """A few short gaps: boolean mask (n_frames, n_markers), True where hidden."""
     mask = np.zeros((n_frames, n_markers), dtype=bool)
     count = rng.poisson(mean_count)
@@ -111,8 +122,10 @@ def _gaps(rng, n_frames, n_markers, *, mean_count=3.0, length=(3, 15)):
     return mask
 
 
-def synth_trial(activity, *, seed=0, n_frames=None, fps=90.0, rig=None, subject=None,
-                errors=DetectorErrors(), marker_lead=5, soft_tissue=True, gaps=True):
+def synth_trial(activity: str, *, seed: int = 0, n_frames: int | None = None, fps: float = 90.0,
+                rig: "CameraGroup | None" = None, subject: Subject | None = None,
+                errors: DetectorErrors = DetectorErrors(), marker_lead: int = 5, soft_tissue: bool = True,
+                gaps: bool = True) -> SynthTrial:
     """Simulate one trial of the synthetic lab.
 
     Parameters
@@ -192,7 +205,7 @@ def synth_trial(activity, *, seed=0, n_frames=None, fps=90.0, rig=None, subject=
                       marker_frame_offset=lead, segment_rotations=R, segment_origins=O)
 
 
-def _basis(m1, m2, m3):
+def _basis(m1: _F, m2: _F, m3: _F) -> _F:
     """Paper Eq. 2 and 4: A with columns v1/|v1|, v2/|v2|, v3/|v3| (..., 3, 3)."""
     v1, v2 = m2 - m1, m3 - m1
     v3 = np.cross(v1, v2)
@@ -200,7 +213,7 @@ def _basis(m1, m2, m3):
     return np.stack(cols, axis=-1)
 
 
-def true_protocol_weights(subject, markerset=None):
+def true_protocol_weights(subject: Subject, markerset: MarkerSet | None = None) -> _F:
     """The exact joint-protocol weights w of paper Eq. 3-4 for a subject.
 
     ``A w + M1 = J`` with A's columns v1/|v1|, v2/|v2|, v3/|v3| (v1 = M2 - M1,
@@ -241,7 +254,8 @@ def true_protocol_weights(subject, markerset=None):
     return w
 
 
-def protocol_joints(markers, marker_labels, weights, markerset=None):
+def protocol_joints(markers: _F, marker_labels: Sequence[str], weights: _F,
+                    markerset: MarkerSet | None = None) -> _F:
     """Joints from markers by paper Eq. 3 (A w + M1), shape (n_frames, 17, 3).
 
     Parameters
