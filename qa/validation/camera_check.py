@@ -28,15 +28,26 @@ flagged is set aside, the others are held out again without it, until no
 camera is flagged; the figures of each flagged camera are those of the round
 that flagged it, the others' those of the last round.
 """
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.reconstruction.path_cost import outlier_threshold
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_NAMES
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
+
+_F = NDArray[np.float64]  # shapes are in the docstrings
+Flag: TypeAlias = Literal["ok", "outlier"]
+CheckedTrial: TypeAlias = "tuple[str, _F, CameraGroup]"
+"""A trial to check: name, keypoints (n_frames, n_cams, 17, 3) and its calibration."""
 
 MIN_CONFIDENCE = 0.5
 MIN_CAMERAS = 3
@@ -65,12 +76,14 @@ class HeldOut:
     """
 
     trial: str
-    cameras: tuple
-    residuals: np.ndarray
+    cameras: tuple[str, ...]
+    residuals: _F
 
 
-def heldout_residuals(keypoints, cameras, *, fps, params=None, min_confidence=MIN_CONFIDENCE, source=None,
-                      progress=None, held=None, exclude=()):
+def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: float,
+                      params: ReconstructionParams | None = None, min_confidence: float = MIN_CONFIDENCE,
+                      source: str | None = None, progress: Callable[[], object] | None = None,
+                      held: Sequence[int] | None = None, exclude: Collection[int] = ()) -> _F:
     """Each camera's detections against the reconstruction from the other cameras.
 
     Parameters
@@ -96,20 +109,20 @@ def heldout_residuals(keypoints, cameras, *, fps, params=None, min_confidence=MI
     ndarray, shape (n_cams, n_frames, 17, 2)
         As :attr:`HeldOut.residuals`.
     """
-    keypoints = np.asarray(keypoints, dtype=float)
-    n_cams = keypoints.shape[1]
+    kp = np.asarray(keypoints, dtype=float)
+    n_cams = kp.shape[1]
     if n_cams < MIN_CAMERAS:
         where = f"{source}: " if source else ""
         raise InputError(f"{where}{n_cams} cameras ({', '.join(cameras.names)}) but the rig check needs at least "
                          f"{MIN_CAMERAS}: with a camera held out, two others must remain to triangulate")
     params = params or ReconstructionParams()
-    out = np.full((n_cams,) + keypoints.shape[:1] + keypoints.shape[2:3] + (2,), np.nan)
+    out = np.full((n_cams,) + kp.shape[:1] + kp.shape[2:3] + (2,), np.nan)
     for c in (range(n_cams) if held is None else held):
         others = [i for i in range(n_cams) if i != c and i not in exclude]
-        rec = reconstruct_trial(keypoints[:, others], cameras.subset([cameras.names[i] for i in others]),
+        rec = reconstruct_trial(kp[:, others], cameras.subset([cameras.names[i] for i in others]),
                                 fps=fps, params=params, source=source)
         cam = cameras[c]
-        det = keypoints[:, c]
+        det = kp[:, c]
         with np.errstate(invalid="ignore"):
             scored = np.isfinite(det[..., :2]).all(axis=-1) & (det[..., 2] >= min_confidence) & \
                 np.isfinite(rec.joints).all(axis=-1) & (cam.depth(rec.joints) > 0)
@@ -119,7 +132,7 @@ def heldout_residuals(keypoints, cameras, *, fps, params=None, min_confidence=MI
     return out
 
 
-def camera_stats(residuals, trials=None):
+def camera_stats(residuals: _F, trials: ArrayLike | None = None) -> dict[str, float]:
     """Error and offset figures of one camera's held-out residuals.
 
     Parameters
@@ -137,20 +150,20 @@ def camera_stats(residuals, trials=None):
         offset_v_px (the median residual vector), offset_px (its length) and
         offset_se_px (its standard error per axis, from the per-trial-joint medians).
     """
-    ok = np.isfinite(residuals).all(axis=-1)
+    ok = np.all(np.isfinite(residuals), axis=-1)
     err = np.linalg.norm(residuals[ok], axis=-1)
-    stats = {"points": int(ok.sum()), "mean_px": np.nan, "median_px": np.nan, "p90_px": np.nan,
+    stats: dict[str, float] = {"points": int(ok.sum()), "mean_px": np.nan, "median_px": np.nan, "p90_px": np.nan,
              "offset_px": np.nan, "offset_u_px": np.nan, "offset_v_px": np.nan, "offset_se_px": np.nan}
     if not err.size:
         return stats
     offset = np.median(residuals[ok], axis=0)
-    trials = np.zeros(residuals.shape[0], dtype=int) if trials is None else np.asarray(trials)
-    samples = [np.median(residuals[(trials == t) & ok[:, j], j], axis=0)
-               for t in np.unique(trials) for j in range(residuals.shape[1])          # trials x 17 joints
-               if ((trials == t) & ok[:, j]).sum() >= 3]
+    index = np.zeros(residuals.shape[0], dtype=int) if trials is None else np.asarray(trials)
+    medians = [np.median(residuals[(index == t) & ok[:, j], j], axis=0)
+               for t in np.unique(index) for j in range(residuals.shape[1])          # trials x 17 joints
+               if ((index == t) & ok[:, j]).sum() >= 3]
     se = np.nan
-    if len(samples) >= 3:
-        samples = np.array(samples)
+    if len(medians) >= 3:
+        samples = np.array(medians)
         spread = _MAD_TO_SD * np.median(np.abs(samples - np.median(samples, axis=0)), axis=0)   # per axis
         se = float(_MEDIAN_SE * np.sqrt(np.mean(spread ** 2)) / np.sqrt(len(samples)))
     stats.update(mean_px=float(err.mean()), median_px=float(np.median(err)), p90_px=float(np.quantile(err, 0.9)),
@@ -159,7 +172,8 @@ def camera_stats(residuals, trials=None):
     return stats
 
 
-def flag_cameras(offsets, standard_errors, *, ratio=OFFSET_RATIO, significance=SIGNIFICANCE):
+def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, ratio: float = OFFSET_RATIO,
+                 significance: float = SIGNIFICANCE) -> list[Flag]:
     """``outlier`` / ``ok`` per camera by the rule of the module docstring.
 
     Parameters
@@ -171,18 +185,18 @@ def flag_cameras(offsets, standard_errors, *, ratio=OFFSET_RATIO, significance=S
     -------
     list of str
     """
-    offsets = np.asarray(offsets, dtype=float)
+    offset = np.asarray(offsets, dtype=float)
     se = np.asarray(standard_errors, dtype=float)
     tau = outlier_threshold(significance)
-    flags = []
-    for c in range(offsets.size):
-        others = np.delete(offsets, c)
+    flags: list[Flag] = []
+    for c in range(offset.size):
+        others = np.delete(offset, c)
         others = others[np.isfinite(others)]
-        if not np.isfinite(offsets[c]) or not np.isfinite(se[c]) or not others.size:
+        if not np.isfinite(offset[c]) or not np.isfinite(se[c]) or not others.size:
             flags.append("ok")
             continue
-        significant = offsets[c] > tau * se[c]
-        above = offsets[c] > ratio * np.median(others)
+        significant = offset[c] > tau * se[c]
+        above = offset[c] > ratio * np.median(others)
         flags.append("outlier" if significant and above else "ok")
     return flags
 
@@ -191,22 +205,23 @@ def flag_cameras(offsets, standard_errors, *, ratio=OFFSET_RATIO, significance=S
 class CameraCheck:
     """The rig check of a session: the tables and what was not scored."""
 
-    heldout: tuple
+    heldout: tuple[HeldOut, ...]
     cameras: pd.DataFrame
     joints: pd.DataFrame
     min_confidence: float = MIN_CONFIDENCE
     ratio: float = OFFSET_RATIO
     significance: float = SIGNIFICANCE
-    notes: tuple = field(default_factory=tuple)
+    notes: tuple[str, ...] = field(default_factory=tuple)
 
     @property
-    def flagged(self):
+    def flagged(self) -> tuple[str, ...]:
         """Cameras flagged on the pooled trials."""
         pooled = self.cameras[self.cameras["trial"] == ALL_TRIALS]
         return tuple(pooled.loc[pooled["flag"] == "outlier", "camera"])
 
 
-def check_trials(trials, *, fps, params=None, min_confidence=MIN_CONFIDENCE, progress=False):
+def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: ReconstructionParams | None = None,
+                 min_confidence: float = MIN_CONFIDENCE, progress: bool = False) -> CameraCheck:
     """The rig check of several trials of one rig, in rounds (module docstring).
 
     Parameters
@@ -244,7 +259,9 @@ def check_trials(trials, *, fps, params=None, min_confidence=MIN_CONFIDENCE, pro
     trial_index = np.concatenate([np.full(kp.shape[0], i) for i, (_, kp, _) in enumerate(trials)])
     bar = tqdm(total=n_cams * len(trials), desc="camera check", unit="reconstruction", disable=not progress or None,
                leave=False)
-    flagged, held, notes = [], list(range(n_cams)), []
+    flagged: list[int] = []
+    held = list(range(n_cams))
+    notes: list[str] = []
     try:
         while True:
             for name, kp, cams in trials:
@@ -271,11 +288,14 @@ def check_trials(trials, *, fps, params=None, min_confidence=MIN_CONFIDENCE, pro
     return _tables(trials, final, trial_index, [names[c] for c in flagged], min_confidence, notes)
 
 
-def _tables(trials, final, trial_index, flagged, min_confidence, notes):
+def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index: NDArray[np.int_],
+            flagged: Collection[str], min_confidence: float, notes: Sequence[str]) -> CameraCheck:
     names = trials[0][2].names
-    rows, notes = [], list(notes)
-    groups = [(name, final[name], None) for name, _, _ in trials]
+    rows: list[dict[str, Any]] = []
+    notes = list(notes)
+    groups: list[tuple[str, _F, NDArray[np.int_] | None]] = [(name, final[name], None) for name, _, _ in trials]
     groups.append((ALL_TRIALS, np.concatenate([final[name] for name, _, _ in trials], axis=1), trial_index))
+    flags: list[Flag]
     for trial, res, index in groups:
         stats = [camera_stats(res[c], index) for c in range(len(names))]
         if trial == ALL_TRIALS:
@@ -288,7 +308,7 @@ def _tables(trials, final, trial_index, flagged, min_confidence, notes):
                 notes.append(f"{trial}: camera {name} has no detection of confidence >= {min_confidence:g} "
                              "with a reconstructed point: not scored")
     pooled = groups[-1][1]
-    joint_rows = []
+    joint_rows: list[dict[str, Any]] = []
     for c, name in enumerate(names):
         for j, joint in enumerate(JOINT_NAMES):
             r = pooled[c, :, j]
