@@ -10,6 +10,7 @@ import importlib
 import importlib.util
 import os
 import sys
+from collections.abc import Sequence
 
 from sportspose.pipeline.io.native_stderr import VERBOSE_ENV
 from sportspose.protocols.errors import InputError
@@ -22,7 +23,8 @@ COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "check-
             "calibration", "board", "stats", "batch")
 
 
-def build_parser():
+def build_parser() -> OneLineParser:
+    """The ``sportspose`` parser with every subcommand this installation has."""
     parser = OneLineParser(
         prog="sportspose",
         description="Markerless multi-camera 3D pose pipeline and marker-based validation workbench "
@@ -39,7 +41,8 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command line (``sys.argv[1:]`` by default); the exit status: 0, 1 (a failed check), 2 or 130."""
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

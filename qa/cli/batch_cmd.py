@@ -1,13 +1,18 @@
 """``sportspose batch DATASET --out DIR``: every step of every session, as tasks on Dask."""
+import argparse
 import os
 import sys
+from typing import TYPE_CHECKING
 
 from sportspose.qa.cli.options import number
+
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
 
 _STEPS = "detect,reconstruct,qa,check-cameras,stats"
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "batch", help="run detect, reconstruct, qa, check-cameras and stats over a whole dataset on Dask",
         description="Run the steps of a lab's workflow over every session of DATASET (a folder of session "
@@ -41,7 +46,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.qa.batch.plan import parse_steps
     from sportspose.qa.batch.runner import BatchOptions, run_batch
     from sportspose.qa.batch.tasks import qa_options

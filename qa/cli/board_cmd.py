@@ -1,12 +1,17 @@
 """``sportspose board``: render the calibration board for printing."""
+import argparse
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.board import default_board, load_board
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import atomic_path, check_output_dir
 from sportspose.qa.cli.options import number
+
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
 
 # Output suffix -> PIL format. Lossless only (JPEG blurs the marker edges); a PDF page has the
 # sheet's size at --dpi, so it prints at 100 % without scaling.
@@ -14,7 +19,7 @@ FORMATS = {".png": "PNG", ".tif": "TIFF", ".tiff": "TIFF", ".pdf": "PDF"}
 _EPOCH_2020 = 1577836800
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "Subparsers") -> None:
     p = subparsers.add_parser(
         "board", help="render the calibration board (ArUco, ChArUco or chessboard) as a PNG, TIFF or PDF for printing",
         description="Render BOARD.toml (type aruco, charuco or chessboard; default: the paper's six-marker "
@@ -30,7 +35,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from sportspose.pipeline.calibration.board_print import board_print_image
@@ -43,7 +48,7 @@ def run(args):
         check_output_dir(args.out, [args.board])
     board = load_board(args.board) if args.board is not None else default_board()
     img = board_print_image(board, dpi=args.dpi, label=not args.no_label)
-    options = {"dpi": (args.dpi, args.dpi)}
+    options: dict[str, Any] = {"dpi": (args.dpi, args.dpi)}
     if fmt == "PDF":  # fixed dates (SOURCE_DATE_EPOCH, as reproducible builds): a rerun writes the same bytes
         stamp = time.gmtime(int(os.environ.get("SOURCE_DATE_EPOCH", _EPOCH_2020)))
         options = {"resolution": args.dpi, "creationDate": stamp, "modDate": stamp, "title": args.out.name}

@@ -3,8 +3,10 @@
 The options are :class:`~sportspose.pipeline.calibration.params.CalibrationParams`'
 fields (``pipeline/calibration/params.py``), with its defaults; ``--board``, ``--intrinsics`` and ``--out`` are the files.
 """
+import argparse
 from dataclasses import fields
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sportspose.pipeline.calibration.params import (
     DISTORTION_MODELS,
@@ -22,10 +24,13 @@ from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
+
 _D = CalibrationParams()
 
 # CalibrationParams field -> (option, argparse keywords, help). Choices and defaults come from the params.
-_OPTIONS = {
+_OPTIONS: dict[str, tuple[str, dict[str, Any], str]] = {
     "every": ("--every", dict(type=number(lo=1, hi=100_000, integer=True), metavar="K"), "detect the board in every K-th frame"),
     "views": ("--views", dict(choices=VIEW_METHODS),
               "'cover': keep the frames that cover each camera's image and board poses, up to --max-views; "
@@ -66,7 +71,7 @@ _OPTIONS = {
 }
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "Subparsers") -> None:
     p = subparsers.add_parser(
         "calibrate", help="calibrate cameras from board recordings (ArUco, ChArUco, chessboard; Zhang + bundle adjustment)",
         description="Each INPUT is one camera: a video file or a folder of images, named by its file or folder "
@@ -93,7 +98,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def params_from_args(args):
+def params_from_args(args: argparse.Namespace) -> CalibrationParams:
     """CalibrationParams from parsed options (InputError on bad values)."""
     known = {f.name for f in fields(CalibrationParams)}
     values = {k: v for k, v in vars(args).items() if k in known}
@@ -102,7 +107,7 @@ def params_from_args(args):
     return CalibrationParams(**values)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.pipeline.calibration.rig import calibrate_files
     from sportspose.qa.validation.calibration_report import report_paths, report_text, write_calibration_report
 

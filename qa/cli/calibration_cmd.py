@@ -1,12 +1,17 @@
 """``sportspose calibration convert IN OUT``: other calibration files into calibration.toml."""
+import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
 
-def add_parser(subparsers):
+
+def add_parser(subparsers: "Subparsers") -> None:
     p = subparsers.add_parser(
         "calibration", help="calibration file tools (convert Qualisys .qca.txt, calib.pkl, OpenCV YAML, caliscope)",
         description="Calibration file tools.")
@@ -38,19 +43,19 @@ def add_parser(subparsers):
     p.set_defaults(func=_no_action, parser=p)
 
 
-def _no_action(args):
+def _no_action(args: argparse.Namespace) -> int:
     args.parser.print_help()
     return 2
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.pipeline.camera.importers import load_calibration
 
     if not args.output.name.endswith(".toml"):
         raise InputError(f"OUT is {args.output} but calibration files are written as .toml")
     check_output_dir(args.output, [args.input], what="OUT")
     fmt = args.format
-    options = {}
+    options: dict[str, Any] = {}
     name = args.input.name.lower()
     if fmt == "qca" or (fmt == "auto" and (name.endswith((".qca.txt", ".qca", ".xml")))):
         options = {"subpixel": args.subpixel, "distortion_divisor": args.distortion_divisor,

@@ -1,10 +1,15 @@
 """``sportspose check-cameras SESSION --out DIR``: a rig check without markers, and the camera ablation."""
+import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
 
-def add_parser(subparsers):
+
+def add_parser(subparsers: "Subparsers") -> None:
     p = subparsers.add_parser(
         "check-cameras", help="hold out each camera in turn: flag a camera whose calibration is off; camera ablation",
         description="For every trial with keypoints2d and every camera: reconstruct the trial from the other "
@@ -25,7 +30,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from sportspose.protocols.files import check_output_dir

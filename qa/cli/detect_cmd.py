@@ -1,8 +1,14 @@
 """``sportspose detect SESSION [--trial NAME] [--model PATH] --out DIR``: videos -> keypoints2d.npz."""
+import argparse
+from typing import TYPE_CHECKING
+
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
 
-def add_parser(subparsers):
+
+def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "detect", help="2D keypoints (COCO-17) from the synchronised videos of a session",
         description="Run a top-down 2D pose model on every trial of SESSION that has a 'videos' folder "
@@ -24,7 +30,7 @@ def add_parser(subparsers):
     return p
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     import sys
 
     from sportspose.pipeline.detection.detect import detect_session

@@ -1,13 +1,20 @@
 """sportspose keypoints import: OpenPose or COCO-results JSON -> keypoints2d.npz."""
+import argparse
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
+
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.protocols.session import MAX_FPS
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:
+    from sportspose.qa.cli.options import Subparsers
+
 _FORMATS = ("openpose", "coco")
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "Subparsers") -> None:
     p = subparsers.add_parser(
         "keypoints", help="import 2D keypoints of other tools into keypoints2d.npz",
         description="2D keypoint files of other tools, mapped to COCO-17 and written as keypoints2d.npz "
@@ -38,8 +45,8 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def _pairs(inputs):
-    pairs = {}
+def _pairs(inputs: Iterable[str]) -> dict[str, str]:
+    pairs: dict[str, str] = {}
     for item in inputs:
         cam, sep, path = item.partition("=")
         if not sep or not cam or not path:
@@ -50,7 +57,7 @@ def _pairs(inputs):
     return pairs
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.pipeline.detection.import_2d import load_coco_results, load_openpose
     from sportspose.pipeline.io.arrays import save_keypoints2d
 

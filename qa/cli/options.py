@@ -8,22 +8,39 @@ subcommand uses one of these, so a bad value never reaches the maths.
 import argparse
 import math
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal, NoReturn, TypeAlias, overload
+
+if TYPE_CHECKING:
+    # What ``add_subparsers()`` returns; a generic only in typeshed, so named for annotations only.
+    Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
-def number(*, lo=None, hi=None, lo_open=False, integer=False, unit=""):
+@overload
+def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           integer: Literal[True], unit: str = "") -> Callable[[str], int]: ...
+
+
+@overload
+def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           integer: Literal[False] = False, unit: str = "") -> Callable[[str], float]: ...
+
+
+def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False, integer: bool = False,
+           unit: str = "") -> Callable[[str], float]:
     """An argparse ``type``: a finite float (or an int) in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
     kind = "an integer" if integer else "a number"
-    fmt = (lambda v: str(int(v))) if integer else (lambda v: f"{v:g}")  # noqa: E731
-    bounds = []
+    fmt: Callable[[float], str] = (lambda v: str(int(v))) if integer else (lambda v: f"{v:g}")  # noqa: E731
+    bounds: list[str] = []
     if lo is not None:
         bounds.append(f"> {fmt(lo)}" if lo_open else f">= {fmt(lo)}")
     if hi is not None:
         bounds.append(f"<= {fmt(hi)}")
     want = kind + (f" {' and '.join(bounds)}" if bounds else "") + (f" {unit}" if unit else "")
 
-    def parse(text):
+    def parse(text: str) -> float:
         try:
-            value = int(text) if integer else float(text)
+            value: float = int(text) if integer else float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
         if not integer and not math.isfinite(value):
@@ -43,6 +60,6 @@ class UsageError(SystemExit):
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (and exit 2), as every other bad input."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self._print_message(f"{self.prog}: error: {message} (see {self.prog} --help)\n", sys.stderr)
         raise UsageError(2)
