@@ -1,9 +1,11 @@
 """How many threads the pipeline's own thread pools may use.
 
-The reconstruction splits joints and frame chunks over a few threads (numpy
-releases the GIL in the array work). When a scheduler already runs one task
-per core (``sportspose batch`` on Dask), those threads only contend, so the
-budget can be set for a process: ``SPORTSPOSE_THREADS=1``.
+When a scheduler already runs one task per core (``sportspose batch`` on
+Dask), a task's own threads only contend, so the budget can be set for a
+process: ``SPORTSPOSE_THREADS=1``. The reconstruction no longer has a pool
+(issue 15: 1 and 2 cores timed the same; it runs on one thread, BLAS
+included), so nothing in it reads the budget today; the variable and this
+function stay for the batch and for any pool that is added.
 """
 import os
 

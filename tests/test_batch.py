@@ -8,6 +8,7 @@ import csv
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -419,13 +420,13 @@ def test_synth_subjects_writes_a_dataset_of_one_rig(tmp_path, capsys):
 
 
 def test_thread_budget_is_set_per_process(monkeypatch):
-    from sportspose.pipeline.reconstruction import temporal_path, triangulation
+    # (The reconstruction itself runs on one thread since issue 15 dropped its pools.)
     from sportspose.pipeline.threads import THREADS_ENV, thread_budget
 
     monkeypatch.setenv(THREADS_ENV, "1")
-    assert thread_budget() == 1 and temporal_path._workers(17) == 1 and triangulation._chunk_workers(16) == 1
+    assert thread_budget() == 1
     monkeypatch.setenv(THREADS_ENV, "3")
-    assert thread_budget() == 3 and temporal_path._workers(17) == min(3, temporal_path._MAX_THREADS)
+    assert thread_budget() == 3
     for bad in ("0", "-2", "many", ""):
         monkeypatch.setenv(THREADS_ENV, bad)
         assert thread_budget() == len(os.sched_getaffinity(0))
@@ -484,3 +485,30 @@ def test_dataset_report_shows_a_verdict_that_is_not_text_as_missing():
         assert _verdict(s) == "—" and _verdict_class(s) is None
     s = {"name": "S01", "summary": {"verdict": "FAIL"}}
     assert _verdict(s) == "FAIL" and _verdict_class(s) == "fail"
+
+
+def test_tasks_of_a_session_without_calibration_fail_with_the_commands_message(dataset, tmp_path):
+    # session.toml may leave out 'calibration' when every trial gives poses3d; a trial that also gives
+    # keypoints2d is planned for reconstruct and check-cameras, which need the cameras: a failed record
+    # with the commands' message, not a TypeError (Path(None)) that Dask retries.
+    from sportspose.qa.batch.tasks import execute
+
+    root = tmp_path / "S01"
+    shutil.copytree(dataset / "S01", root)
+    text = (root / "session.toml").read_text()
+    assert 'calibration = "calibration.toml"' in text
+    text = text.replace('calibration = "calibration.toml"', "")
+    text = re.sub(r'keypoints2d = "(trials/\w+)/keypoints2d.npz"',
+                  lambda m: f'{m.group(0)}\nposes3d = "{m.group(1)}/poses3d.npz"', text)
+    (root / "session.toml").write_text(text)
+    for kp in root.glob("trials/*/keypoints2d.npz"):
+        shutil.copy(kp, kp.with_name("poses3d.npz"))     # only its path is read here
+    trial = "tennis_01"
+    common = {"session": "S01", "session_path": str(root), "out": str(tmp_path / "out"), "roots": {},
+              "previous": None, "force": False, "options": {"reconstruct": {}, "check-cameras": {}}}
+    for step, key, what in (("reconstruct", f"reconstruct/S01/{trial}", "reconstructing trials from keypoints2d"),
+                            ("check-cameras", "check-cameras/S01", "the rig check")):
+        record = execute({**common, "key": key, "step": step, "trial": trial if step == "reconstruct" else None,
+                          "files": {}})
+        assert record["status"] == "failed", record
+        assert f"{what} needs the cameras' calibration" in record["message"]

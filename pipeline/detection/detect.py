@@ -117,7 +117,7 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
         trials = [t for t in session.trials if t.videos is not None]
         if not trials:
             raise InputError(f"{session.source}: no trial has a 'videos' folder; nothing to detect")
-    cameras = CameraGroup.from_toml(session.calibration).names
+    cameras = CameraGroup.from_toml(session.require_calibration("detection (the camera names)")).names
     # Fail before any work; every trial left has videos (checked above).
     plan = [(t, find_camera_videos(t.videos, cameras)) for t in trials if t.videos is not None]
     if detector is None:

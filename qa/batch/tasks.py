@@ -138,7 +138,9 @@ def _detect(spec: Spec) -> Work:
     assert source is not None           # load_session sets it
     if trial.videos is None:            # planned with videos; the session.toml changed since
         raise InputError(f"{session.source}: trial {trial.name!r} has no 'videos' folder")
-    cameras = CameraGroup.from_toml(session.calibration).names
+    # the same refusals and messages as the functions the steps call (detect_session, reconstruct_session ...)
+    calibration = session.require_calibration("detection (the camera names)")
+    cameras = CameraGroup.from_toml(calibration).names
     videos = find_camera_videos(trial.videos, cameras)
     model = opts.get("model")
     out = plan.keypoints2d_output(spec["out"], spec["session"], trial.name).parents[1]
@@ -148,7 +150,7 @@ def _detect(spec: Spec) -> Work:
                                  max_frames=opts.get("max_frames"))
         return {"keypoints2d": str(path)}
 
-    inputs = [session.calibration, *videos.values()] + ([model] if model else [])
+    inputs = [calibration, *videos.values()] + ([model] if model else [])
     params = {"trial": trial.name, "fps": session.fps, "cameras": list(cameras), "videos": list(videos),
               "model": "blazepose" if model is None else "onnx", "max_frames": opts.get("max_frames")}
     return Work(inputs, params, [out / trial.name / "keypoints2d.npz"], run)
@@ -180,6 +182,7 @@ def _reconstruct(spec: Spec) -> Work:
     keypoints = effective_keypoints2d(spec, trial)
     session = session.with_trial_files(keypoints2d={trial.name: keypoints})
     params = ReconstructionParams(**spec["options"]["reconstruct"])
+    calibration = session.require_calibration("reconstructing trials from keypoints2d")
     out = plan.poses3d_output(spec["out"], spec["session"], trial.name).parents[1]
 
     def run() -> Summary:
@@ -187,7 +190,7 @@ def _reconstruct(spec: Spec) -> Work:
         reconstruct_session(session, out, trials=[trial.name], params=params, progress=False, log=findings.append)
         return {"findings": findings}
 
-    return Work([keypoints, session.calibration], {"trial": trial.name, "fps": session.fps,
+    return Work([keypoints, calibration], {"trial": trial.name, "fps": session.fps,
                                                    "reconstruction": json.loads(params.to_json())},
                 [out / trial.name / "poses3d.npz"], run)
 
@@ -283,7 +286,8 @@ def _check_cameras(spec: Spec) -> Work:
         outputs.extend(p for p in written.values() if p not in outputs)
         return {"flagged": list(check.flagged), "left_out": sorted(failed), "notes": list(check.notes)}
 
-    inputs = [session.calibration] + [t.keypoints2d for t in trials if t.keypoints2d is not None]   # all of them
+    calibration = session.require_calibration("the rig check")
+    inputs = [calibration] + [t.keypoints2d for t in trials if t.keypoints2d is not None]   # all of them
     return Work(inputs, {"check": opts, "trials": names}, outputs, run)
 
 

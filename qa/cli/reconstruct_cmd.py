@@ -1,21 +1,18 @@
 """``sportspose reconstruct SESSION --out DIR``: 2D keypoints -> poses3d.npz per trial (paper Sec. 3.1)."""
+import argparse
 import sys
 from dataclasses import fields
 from pathlib import Path
 
-from sportspose.pipeline.io.exports import EXPORTERS, export_poses
-from sportspose.pipeline.reconstruction.reconstruct import (
-    METHODS,
-    PATH_COSTS,
-    ReconstructionParams,
-    reconstruct_session,
-)
+from sportspose.pipeline.io.exports import EXPORTERS
+from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
+from sportspose.pipeline.reconstruction.triangulation import EXHAUSTIVE_MAX_CAMERAS, GENERATORS
 from sportspose.qa.cli.options import number
 
 _D = ReconstructionParams()
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "reconstruct", help="triangulate 3D joints (mm) from the 2D keypoints of a session",
         description="For every trial with keypoints2d (or those named by --trial), write "
@@ -32,6 +29,19 @@ def add_parser(subparsers):
     p.add_argument("--method", choices=METHODS, default=_D.method,
                    help="'subsets' (paper), 'all' (weighted DLT of every camera that saw the joint), "
                         f"'best-subset' (per point the subset of least reprojection error); default {_D.method}")
+    p.add_argument("--candidates", choices=GENERATORS, default=_D.candidates,
+                   help="how the candidate points are formed: 'exhaustive' (every camera subset of >= --min-cameras: "
+                        "120 for 7 cameras, 2^N for N), 'consensus' (every camera pair and its RANSAC consensus set: "
+                        f"N (N - 1), 240 for 16 cameras), 'auto' (exhaustive up to {EXHAUSTIVE_MAX_CAMERAS} cameras, "
+                        f"consensus beyond); default {_D.candidates}")
+    p.add_argument("--max-candidates", type=number(lo=1, hi=10**6, integer=True), default=_D.max_candidates,
+                   metavar="N",
+                   help="most candidate points per joint and frame (the path's work and memory grow with it): a rig "
+                        "whose candidates would exceed it is refused before any work, naming the count; default "
+                        f"{_D.max_candidates} (every subset of 8 cameras: 247, the consensus sets of 16: 240)")
+    p.add_argument("--chunk-frames", type=number(lo=1, hi=10**6, integer=True), default=_D.chunk_frames, metavar="N",
+                   help="frames whose candidates are held at once (memory, not results: fewer where a block would "
+                        f"exceed the working-set budget); default {_D.chunk_frames}")
     p.add_argument("--path-cost", choices=PATH_COSTS, default=_D.path_cost,
                    help="'robust': the paper's Eq. 1 plus each candidate's truncated least-squares score over every "
                         "camera, residuals in multiples of the trial's own robust detector noise, a camera left out "
@@ -72,7 +82,7 @@ def add_parser(subparsers):
     p.set_defaults(func=run)
 
 
-def params_from_args(args):
+def params_from_args(args: argparse.Namespace) -> ReconstructionParams:
     """ReconstructionParams from parsed options (InputError on bad values)."""
     known = {f.name for f in fields(ReconstructionParams)}
     values = {k: v for k, v in vars(args).items() if k in known}
@@ -81,7 +91,10 @@ def params_from_args(args):
     return ReconstructionParams(**values)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
+    from sportspose.pipeline.io.exports import export_poses
+    from sportspose.pipeline.reconstruction.reconstruct import reconstruct_session
+
     params = params_from_args(args)
     written = reconstruct_session(args.session, args.out, trials=args.trial, params=params,
                                   progress=not args.no_progress,
@@ -90,6 +103,7 @@ def run(args):
     for name, path in written.items():
         for fmt in args.export:
             poses = load_poses3d(path)
+            assert poses.fps is not None        # reconstruct_session writes the session's rate
             export_poses(Path(path).with_suffix(f".{fmt}"), poses.joints, fps=poses.fps, format=fmt)
         print(path)
     return 0

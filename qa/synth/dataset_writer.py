@@ -54,7 +54,8 @@ def subject_plan(n_subjects: int, *, seed: int = 0, activities: Iterable[str] = 
 def write_dataset(out_dir: StrPath, *, n_subjects: int, seed: int = 0, activities: Iterable[str] = ACTIVITIES,
                   reps: int = 1, n_frames: int | None = None, errors: DetectorErrors = DetectorErrors(),
                   subject_prefix: str | None = None, overwrite: bool = False,
-                  progress: Callable[[Sequence[SubjectPlan]], Iterable[SubjectPlan]] | None = None) -> Path:
+                  progress: Callable[[Sequence[SubjectPlan]], Iterable[SubjectPlan]] | None = None,
+                  cameras: int = 7) -> Path:
     """Write ``n_subjects`` synthetic sessions and ``dataset.toml`` into ``out_dir``.
 
     Parameters
@@ -64,8 +65,8 @@ def write_dataset(out_dir: StrPath, *, n_subjects: int, seed: int = 0, activitie
     n_subjects : int
     seed : int
         Seeds the rig and, through :func:`subject_plan`, every subject.
-    activities, reps, n_frames, errors, subject_prefix :
-        As :func:`~sportspose.qa.synth.session_writer.write_session`.
+    activities, reps, n_frames, errors, subject_prefix, cameras :
+        As :func:`~sportspose.qa.synth.session_writer.write_session` (``cameras``: the one rig's).
     progress : callable, optional
         Wraps the iterable of subjects (e.g. ``tqdm``).
 
@@ -86,7 +87,8 @@ def write_dataset(out_dir: StrPath, *, n_subjects: int, seed: int = 0, activitie
              f"name = {toml_string(f'synthetic lab, seed {int(seed)}')}", ""]
     for name, subject_seed, acts in (progress(plan) if progress else plan):
         write_session(out / name, seed=subject_seed, activities=acts, reps=reps, n_frames=n_frames, errors=errors,
-                      subject_prefix=subject_prefix, overwrite=overwrite, subject_name=name, rig_seed=seed)
+                      subject_prefix=subject_prefix, overwrite=overwrite, subject_name=name, rig_seed=seed,
+                      cameras=cameras)
         lines += ["[[session]]", f"name = {toml_string(name)}", f"path = {toml_string(name)}",
                   f"# subject seed {subject_seed}; activities {', '.join(acts)}", ""]
     path = out / "dataset.toml"
