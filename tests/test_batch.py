@@ -8,6 +8,7 @@ import csv
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -450,8 +451,64 @@ def test_a_hostile_or_broken_manifest_never_skips_work(tmp_path):
     assert not up_to_date(good, {"a": 2}, inputs, tmp_path)                       # other parameters
     assert not up_to_date(good, {"a": 1}, {"dataset:x": dict(inputs["dataset:x"], sha256="ff")}, tmp_path)
     assert not up_to_date(good, {"a": 1}, {**inputs, "dataset:y": inputs["dataset:x"]}, tmp_path)
+    assert not up_to_date(good, {"a": 1}, {"dataset:x": None}, tmp_path)          # an input gone
     (tmp_path / "stats" / "kinematics.csv").unlink()
     assert not up_to_date(good, {"a": 1}, inputs, tmp_path)                       # output gone
     (tmp_path / MANIFEST).write_text("{not json")
     with pytest.raises(InputError, match="not a batch manifest.*--force"):
         load_manifest(tmp_path)
+
+
+def test_a_detect_task_whose_trial_lost_its_videos_fails_with_a_message(dataset, tmp_path):
+    # Planned from a session.toml with videos, run on one without (edited in between): a failed record
+    # naming the trial, not a TypeError that Dask retries and records as "TypeError: expected str ...".
+    from sportspose.protocols.session import load_session
+    from sportspose.qa.batch.tasks import execute
+
+    session = load_session(dataset / "S01")
+    trial = session.trials[0]
+    assert trial.videos is None
+    spec = {"key": f"detect/S01/{trial.name}", "step": "detect", "session": "S01", "trial": trial.name,
+            "session_path": str(session.source), "out": str(tmp_path / "out"), "roots": {}, "previous": None,
+            "force": False, "files": {}, "options": {"detect": {"model": None, "max_frames": None}}}
+    record = execute(spec)
+    assert record["status"] == "failed" and record["outputs"] == {}
+    assert f"trial {trial.name!r} has no 'videos' folder" in record["message"]
+
+
+def test_dataset_report_shows_a_verdict_that_is_not_text_as_missing():
+    # A skipped qa task's summary comes from the manifest on disk, which may hold anything.
+    from sportspose.qa.batch.dataset_report import _verdict, _verdict_class
+
+    for verdict in (3, ["PASS"], {"a": 1}, None):
+        s = {"name": "S01", "summary": {"verdict": verdict}}
+        assert _verdict(s) == "—" and _verdict_class(s) is None
+    s = {"name": "S01", "summary": {"verdict": "FAIL"}}
+    assert _verdict(s) == "FAIL" and _verdict_class(s) == "fail"
+
+
+def test_tasks_of_a_session_without_calibration_fail_with_the_commands_message(dataset, tmp_path):
+    # session.toml may leave out 'calibration' when every trial gives poses3d; a trial that also gives
+    # keypoints2d is planned for reconstruct and check-cameras, which need the cameras: a failed record
+    # with the commands' message, not a TypeError (Path(None)) that Dask retries.
+    from sportspose.qa.batch.tasks import execute
+
+    root = tmp_path / "S01"
+    shutil.copytree(dataset / "S01", root)
+    text = (root / "session.toml").read_text()
+    assert 'calibration = "calibration.toml"' in text
+    text = text.replace('calibration = "calibration.toml"', "")
+    text = re.sub(r'keypoints2d = "(trials/\w+)/keypoints2d.npz"',
+                  lambda m: f'{m.group(0)}\nposes3d = "{m.group(1)}/poses3d.npz"', text)
+    (root / "session.toml").write_text(text)
+    for kp in root.glob("trials/*/keypoints2d.npz"):
+        shutil.copy(kp, kp.with_name("poses3d.npz"))     # only its path is read here
+    trial = "tennis_01"
+    common = {"session": "S01", "session_path": str(root), "out": str(tmp_path / "out"), "roots": {},
+              "previous": None, "force": False, "options": {"reconstruct": {}, "check-cameras": {}}}
+    for step, key, what in (("reconstruct", f"reconstruct/S01/{trial}", "reconstructing trials from keypoints2d"),
+                            ("check-cameras", "check-cameras/S01", "the rig check")):
+        record = execute({**common, "key": key, "step": step, "trial": trial if step == "reconstruct" else None,
+                          "files": {}})
+        assert record["status"] == "failed", record
+        assert f"{what} needs the cameras' calibration" in record["message"]
