@@ -39,7 +39,9 @@ from sportspose.qa.cli import main
 
 BASE_SEED = int(os.environ.get("SPORTSPOSE_FUZZ_SEED", "14000"))
 CASES = os.environ.get("SPORTSPOSE_FUZZ_CASES")
-# (cases, seconds at most) per kind: the QA runs draw a report (about 2 s each), the others are quick.
+# (cases, seconds at most) per kind: the QA runs draw a report (about 2 s each), the others are quick. The
+# budget only cuts a run short after MIN_CASES, so a loaded machine runs fewer cases but never fails for time.
+MIN_CASES = 2
 PLAN = {"session": (12, 8), "calibration": (16, 7), "markerset": (3, 10), "board": (25, 3),
         "keypoints": (14, 7), "poses3d": (5, 7), "c3d": (4, 12), "openpose": (25, 3), "coco": (25, 3)}
 
@@ -360,7 +362,7 @@ def test_fuzz(kind, base, tmp_path):
     n_cases = int(CASES) if CASES else n_cases
     start, done, outcomes = time.perf_counter(), 0, {0: 0, 2: 0}
     for i in range(n_cases):
-        if not CASES and time.perf_counter() - start > budget:
+        if not CASES and done >= MIN_CASES and time.perf_counter() - start > budget:
             break
         seed = BASE_SEED + i
         work = tmp_path / f"case_{i}"
@@ -377,7 +379,6 @@ def test_fuzz(kind, base, tmp_path):
             outcomes[code] = outcomes.get(code, 0) + 1
         shutil.rmtree(work)
         done += 1
-    assert done >= 2, f"only {done} {kind} cases ran within {budget} s"
     print(f"fuzz {kind}: {done} cases from seed {BASE_SEED}, outcomes {outcomes}")
 
 
