@@ -171,6 +171,9 @@ def test_intrinsics_from_the_same_videos_agree_with_caliscope(from_views, calisc
     assert np.abs(a["focal"]).max() < 0.03, a["focal"]
     assert a["centre_mm"].max() < 20.0, a["centre_mm"]
     assert abs(a["scale"] - 1) < 0.02                      # the board sets the scale of both
+    # Issue 11 asks for 1 deg; these videos do not pin the principal points (see the module docstring),
+    # measured 1.5-2.7 deg: a bound that catches a regression, not the target.
+    assert a["rot_deg"].max() < 3.0, a["rot_deg"]
     # The board covers 12-29 % of each image: k3 is flagged for every camera.
     assert sorted(w.split(":")[0] for w in from_views.warnings) == [f"camera cam_{c}" for c in range(4)]
     assert all(s.intrinsics == "views" for s in from_views.stats)
