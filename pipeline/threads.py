@@ -1,18 +1,17 @@
-"""How many threads the pipeline's own thread pools may use.
+"""How many threads the pipeline's own thread pools (today: onnxruntime's, in detection) may use.
 
 When a scheduler already runs one task per core (``sportspose batch`` on
 Dask), a task's own threads only contend, so the budget can be set for a
 process: ``SPORTSPOSE_THREADS=1``. The reconstruction no longer has a pool
 (issue 15: 1 and 2 cores timed the same; it runs on one thread, BLAS
-included), so nothing in it reads the budget today; the variable and this
-function stay for the batch and for any pool that is added.
+included), so only the detectors' onnxruntime sessions read the budget.
 """
 import os
 
 THREADS_ENV = "SPORTSPOSE_THREADS"
 
 
-def thread_budget():
+def thread_budget() -> int:
     """``$SPORTSPOSE_THREADS`` if it is a positive integer, else the CPUs this process may run on."""
     value = os.environ.get(THREADS_ENV, "").strip()
     if value.isdigit() and int(value) >= 1:

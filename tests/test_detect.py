@@ -235,3 +235,15 @@ def test_videos_folder_without_a_calibrated_camera_names_it(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "no video for camera(s) cam_01 (found cam_03.avi" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_onnx_sessions_keep_the_thread_budget(tmp_path, monkeypatch):
+    # sportspose batch sets SPORTSPOSE_THREADS=1 so that a detect task does not contend with the other workers.
+    from sportspose.pipeline.detection.runtime import onnx_session
+    from sportspose.pipeline.threads import THREADS_ENV
+    path = heatmap_model(tmp_path)
+    monkeypatch.setenv(THREADS_ENV, "1")
+    assert onnx_session(path).get_session_options().intra_op_num_threads == 1
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert onnx_session(path).get_session_options().intra_op_num_threads == 3
+    assert onnx_session(path, threads=2).get_session_options().intra_op_num_threads == 2
