@@ -149,14 +149,16 @@ def test_rerun_skips_every_task_and_redoes_only_what_an_edit_touches(dataset, ba
     shutil.copyfile(lab / "S02" / "trials" / "jump_01" / "keypoints2d.npz", kp)
     lost = copy / "sessions" / "S03" / "qa" / "per_joint.csv"
     lost.unlink()                                                       # a lost output is made again
-    # Meanwhile a worker process dies inside a qa task: the scheduler reschedules it.
+    # Meanwhile a worker process dies inside a qa task: the scheduler reschedules it. The edited
+    # session's qa: its inputs changed, so its retry must run. (S03's retry may rightly skip: its
+    # inputs are unchanged and a killed first attempt may already have written the lost file again.)
     pids, killed = client.run(os.getpid), []
 
     def kill_a_busy_worker():
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not killed:
             for addr, keys in client.processing().items():
-                if any(str(k).startswith("qa/") for k in keys) and addr in pids:
+                if any(str(k).startswith("qa/S01") for k in keys) and addr in pids:
                     time.sleep(0.2)
                     os.kill(pids[addr], signal.SIGKILL)
                     killed.append(addr)
