@@ -5,7 +5,12 @@ and ``sportspose --help`` (the console script's ``main``), interleaved, so that
 the load hits all three alike; the medians are printed with the load average
 before and after, and what the parser's modules import on top of numpy.
 
-    .venv/bin/python benchmarks/bench_startup.py [--runs 15]
+The children run with Python's bytecode cache on, after one warm-up run, as an
+installed package runs (``pip install`` compiles the ``.pyc`` files): with
+``PYTHONDONTWRITEBYTECODE`` set, as in some sandboxes, every start compiles the
+sources again (~30 ms more here). ``--no-bytecode-cache`` measures that case.
+
+    .venv/bin/python benchmarks/bench_startup.py [--runs 15] [--no-bytecode-cache]
 """
 import argparse
 import os
@@ -27,13 +32,27 @@ def load_average():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=15)
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="children compile the sources at every start (PYTHONDONTWRITEBYTECODE=1)")
     args = ap.parse_args(argv)
-    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
+    env = dict(os.environ)
+    if args.no_bytecode_cache:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    else:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs); bytecode cache "
+          f"{'off' if args.no_bytecode_cache else 'on (one warm-up run first)'}")
+
+    def run(code):
+        subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL, env=env)
+
+    for _, code in CASES:
+        run(code)                                   # warm-up: writes the bytecode cache where it is on
     times = {name: [] for name, _ in CASES}
     for _ in range(args.runs):
         for name, code in CASES:
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
+            run(code)
             times[name].append(time.perf_counter() - t0)
     for name, _ in CASES:
         print(f"{name:20s} median {statistics.median(times[name]):.3f} s  (min {min(times[name]):.3f} s, "

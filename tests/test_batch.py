@@ -514,3 +514,24 @@ def test_tasks_of_a_session_without_calibration_fail_with_the_commands_message(d
                           "files": {}})
         assert record["status"] == "failed", record
         assert f"{what} needs the cameras' calibration" in record["message"]
+
+
+def test_priorities_put_what_others_wait_for_first_then_the_largest_trials(dataset):
+    # Dask runs higher priorities first: a session's qa as soon as it is ready, then the trials by input size,
+    # so that the longest trial does not start last and leave a worker idle at the end.
+    from types import SimpleNamespace
+
+    from sportspose.qa.batch.plan import plan_tasks
+    from sportspose.qa.batch.runner import _Driver
+
+    ds = load_batch_dataset(dataset)
+    driver = SimpleNamespace(entries={e.name: e for e in ds.sessions})
+    tasks = plan_tasks(ds, ("reconstruct", "qa", "stats"))
+    prio = {t.key: _Driver._priority(driver, t) for t in tasks}   # type: ignore[arg-type]
+    trials = [t for t in tasks if t.trial is not None]
+    for t in tasks:
+        if t.trial is None:
+            assert prio[t.key] > max(prio[u.key] for u in trials)
+    sizes = {t.key: (dataset / t.session / "trials" / t.trial / "keypoints2d.npz").stat().st_size for t in trials}
+    assert len(set(sizes.values())) > 1
+    assert sorted(sizes, key=lambda k: (-sizes[k], k)) == sorted(sizes, key=lambda k: (-prio[k], k))

@@ -271,12 +271,29 @@ class _Driver:
                 self._finish(task, spec_or_record)
                 continue
             fut = client.submit(execute, spec_or_record, key=f"{task.key}#{self.token}", retries=RETRIES,
-                                pure=False)
+                                pure=False, priority=self._priority(task))
             futures[fut.key] = task
             ac.add(fut)
         if len(still) < len(waiting) and still:
             return self._submit_ready(client, still, futures, ac)   # tasks finished without a worker
         return still
+
+    def _priority(self, task: plan.Task) -> int:
+        """Dask priority (higher first): a session's or the dataset's task as soon as it is ready (the
+        others wait for it), then the trials largest input first, so a long trial does not start last
+        and leave the other workers idle at the end."""
+        if task.trial is None:
+            return 1 << 62
+        entry = self.entries.get(task.session or "")
+        trial = None if entry is None or entry.session is None else entry.session.trial(task.trial)
+        path = None if trial is None else (trial.keypoints2d if task.step == "reconstruct" and trial.keypoints2d
+                                           else trial.videos)
+        try:
+            if path is None:
+                return 0
+            return sum(f.stat().st_size for f in path.iterdir()) if path.is_dir() else path.stat().st_size
+        except OSError:
+            return 0            # the task itself reports the unreadable input
 
     def _collect(self, task: plan.Task, fut: "Future[Record]") -> Record:
         if fut.status == "finished":
