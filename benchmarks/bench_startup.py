@@ -7,8 +7,9 @@ before and after, and what the parser's modules import on top of numpy.
 
 The children run with Python's bytecode cache on, after one warm-up run, as an
 installed package runs (``pip install`` compiles the ``.pyc`` files): with
-``PYTHONDONTWRITEBYTECODE`` set, as in some sandboxes, every start compiles the
-sources again (~30 ms more here). ``--no-bytecode-cache`` measures that case.
+``PYTHONDONTWRITEBYTECODE`` set and no cache written before, as in some sandboxes,
+every start compiles every source again, numpy's included (0.6 s here).
+``--no-bytecode-cache`` measures that case (an empty cache folder, nothing written).
 
     .venv/bin/python benchmarks/bench_startup.py [--runs 15] [--no-bytecode-cache]
 """
@@ -17,6 +18,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 CASES = (("python -c pass", "pass"),
@@ -36,8 +38,8 @@ def main(argv=None):
                     help="children compile the sources at every start (PYTHONDONTWRITEBYTECODE=1)")
     args = ap.parse_args(argv)
     env = dict(os.environ)
-    if args.no_bytecode_cache:
-        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    if args.no_bytecode_cache:      # read from an empty cache folder, write nothing: compile every start
+        env.update(PYTHONDONTWRITEBYTECODE="1", PYTHONPYCACHEPREFIX=tempfile.mkdtemp(prefix="no_pyc_"))
     else:
         env.pop("PYTHONDONTWRITEBYTECODE", None)
     print(f"load average before: {load_average()} ({os.cpu_count()} CPUs); bytecode cache "
