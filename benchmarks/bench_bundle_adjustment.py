@@ -7,16 +7,23 @@ final mean reprojection error and the peak memory of one run.
     .venv/bin/python benchmarks/bench_bundle_adjustment.py [--views 200] [--runs 5]
 """
 import argparse
+import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
-
-from sportspose.pipeline.calibration.bundle_adjust import bundle_adjust, reprojection_residuals
+from sportspose.pipeline.calibration.bundle_adjust import (
+    bundle_adjust,
+    reprojection_residuals,
+)
 from sportspose.pipeline.camera.rotation import rodrigues_to_matrix
 from sportspose.protocols.board import default_board
 from sportspose.qa.synth import make_rig
 from sportspose.qa.synth.board_views import sample_board_poses
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loadavg import load_average  # noqa: E402
 
 
 def synthetic_problem(n_views, *, seed=0, noise_px=0.3):
@@ -51,6 +58,7 @@ def main():
     ap.add_argument("--runs", type=int, default=5, help="timed runs (default 5)")
     ap.add_argument("--solver", choices=("schur", "scipy"), default="schur", help="bundle_adjust solver (default schur)")
     args = ap.parse_args()
+    print(f"load average before: {load_average()}")
     prob = synthetic_problem(args.views)
     cams, boards, pts, ci, vi, pi, obs = prob
     print(f"7 cameras, {args.views} board views, {ci.size} corner observations, "
@@ -70,6 +78,7 @@ def main():
           f"(min {min(times):.2f}, max {max(times):.2f}); {res.n_iterations} iterations; {res.message}")
     print(f"mean reprojection error: start {start.mean():.2f} px -> {err.mean():.3f} px; "
           f"peak traced memory {peak / 2**20:.0f} MiB")
+    print(f"load average after: {load_average()}")
 
 
 if __name__ == "__main__":

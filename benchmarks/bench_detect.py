@@ -9,13 +9,16 @@ Models: the default BlazePose and any ONNX COCO-17 models given as arguments.
 import argparse
 import importlib.util
 import resource
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
 from sportspose.pipeline.detection.topdown import load_detector
 from sportspose.pipeline.detection.video import SyncedVideos
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loadavg import load_average  # noqa: E402
 
 
 def demo_frames(n):
@@ -47,6 +50,7 @@ def main():
     ap.add_argument("--frames", type=int, default=20, help="frames per pass (default 20)")
     ap.add_argument("--repeats", type=int, default=5, help="passes; the median is printed (default 5)")
     args = ap.parse_args()
+    print(f"load average before: {load_average()}")
     frames, source = demo_frames(args.frames)
     print(f"frames: {len(frames)} of {source}; median of {args.repeats} passes; CPU onnxruntime")
     print(f"{'model':28s} {'1 cam ms/frame':>15s} {'7 cams ms/frame/cam':>20s} {'7-cam fps':>10s}")
@@ -57,6 +61,7 @@ def main():
         print(f"{det.name:28s} {1000 * one:15.1f} {1000 * seven / 7:20.1f} {1 / seven:10.2f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory: {peak:.0f} MiB")
+    print(f"load average after: {load_average()}")
 
 
 if __name__ == "__main__":
