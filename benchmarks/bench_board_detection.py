@@ -27,6 +27,8 @@ from sportspose.pipeline.camera.rotation import rodrigues_to_matrix
 from sportspose.qa.synth import make_rig
 from sportspose.qa.synth.board_views import lab_board, render_board_view, sample_board_poses
 
+from loadavg import load_average
+
 ARUCO_REFINEMENTS = ("edges", "subpix", "contour", "apriltag", "none")
 
 
@@ -104,7 +106,7 @@ def main():
     ap.add_argument("--boards", nargs="+", choices=("aruco", "charuco", "chessboard"),
                     default=["aruco", "charuco", "chessboard"])
     args = ap.parse_args()
-    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     tracemalloc.start()
     for kind in args.boards:
         t0 = time.perf_counter()
@@ -117,7 +119,7 @@ def main():
             run(rig, board, views, make_detector(board), "OpenCV " + ("CharucoDetector" if kind == "charuco"
                                                                         else "SB + cornerSubPix"), args.poses)
     print(f"\npeak traced memory {tracemalloc.get_traced_memory()[1] / 2**20:.0f} MiB; "
-          f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+          f"load average after: {load_average()}")
 
 
 if __name__ == "__main__":

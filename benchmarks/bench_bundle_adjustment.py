@@ -7,10 +7,9 @@ final mean reprojection error and the peak memory of one run.
     .venv/bin/python benchmarks/bench_bundle_adjustment.py [--views 200] [--runs 5]
 """
 import argparse
-import sys
+import os
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 from sportspose.pipeline.calibration.bundle_adjust import (
@@ -22,8 +21,8 @@ from sportspose.protocols.board import default_board
 from sportspose.qa.synth import make_rig
 from sportspose.qa.synth.board_views import sample_board_poses
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loadavg import load_average  # noqa: E402
+from loadavg import load_average
+
 
 
 def synthetic_problem(n_views, *, seed=0, noise_px=0.3):
@@ -58,7 +57,7 @@ def main():
     ap.add_argument("--runs", type=int, default=5, help="timed runs (default 5)")
     ap.add_argument("--solver", choices=("schur", "scipy"), default="schur", help="bundle_adjust solver (default schur)")
     args = ap.parse_args()
-    print(f"load average before: {load_average()}")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     prob = synthetic_problem(args.views)
     cams, boards, pts, ci, vi, pi, obs = prob
     print(f"7 cameras, {args.views} board views, {ci.size} corner observations, "

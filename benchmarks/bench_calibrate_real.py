@@ -27,6 +27,8 @@ from sportspose.pipeline.calibration.rig import calibrate_rig
 from sportspose.pipeline.camera.importers import load_calibration
 from sportspose.protocols.board import load_board
 
+from loadavg import load_average
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_VIDEOS = ROOT.parent / "shared" / "data" / "real" / "caliscope_charuco" / "calibration" / "extrinsic"
 DATA = ROOT / "tests" / "data" / "caliscope_charuco"
@@ -60,7 +62,7 @@ def main():
     board = load_board(args.board)
     reference = load_calibration(args.reference)
     print(f"{len(videos)} videos in {args.videos}; {board.describe()}")
-    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     det_t, cal_t = [], []
     for run in range(args.runs):
         t0 = time.perf_counter()
@@ -77,7 +79,7 @@ def main():
           f"target < 60 s: {'met' if np.median(total) < 60 else 'NOT met'}")
     print(f"  detection: median {np.median(det_t):.1f} s, {n_frames} frames, {n_frames / np.median(det_t):.0f} frames/s")
     print(f"  views, frame offsets, intrinsics, bundle adjustment: median {np.median(cal_t):.1f} s")
-    print(f"peak RSS {peak:.0f} MiB; load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"peak RSS {peak:.0f} MiB; load average after: {load_average()}")
     s, centre, rot, focal = agreement(res, reference)
     med = np.median(np.linalg.norm(res.residuals, axis=1))
     print(f"result: frame offsets {dict(zip(res.cameras.names, res.frame_offsets))}; median reprojection {med:.3f} px; "

@@ -22,6 +22,8 @@ from sportspose.qa.synth import make_rig, synth_trial
 from sportspose.qa.validation.camera_ablation import ablation
 from sportspose.qa.validation.camera_check import check_trials
 
+from loadavg import load_average
+
 ACTIVITIES = ("tennis", "baseball_pitch", "soccer", "volleyball", "jump")
 
 
@@ -32,7 +34,7 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=5, help="evaluation trials")
     ap.add_argument("--skip-check", action="store_true", help="do not time the rig check")
     args = ap.parse_args(argv)
-    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     rig = make_rig()
     trials = [synth_trial(ACTIVITIES[i % len(ACTIVITIES)], seed=i, rig=rig, n_frames=args.frames)
               for i in range(args.trials)]
@@ -63,7 +65,7 @@ def main(argv=None):
         check = check_trials(data, fps=90.0)
         print(f"rig check (7 cameras held out in turn, {args.trials} trials): {time.perf_counter() - t0:.1f} s, "
               f"flagged: {', '.join(check.flagged) or 'none'}")
-    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average after: {load_average()}")
     return 0
 
 

@@ -22,9 +22,8 @@ import subprocess
 import sys
 import time
 
+from loadavg import load_average
 
-def load_average():
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def worker(n_cams, n_frames):

@@ -7,9 +7,9 @@ Models: the default BlazePose and any ONNX COCO-17 models given as arguments.
     .venv/bin/python benchmarks/bench_detect.py [MODEL.onnx ...] [--frames N] [--repeats R]
 """
 import argparse
+import os
 import importlib.util
 import resource
-import sys
 import time
 from pathlib import Path
 
@@ -17,8 +17,8 @@ import numpy as np
 from sportspose.pipeline.detection.topdown import load_detector
 from sportspose.pipeline.detection.video import SyncedVideos
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loadavg import load_average  # noqa: E402
+from loadavg import load_average
+
 
 
 def demo_frames(n):
@@ -50,7 +50,7 @@ def main():
     ap.add_argument("--frames", type=int, default=20, help="frames per pass (default 20)")
     ap.add_argument("--repeats", type=int, default=5, help="passes; the median is printed (default 5)")
     args = ap.parse_args()
-    print(f"load average before: {load_average()}")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     frames, source = demo_frames(args.frames)
     print(f"frames: {len(frames)} of {source}; median of {args.repeats} passes; CPU onnxruntime")
     print(f"{'model':28s} {'1 cam ms/frame':>15s} {'7 cams ms/frame/cam':>20s} {'7-cam fps':>10s}")

@@ -39,6 +39,7 @@ from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams,
 from sportspose.qa.synth import synth_trial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from loadavg import load_average  # noqa: E402
 from reconstruction_floor import PARTS, Floor, medians  # noqa: E402
 
 CONFIGS = (
@@ -72,10 +73,6 @@ for line in sys.stdin:                  # one timed call per request, so that ru
     print(json.dumps({"s": time.perf_counter() - t0, "points": pts.shape[1] if what == "triangulate" else n}),
           flush=True)
 """
-
-
-def load_average():
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def traced(trial, params):

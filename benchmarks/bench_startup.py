@@ -21,14 +21,13 @@ import sys
 import tempfile
 import time
 
+from loadavg import load_average
+
 CASES = (("python -c pass", "pass"),
          ("import numpy", "import numpy"),
          ("sportspose --help", "import sys; from sportspose.qa.cli import main; sys.argv = ['sportspose', '--help']\n"
                                "try:\n    main()\nexcept SystemExit:\n    pass"))
 
-
-def load_average():
-    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
 def main(argv=None):

@@ -7,10 +7,9 @@ whole ``compute_stats`` of two datasets; frames per second and peak memory.
     .venv/bin/python benchmarks/bench_stats.py [--frames 180000] [--runs 5]
 """
 import argparse
+import os
 import resource
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from sportspose.qa.stats.compute import compute_stats, valid_poses
@@ -18,8 +17,8 @@ from sportspose.qa.stats.datasets import Dataset, Sequence
 from sportspose.qa.stats.local_movement import local_movement
 from sportspose.qa.stats.speed import dataset_kinematics
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from loadavg import load_average  # noqa: E402
+from loadavg import load_average
+
 
 
 def random_walk_dataset(name, n_frames, *, seq_len=900, seed=0):
@@ -46,7 +45,7 @@ def main():
     ap.add_argument("--frames", type=int, default=180_000, help="frames per dataset (default 180000)")
     ap.add_argument("--runs", type=int, default=5, help="runs per measurement (default 5)")
     args = ap.parse_args()
-    print(f"load average before: {load_average()}")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     a = random_walk_dataset("a", args.frames, seed=0)
     b = random_walk_dataset("b", args.frames, seed=1)
     poses = valid_poses(a, 50_000, seed=0)

@@ -37,6 +37,8 @@ from sportspose.pipeline.reconstruction.reconstruct import _focal, observations
 from sportspose.pipeline.reconstruction.triangulation import camera_subsets, normal_terms
 from sportspose.qa.synth import synth_trial
 
+from loadavg import load_average
+
 CHUNK = 64
 PARTS = ("subset sums", "closed-form solves", "node cost", "path sweep")
 
@@ -156,14 +158,14 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args(argv)
-    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
+    print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     trial = synth_trial("range_of_motion", seed=0, n_frames=args.frames)
     floor = floor_times(trial, args.runs)
     for part in PARTS:
         print(f"{part:20s} {floor[part]:.3f} s")
     print(f"{'floor':20s} {floor['total']:.3f} s ({args.frames} frames, median of {args.runs}; "
           f"{floor['total_without_node_cost']:.3f} s without the node cost)")
-    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average after: {load_average()}")
     return 0
 
 
