@@ -9,9 +9,13 @@ trial, four pieces of arithmetic that no implementation of it can skip:
    adjugate (``pipeline.linalg.solve_symmetric3``);
 3. node cost: every candidate projected into every camera (float32), its
    residual squared, truncated and summed over the active cameras;
-4. path sweep: per frame one (J, S, 5) @ (J, 5, S) float32 product for the
-   Eq. 1 distances from the previous frame's candidates, abs, sqrt, the added
-   costs, and the best predecessor (argmin) and its cost (a gather).
+4. path sweep: the beam (``ReconstructionParams.path_beam``, K = 32 by
+   default) of each frame and joint, its K candidates of least node cost (one
+   argpartition over the candidates), then per frame one (J, K, 5) @ (J, 5, K)
+   float32 product for the Eq. 1 distances from the previous frame's beam,
+   abs, sqrt, the added costs, and the best predecessor (argmin) and its cost
+   (a gather). ``--beam 0`` times the exact path's sweep over all S candidates
+   instead (the floor of ``--path-beam 0``).
 
 This script times exactly those, each in chunks of 64 frames (as a tuned
 implementation would keep them in cache), on one core, with no validity
@@ -22,7 +26,7 @@ default reconstruction's time by it in the same run (target: <= 2.0). The
 first three parts and the sweep are the issue's "closed form, subset sums,
 path sweep"; the node cost is the default path cost's own arithmetic.
 
-    .venv/bin/python benchmarks/reconstruction_floor.py [--frames 900] [--runs 5]
+    .venv/bin/python benchmarks/reconstruction_floor.py [--frames 900] [--runs 5] [--beam K]
 """
 import argparse
 import os
@@ -33,6 +37,7 @@ import time
 import numpy as np
 
 from sportspose.pipeline.linalg import solve_symmetric3
+from sportspose.pipeline.reconstruction.params import ReconstructionParams
 from sportspose.pipeline.reconstruction.reconstruct import _focal, observations
 from sportspose.pipeline.reconstruction.triangulation import camera_subsets, normal_terms
 from sportspose.qa.synth import synth_trial
@@ -63,9 +68,11 @@ def _solves(summed):
 
 
 def _node_cost(points, xy, P, focal):
+    """The node cost of each chunk's candidates, a list of (f J, S) float32."""
     P32 = P.astype(np.float32)
     scale = (focal.astype(np.float32) / np.float32(2.0)) ** 2
     cap = np.float32(13.8)
+    out = []
     for X, obs in zip(points, (xy[c0:c0 + CHUNK] for c0 in range(0, xy.shape[0], CHUNK))):
         f, n_joints, n_sub, _ = X.shape
         X = X.astype(np.float32).reshape(-1, 3)
@@ -77,12 +84,23 @@ def _node_cost(points, xy, P, focal):
             dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
             dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
             total += np.fmin((dx * dx + dy * dy) * scale[c], cap)
-    return total
+        out.append(total)
+    return out
 
 
-def _sweep_rows(points):
-    """The path's distance rows, (F, J, S, 5) and (F, J, 5, S) float32 (not timed: the sweep's input)."""
+def _beam(costs, beam):
+    """Each chunk's beam: indices (f, J, K) of the K candidates of least node cost (all: None)."""
+    if not beam or beam >= costs[0].shape[-1]:
+        return None
+    return [np.argpartition(c, beam - 1, axis=-1)[:, :beam] for c in costs]
+
+
+def _sweep_rows(points, beams):
+    """The path's distance rows, (F, J, K, 5) and (F, J, 5, K) float32 (not timed: the sweep's input)."""
     pts = np.concatenate(points)                                               # (F, J, S, 3)
+    if beams is not None:
+        keep = np.concatenate(beams).reshape(pts.shape[:2] + (-1,))
+        pts = np.take_along_axis(pts, keep[..., None], axis=2)
     centre = pts.mean(axis=2, keepdims=True)
     now = pts - centre
     prev = np.concatenate([pts[:1], pts[:-1]]) - centre
@@ -109,11 +127,13 @@ def _sweep(rows, cols):
 class Floor:
     """The floor's input prepared once (untimed); :meth:`time_once` times each part once."""
 
-    def __init__(self, trial):
+    def __init__(self, trial, beam=None):
+        self.beam = ReconstructionParams().path_beam if beam is None else int(beam)
         self.terms, self.subsets, self.xy, self.P, self.focal = floor_input(trial)
         self.summed = _subset_sums(self.terms, self.subsets)
         self.points = _solves(self.summed)
-        self.rows, self.cols = _sweep_rows(self.points)
+        self.costs = _node_cost(self.points, self.xy, self.P, self.focal)
+        self.rows, self.cols = _sweep_rows(self.points, _beam(self.costs, self.beam))
 
     def time_once(self):
         """Seconds of each part of :data:`PARTS`, one run each, on one BLAS thread."""
@@ -127,6 +147,7 @@ class Floor:
             t2 = time.perf_counter()
             _node_cost(self.points, self.xy, self.P, self.focal)
             t3 = time.perf_counter()
+            _beam(self.costs, self.beam)
             _sweep(self.rows, self.cols)
             t4 = time.perf_counter()
         return dict(zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)))
@@ -141,7 +162,7 @@ def medians(runs):
     return out
 
 
-def floor_times(trial, runs=5):
+def floor_times(trial, runs=5, beam=None):
     """Median seconds of each part of the floor (module docstring) on ``trial``'s candidates.
 
     Returns
@@ -149,7 +170,7 @@ def floor_times(trial, runs=5):
     dict of str to float
         :data:`PARTS`, ``total`` and ``total_without_node_cost``.
     """
-    floor = Floor(trial)
+    floor = Floor(trial, beam)
     return medians([floor.time_once() for _ in range(runs)])
 
 
@@ -157,10 +178,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--beam", type=int, default=None, metavar="K",
+                    help="the path's beam (default: the reconstruction's default; 0: every candidate)")
     args = ap.parse_args(argv)
     print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     trial = synth_trial("range_of_motion", seed=0, n_frames=args.frames)
-    floor = floor_times(trial, args.runs)
+    floor = floor_times(trial, args.runs, args.beam)
     for part in PARTS:
         print(f"{part:20s} {floor[part]:.3f} s")
     print(f"{'floor':20s} {floor['total']:.3f} s ({args.frames} frames, median of {args.runs}; "

@@ -1,14 +1,24 @@
-"""How many threads the pipeline's own thread pools (today: onnxruntime's, in detection) may use.
+"""How many threads the pipeline's own work may use, and the two ways it uses more than one.
 
 When a scheduler already runs one task per core (``sportspose batch`` on
 Dask), a task's own threads only contend, so the budget can be set for a
-process: ``SPORTSPOSE_THREADS=1``. The reconstruction no longer has a pool
-(issue 15: 1 and 2 cores timed the same; it runs on one thread, BLAS
-included), so only the detectors' onnxruntime sessions read the budget.
+process: ``SPORTSPOSE_THREADS=1``. The detectors' onnxruntime sessions read
+it, and so does the reconstruction: with two or more threads it estimates the
+trial's noise (:func:`in_background`) and computes the next blocks'
+candidates (:func:`ordered_map`) while the temporal path sweeps, and refines
+independent blocks side by side. numpy releases the GIL inside its array
+operations, which is where the time goes; the results do not depend on the
+thread count.
 """
 import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 THREADS_ENV = "SPORTSPOSE_THREADS"
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 def thread_budget() -> int:
@@ -20,3 +30,37 @@ def thread_budget() -> int:
         return len(os.sched_getaffinity(0)) or 1
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+def ordered_map(func: Callable[[T], R], items: Iterable[T], *, threads: int) -> Iterator[R]:
+    """``map(func, items)`` on up to ``threads`` threads, results in order, at most ``threads``
+    items in flight (``threads`` < 2: plain ``map``)."""
+    if threads < 2:
+        yield from map(func, items)
+        return
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="sportspose") as pool:
+        pending = []
+        for item in items:
+            pending.append(pool.submit(func, item))
+            if len(pending) >= threads:
+                yield pending.pop(0).result()
+        for fut in pending:
+            yield fut.result()
+
+
+def in_background(func: Callable[[], R], *, threads: int) -> Callable[[], R]:
+    """Start ``func()`` in a thread of its own (``threads`` >= 2) and return a getter of its result,
+    which waits for it and raises what it raised; with ``threads`` < 2 the getter calls ``func``
+    once, at the first get."""
+    if threads < 2:
+        done: list[R] = []
+
+        def get_now() -> R:
+            if not done:
+                done.append(func())
+            return done[0]
+        return get_now
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sportspose-bg")
+    future = pool.submit(func)
+    pool.shutdown(wait=False)            # the thread ends with func
+    return future.result

@@ -377,13 +377,13 @@ def test_streamed_path_equals_whole_trial_path(kw):
     kp = tr.keypoints2d.copy()
     kp[100:130, 2:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 2 cameras: a 2-camera segment
     kp[150:170, 1:, JOINT_INDEX["left_wrist"], :2] = np.nan     # seen by 1: no candidate, a break
-    params = ReconstructionParams(**kw)
+    params = ReconstructionParams(path_beam=0, **kw)          # the exact path (the beam: its own test)
     choice_ref, cost_ref, cand, node = _reference_choice(kp, tr.rig, params)
     trial = rc._Trial(kp, tr.rig, params)
     gen = candidate_generator(7, min_size=params.min_cameras)
     noise = trial.noise() if params.path_cost == "robust" else None
     block = min(params.chunk_frames, 64)
-    choice = rc._choices(trial, gen, params, noise, block)
+    choice = rc._choices(trial, gen, params, lambda: noise, block)
     np.testing.assert_array_equal(choice >= 0, choice_ref >= 0)
     np.testing.assert_allclose(path_cost(cand.points, choice, node_cost=node), cost_ref, rtol=2e-5)
     assert (choice != choice_ref).mean() < 0.02

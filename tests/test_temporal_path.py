@@ -218,3 +218,36 @@ def test_streamed_path_bad_input():
     stream.advance(np.zeros((2, 1, 2, 3)), np.ones((2, 1, 2), bool))
     with pytest.raises(InputError, match="2 frames were given but the path was set up for 4"):
         stream.finish()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_beam_path_is_the_shortest_through_the_beam(seed):
+    # A beam of K: the exact shortest path over each frame's K candidates of least node cost
+    # (the reference Viterbi given only those as valid), whatever the blocks; no candidate
+    # outside the beam is ever chosen; a beam no narrower than the candidates changes nothing.
+    rng = np.random.default_rng(100 + seed)
+    n_frames, n_joints, n_cand = int(rng.integers(20, 300)), int(rng.integers(1, 5)), int(rng.integers(8, 60))
+    pts = rng.normal(0, 30, (n_frames, n_joints, n_cand, 3)) \
+        + np.cumsum(rng.normal(0, 5, (n_frames, n_joints, 1, 3)), axis=0) + 3000.0
+    valid = rng.random(pts.shape[:-1]) > rng.uniform(0.0, 0.6)
+    valid[rng.random((n_frames, n_joints)) < 0.05] = False
+    pts[~valid] = np.nan
+    node = rng.uniform(0, 40, valid.shape)
+    beam = int(rng.integers(2, n_cand))
+    rank = np.argsort(np.argsort(np.where(valid, node, np.inf), axis=2, kind="stable"), axis=2)
+    in_beam = valid & (rank < beam)
+    ref, ref_cost = reference_path(pts, in_beam, node)
+    for block in (1, 17, n_frames):
+        stream = PathStream(n_frames, n_joints, n_cand, beam=beam)
+        for b in range(0, n_frames, block):
+            stream.advance(pts[b:b + block], valid[b:b + block], node_cost=node[b:b + block])
+        choice = stream.finish()
+        np.testing.assert_array_equal(choice >= 0, ref >= 0)
+        assert in_beam[np.nonzero(choice >= 0) + (choice[choice >= 0],)].all()
+        np.testing.assert_allclose(path_cost(pts, choice, node_cost=node), ref_cost, rtol=1e-5)
+        assert stream.width == min(beam, int(valid.sum(axis=2).max()))   # the layers: the beam
+    wide = PathStream(n_frames, n_joints, n_cand, beam=n_cand)
+    wide.advance(pts, valid, node_cost=node)
+    np.testing.assert_array_equal(wide.finish(), shortest_path(pts, valid, node_cost=node))
+    with pytest.raises(InputError, match="beam is -1"):
+        PathStream(3, 1, 2, beam=-1)

@@ -54,6 +54,14 @@ class ReconstructionParams:
         "distance+reprojection": the former hand-set constants, each candidate
         costing ``reprojection_weight`` mm per px of its mean reprojection
         error and ``missing_view_cost`` mm per kept camera it leaves out.
+    path_beam : int
+        The temporal path keeps, per frame and joint, only this many candidates
+        of least node cost (a beam search, :mod:`.temporal_path`); 0: every
+        candidate (the exact shortest path). Default 32: of the 120 subsets of
+        7 cameras, the path's work falls ~14x; on the synthetic lab the mean 3D
+        error moves by at most 0.03 mm (``benchmarks/bench_reconstruct.py
+        --beams``). With no node cost (``path_cost="distance"``) there is
+        nothing to rank by, and every candidate is kept.
     confidence_threshold : float
         Detector confidence below which a camera may be dropped before the
         subsets are formed (the paper's Fig. 2 rule uses 0.5), in [0, 1].
@@ -98,6 +106,7 @@ class ReconstructionParams:
     candidates: str = "auto"
     max_candidates: int = DEFAULT_MAX_CANDIDATES
     path_cost: str = "robust"
+    path_beam: int = 32
     confidence_threshold: float = 0.0
     max_dropped_cameras: int = 2
     min_cameras: int = 2
@@ -124,6 +133,10 @@ class ReconstructionParams:
                              "(candidates per joint and frame)")
         if self.path_cost not in PATH_COSTS:
             raise InputError(f"path_cost is {self.path_cost!r} but expected one of {', '.join(PATH_COSTS)}")
+        if isinstance(self.path_beam, bool) or not isinstance(self.path_beam, (int, np.integer)) \
+                or self.path_beam < 0:
+            raise InputError(f"path_beam is {self.path_beam} but must be a whole number >= 0 "
+                             "(candidates kept per joint and frame; 0: all)")
         if not 0.0 <= self.confidence_threshold <= 1.0:
             raise InputError(f"confidence_threshold is {self.confidence_threshold} but must lie in [0, 1]")
         for name in ("max_dropped_cameras", "max_gap_frames", "refine_iterations"):
@@ -152,5 +165,6 @@ class ReconstructionParams:
     @classmethod
     def from_json(cls, text: str) -> "ReconstructionParams":
         data = json.loads(text)
+        data.setdefault("path_beam", 0)       # written before the beam existed: every candidate was kept
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})

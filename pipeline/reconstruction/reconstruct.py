@@ -68,6 +68,7 @@ from sportspose.pipeline.reconstruction.triangulation import (
     subset_bitmasks,
     triangulate_masked,
 )
+from sportspose.pipeline.threads import in_background, ordered_map, thread_budget
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath, check_output_dir, output_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
@@ -185,18 +186,22 @@ def _frame_bytes(n_joints: int, n_cams: int) -> int:
 
 
 def memory_estimate(n_frames: int, n_cams: int, params: ReconstructionParams | None = None, *,
-                    n_joints: int = N_JOINTS) -> tuple[int, int]:
+                    n_joints: int = N_JOINTS, threads: int = 1) -> tuple[int, int]:
     """Bytes the reconstruction of a trial needs at most (beyond its input), and the candidate count.
 
     Parameters
     ----------
     n_frames, n_cams : int
     params : ReconstructionParams, optional
+    threads : int
+        Of the reconstruction: with two or more, ``threads`` blocks are computed while the path
+        sweeps another (:func:`_choices`), so ``threads + 1`` blocks' working sets are held.
 
     Returns
     -------
     need : int
-        Bytes: one block's working set (:func:`block_frames`) plus what is kept per frame.
+        Bytes: the working set of the blocks in flight (:func:`block_frames`) plus what is kept
+        per frame.
     n_candidates : int
         Candidates per joint and frame (0 for ``method="all"``).
     """
@@ -208,7 +213,8 @@ def memory_estimate(n_frames: int, n_cams: int, params: ReconstructionParams | N
                               max_candidates=params.max_candidates)
     block = min(n_frames, block_frames(n_joints, n_cams, gen.n_candidates, gen.kind, params))
     noise = min(n_frames, NOISE_FRAMES) * n_joints * n_cams * 200
-    work = block * _block_bytes_per_frame(n_joints, n_cams, gen.n_candidates, gen.kind)
+    in_flight = 1 if threads < 2 else int(threads) + 1
+    work = in_flight * block * _block_bytes_per_frame(n_joints, n_cams, gen.n_candidates, gen.kind)
     return int(max(work, noise) + n_frames * per_frame), gen.n_candidates
 
 
@@ -228,15 +234,18 @@ def available_memory() -> int | None:
         return None
 
 
-def _check_memory(n_frames: int, n_cams: int, params: ReconstructionParams, source: StrPath | None) -> None:
-    need, n_cand = memory_estimate(n_frames, n_cams, params)
+def _check_memory(n_frames: int, n_cams: int, params: ReconstructionParams, source: StrPath | None,
+                  threads: int = 1) -> None:
+    need, n_cand = memory_estimate(n_frames, n_cams, params, threads=threads)
     have = available_memory()
     if have is not None and need > have:
         where = f"{source}: " if source else ""
         cands = f" x {n_cand} candidates per joint and frame" if n_cand else ""
         raise InputError(f"{where}reconstructing {n_frames} frames x {n_cams} cameras{cands} needs about "
                          f"{_size(need)} but this machine has {_size(have)} available; "
-                         "lower --max-candidates or --chunk-frames, or split the trial")
+                         "lower --max-candidates or --chunk-frames"
+                         + (f" or the threads (SPORTSPOSE_THREADS, {threads} now)" if threads > 1 else "")
+                         + ", or split the trial")
 
 
 def _size(n_bytes: float) -> str:
@@ -312,33 +321,58 @@ class _Trial:
         self.keypoints, self.cameras, self.params = keypoints, cameras, params
         self.P, self.focal = cameras.extrinsics, _focal(cameras)
         self.n_frames, self.n_cams = keypoints.shape[:2]
+        # A trial no longer than the noise sample is observed once, for the noise and both passes:
+        # that is the noise sample's memory (memory_estimate counts it), and two undistortions fewer.
+        self._all = self._observe(slice(None)) if self.n_frames <= NOISE_FRAMES else None
 
     def observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-        """conf, seen, pixels, xy (:func:`observations`) and the active cameras of ``frames``."""
+        """conf, seen, pixels, xy (:func:`observations`) and the active cameras of ``frames``
+        (read-only: they may be views of arrays kept for the whole trial)."""
+        if self._all is not None:
+            return tuple(a[frames] for a in self._all)  # type: ignore[return-value]
+        return self._observe(frames)
+
+    def _observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         conf, seen, pixels, xy = observations(self.keypoints[frames], self.cameras)
         p = self.params
         active = seen if p.method != "subsets" else select_cameras(
             conf, seen, threshold=p.confidence_threshold, max_dropped=p.max_dropped_cameras,
             min_cameras=p.min_cameras)
-        return conf, seen, pixels, xy, active
+        out = (conf, seen, pixels, xy, active)
+        for a in out:
+            a.flags.writeable = False
+        return out
 
     def noise(self) -> NoiseEstimate:
         conf, _, _, xy, active = self.observe(noise_frames(self.n_frames))
         return path_noise(xy, conf, active, self.cameras, self.params)
 
 
-def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParams, noise: NoiseEstimate | None,
-             block: int, bar: Any = None) -> NDArray[np.int64]:
-    """The chosen candidate (F, J) of the temporal path or of the best subset (-1 where none)."""
+def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParams,
+             noise_of: Callable[[], NoiseEstimate | None], block: int, bar: Any = None,
+             threads: int = 1) -> NDArray[np.int64]:
+    """The chosen candidate (F, J) of the temporal path or of the best subset (-1 where none).
+
+    ``noise_of()`` gives the noise estimate (it may still be being computed). With ``threads``
+    >= 2 that many blocks' candidates are computed side by side while the path sweeps the one
+    before them (:func:`~sportspose.pipeline.threads.ordered_map`)."""
     n_frames = trial.n_frames
-    stream = PathStream(n_frames, N_JOINTS, gen.n_candidates) if params.method == "subsets" else None
+    stream = PathStream(n_frames, N_JOINTS, gen.n_candidates, beam=params.path_beam) \
+        if params.method == "subsets" else None
     best = None if stream else np.full((n_frames, N_JOINTS), -1, dtype=np.int64)
     need_error = params.method == "best-subset" or params.path_cost == "distance+reprojection"
-    for b0 in range(0, n_frames, block):
-        sl = slice(b0, min(b0 + block, n_frames))
+
+    def vertices(sl: slice) -> tuple[slice, Candidates, NDArray[np.bool_], NDArray[np.float64] | None]:
         conf, _, _, xy, active = trial.observe(sl)
         terms = normal_terms(xy, np.where(active, conf, 0.0), trial.P)
         cand = gen.solve(terms, xy, active, trial.P, trial.focal, error=need_error)
+        if stream is None:
+            return sl, cand, cand.valid, None
+        valid, node = path_vertices(cand, xy, active, trial.P, trial.focal, params, noise_of())
+        return sl, cand, valid, node
+
+    blocks = (slice(b0, min(b0 + block, n_frames)) for b0 in range(0, n_frames, block))
+    for sl, cand, valid, node in ordered_map(vertices, blocks, threads=threads):
         if stream is None:
             # best-subset: lowest error; among equal errors the larger subset (later index).
             assert best is not None and cand.error is not None
@@ -346,7 +380,6 @@ def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParam
             pick = err.shape[2] - 1 - np.argmin(err[..., ::-1], axis=2)
             best[sl] = np.where(cand.valid.any(axis=2), pick, -1)
         else:
-            valid, node = path_vertices(cand, xy, active, trial.P, trial.focal, params, noise)
             stream.advance(cand.points, valid, node_cost=node)
         if bar is not None:
             bar.update(sl.stop - sl.start)
@@ -433,7 +466,8 @@ def _log_long_gaps(long_gap: NDArray[np.bool_], present: NDArray[np.bool_], max_
 
 def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
                       params: ReconstructionParams | None = None, progress: bool = False,
-                      source: StrPath | None = None, desc: str | None = None) -> Reconstruction:
+                      source: StrPath | None = None, desc: str | None = None,
+                      threads: int | None = None) -> Reconstruction:
     """Reconstruct the 3D joints of one trial from its 2D keypoints.
 
     The trial streams through the candidates and the temporal path a block of
@@ -456,6 +490,10 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
         Show a progress bar over the frames (stderr).
     source, desc : str, optional
         Named in error messages / the progress bar.
+    threads : int, optional
+        Threads to work on (default :func:`~sportspose.pipeline.threads.thread_budget`): with two,
+        the next block's candidates are computed while the path sweeps the current one, and the
+        refinement runs on blocks side by side. The result does not depend on it.
 
     Returns
     -------
@@ -473,7 +511,8 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):
-            return _reconstruct(keypoints, cameras, fps, params, bar, log, source)
+            return _reconstruct(keypoints, cameras, fps, params, bar, log, source,
+                                max(1, int(threads)) if threads is not None else thread_budget())
     finally:
         bar.close()
 
@@ -509,9 +548,9 @@ def observations(keypoints: ArrayLike, cameras: CameraGroup) -> tuple[NDArray[np
 
 
 def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: float, params: ReconstructionParams, bar: Any,
-                 log: list[str], source: StrPath | None) -> Reconstruction:
+                 log: list[str], source: StrPath | None, threads: int) -> Reconstruction:
     n_frames, n_cams = keypoints.shape[:2]
-    _check_memory(n_frames, n_cams, params, source)
+    _check_memory(n_frames, n_cams, params, source, threads)
     trial = _Trial(keypoints, cameras, params)
     gen, noise, choice = None, None, None
     if params.method == "all":
@@ -520,13 +559,17 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
         gen = candidate_generator(n_cams, min_size=params.min_cameras, kind=params.candidates,
                                   max_candidates=params.max_candidates)
         block = block_frames(N_JOINTS, n_cams, gen.n_candidates, gen.kind, params)
-        if (params.method == "subsets" and params.path_cost == "robust") or gen.kind == "consensus":
+        noise_of: Callable[[], NoiseEstimate | None] = lambda: None
+        if gen.kind == "consensus":         # its candidates need the noise
             noise = trial.noise()
-        if gen.kind == "consensus":
-            assert noise is not None
             gen = gen.with_threshold(outlier_threshold(params.outlier_significance) * noise.sigma_px, trial.focal)
+            noise_of = lambda: noise
+        elif params.method == "subsets" and params.path_cost == "robust":
+            # Only the node costs need it: the first blocks' candidates are solved meanwhile.
+            noise_of = in_background(trial.noise, threads=threads)
         bar.set_postfix_str("candidates and path")
-        choice = _choices(trial, gen, params, noise, block, bar)
+        choice = _choices(trial, gen, params, noise_of, block, bar, threads)
+        noise = noise_of()
 
     bar.set_postfix_str("points and refinement")
     unsmoothed = np.full((n_frames, N_JOINTS, 3), np.nan)
@@ -534,8 +577,10 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
     n_views = np.zeros((n_frames, N_JOINTS), dtype=np.int64)
     n_seen = np.zeros((n_frames, N_JOINTS), dtype=np.int64)
     err = np.full((n_frames, N_JOINTS), np.nan)
-    for b0 in range(0, n_frames, block):
-        sl = slice(b0, min(b0 + block, n_frames))
+
+    def points_of(sl: slice) -> tuple[slice, NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64],
+                                      NDArray[np.bool_]]:
+        """The block's refined points (n J, 3), their cameras (n, J, C), RMS error (n, J), seen (n, J, C)."""
         conf, seen, pixels, xy, active = trial.observe(sl)
         pts, used = _chosen(trial, gen, None if choice is None else choice[sl], conf, seen, xy, active, params, noise)
         flat_pts = pts.reshape(-1, 3)
@@ -545,6 +590,11 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
             flat_w = np.where(flat_used, conf.reshape(-1, n_cams), 0.0)
             flat_pts = refine_points(cameras, flat_pts, flat_pix, flat_w, iterations=params.refine_iterations)
         e = reprojection_error(cameras, flat_pts, flat_pix, flat_used).reshape(-1, N_JOINTS)
+        return sl, flat_pts, used, e, seen
+
+    blocks = (slice(b0, min(b0 + block, n_frames)) for b0 in range(0, n_frames, block))
+    # The blocks are independent here: side by side on the thread budget.
+    for sl, flat_pts, used, e, seen in ordered_map(points_of, blocks, threads=threads):
         unsmoothed[sl] = flat_pts.reshape(-1, N_JOINTS, 3)
         has = np.isfinite(unsmoothed[sl]).all(axis=-1)
         bits[sl] = np.where(has, subset_bitmasks(used), 0)
@@ -614,7 +664,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         with NpzReader(trial.keypoints2d, "keypoints file") as npz:
             shape, _ = npz.header("keypoints")
         if len(shape) == 4:             # other shapes are refused, with their message, when read
-            _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d)
+            _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d, thread_budget())
     written = {}
     for trial in chosen:
         assert trial.keypoints2d is not None

@@ -12,6 +12,12 @@ step is vectorised over joints and candidates (an (n_joints, S, S) array).
 A frame where a joint has no valid candidate ends that joint's path; the next
 frame with candidates starts a new, independent segment.
 
+With a ``beam`` of K, each frame's layer holds only its K candidates of least
+node cost (a beam search): the sweep's work per frame falls from S^2 to K^2
+distances. The path is then the shortest through those; a candidate outside
+the beam is never chosen. On the synthetic lab (7 cameras, 120 candidates) a
+beam of 32 changes the mean 3D error by at most 0.03 mm (:mod:`.params`).
+
 :class:`PathStream` takes the candidates a block of frames at a time, so that a
 long trial's candidates are never held together. What it keeps of a frame is
 the best predecessor of each candidate (1 byte for up to 255 candidates), and
@@ -73,9 +79,16 @@ class PathStream:
     ----------
     n_frames, n_joints, n_candidates : int
         Shape of the whole trial's candidates (n_frames, n_joints, n_candidates, 3).
+    beam : int, optional
+        Keep only the ``beam`` candidates of least node cost per frame and joint (module
+        docstring); None or 0: every candidate (the exact shortest path). Applies to blocks
+        given a node cost.
     """
 
-    def __init__(self, n_frames: int, n_joints: int, n_candidates: int) -> None:
+    def __init__(self, n_frames: int, n_joints: int, n_candidates: int, *, beam: int | None = None) -> None:
+        if beam is not None and (not isinstance(beam, (int, np.integer)) or beam < 0):
+            raise InputError(f"beam is {beam!r} but must be a non-negative integer (0: every candidate)")
+        self.beam = int(beam or 0)
         self.shape = (int(n_frames), int(n_joints), int(n_candidates))
         self._dtype = _index_dtype(n_candidates)
         self._choice = np.full(self.shape[:2], -1, dtype=np.int32 if n_candidates < 2**31 else np.int64)
@@ -86,7 +99,7 @@ class PathStream:
         self._t = 0
         self.width = 1
         self._last: dict[str, Any] | None = None       # the previous frame: compacted points, validity, order, cost, any valid
-        self._last_valid: NDArray[np.bool_] | None = None  # (J, S) validity of the latest frame, in candidate order
+        self._last_valid: NDArray[np.bool_] | None = None  # (J, S) the latest frame's vertices, in candidate order
         self.peak_frames = 0     # most frames held undecided (for the memory figures)
 
     # -- forward sweep -----------------------------------------------------
@@ -121,21 +134,29 @@ class PathStream:
                                      np.zeros((n, self.shape[1]), bool), np.zeros((n, self.shape[1]), self._dtype)))
             self._t += n
             return
-        pred, any_valid, best = self._sweep(points, valid, node_cost)
+        pred, any_valid, best, last_valid = self._sweep(points, valid, node_cost)
         self._blocks.append((self._t, pred, any_valid, best))
         self._t += n
-        self._last_valid = valid[-1]
+        self._last_valid = last_valid
         self._settle()
 
     def _sweep(self, points: NDArray[Any], valid: NDArray[np.bool_], node_cost: NDArray[Any] | None
-               ) -> tuple[NDArray[Any], NDArray[np.bool_], NDArray[Any]]:
+               ) -> tuple[NDArray[Any], NDArray[np.bool_], NDArray[Any], NDArray[np.bool_]]:
         n, n_joints, n_cand = valid.shape
         n_valid = valid.sum(axis=2)
         any_valid = n_valid > 0
         # Slots: the valid candidates first (the same count for every point of the block, the most
         # any has, never less than before); where that is all of them, the candidates as they are.
+        # With a beam narrower than that: the beam's candidates of least node cost, in index order.
         self.width = width = max(self.width, int(n_valid.max()))
-        if width < n_cand:
+        if self.beam and node_cost is not None and self.beam < width:
+            self.width = width = self.beam
+            key = np.where(valid, node_cost, np.inf)
+            order = np.sort(np.argpartition(key, width - 1, axis=2)[:, :, :width], axis=2)
+            ok = np.take_along_axis(valid, order, axis=2)
+            pts = np.take_along_axis(points, order[..., None], axis=2)
+            node = np.take_along_axis(node_cost, order, axis=2)
+        elif width < n_cand:
             order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]
             ok = np.take_along_axis(valid, order, axis=2)
             pts = np.take_along_axis(points, order[..., None], axis=2)
@@ -190,7 +211,12 @@ class PathStream:
         assert last is not None                 # n >= 1 frames were prepared
         self._last = {"pts": last[0], "ok": last[1], "order": None if order is None else order[-1],
                       "acc": acc, "any": any_valid[-1]}
-        return pred, any_valid, best
+        if order is None:
+            last_valid = ok[-1]
+        else:                                   # the last frame's vertices: valid and in a slot
+            last_valid = np.zeros((n_joints, n_cand), dtype=bool)
+            np.put_along_axis(last_valid, order[-1], ok[-1], axis=1)
+        return pred, any_valid, best, last_valid
 
     def _carry(self, width: int) -> tuple[NDArray[Any], NDArray[Any]] | None:
         """The previous frame's (points, validity) in slots, padded to ``width`` (padding: invalid)."""

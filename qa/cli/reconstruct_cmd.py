@@ -39,6 +39,10 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
                    help="most candidate points per joint and frame (the path's work and memory grow with it): a rig "
                         "whose candidates would exceed it is refused before any work, naming the count; default "
                         f"{_D.max_candidates} (every subset of 8 cameras: 247, the consensus sets of 16: 240)")
+    p.add_argument("--path-beam", type=number(lo=0, hi=10**6, integer=True), default=_D.path_beam, metavar="K",
+                   help="the temporal path keeps per frame and joint only the K candidates of least node cost (a beam "
+                        "search: the path's work falls from S^2 to K^2 per frame); 0: every candidate, the exact "
+                        f"shortest path; default {_D.path_beam}")
     p.add_argument("--chunk-frames", type=number(lo=1, hi=10**6, integer=True), default=_D.chunk_frames, metavar="N",
                    help="frames whose candidates are held at once (memory, not results: fewer where a block would "
                         f"exceed the working-set budget); default {_D.chunk_frames}")

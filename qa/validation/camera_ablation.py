@@ -155,7 +155,7 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
             inside = ~(gen.subsets[None] & ~rk[:, None]).any(axis=-1)                  # (R, S)
             idx = np.array([np.flatnonzero(row) for row in inside])                    # (R, m)
         width = gen.n_candidates if idx is None else idx.shape[1]
-        groups.append((k, rk, idx, PathStream(n_frames, len(rk) * n_joints, width)))
+        groups.append((k, rk, idx, PathStream(n_frames, len(rk) * n_joints, width, beam=params.path_beam)))
     terms = normal_terms(xy, np.where(active, conf, 0.0), P)                           # (F, J, C, 10)
     scale = None if noise is None else 0.5 * noise.mm_per_px * noise.sigma_px
     for b0 in range(0, n_frames, _BLOCK):
