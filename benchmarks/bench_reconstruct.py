@@ -5,9 +5,12 @@ floor and aniposelib once), so that a change of the machine's load hits every
 column alike; medians over the rounds are printed with the load average before
 and after. Per method and path cost: the median wall time, frames per second,
 the peak traced memory of one run (tracemalloc, which sees numpy's buffers) and
-the mean 3D error of that run against the synthetic truth. Then the default's
-ratio to its arithmetic floor on the same input (``reconstruction_floor.py``,
-target <= 2.0), the process's peak resident memory, and with
+the mean 3D error of that run against the synthetic truth. Every configuration
+runs on the thread budget (``SPORTSPOSE_THREADS``, default the CPUs); the
+default also on one thread, and with the exact path (``--path-beam 0``). Then
+the default's ratio to its arithmetic floor on the same input
+(``reconstruction_floor.py`` with the default beam, target <= 2.0), the exact
+path's to its own floor, the process's peak resident memory, and with
 ``--memory-frames 9000 27000`` the peak traced memory against trial length
 (target: flat, <= 1.2x). The input uses the synthetic detector's default
 profile (fitted to real detections); ``--harsh`` uses the former, harsher one.
@@ -36,19 +39,26 @@ from pathlib import Path
 import numpy as np
 
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
+from sportspose.pipeline.threads import thread_budget
 from sportspose.qa.synth import synth_trial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from loadavg import load_average  # noqa: E402
 from reconstruction_floor import PARTS, Floor, medians  # noqa: E402
 
-CONFIGS = (
-    ("all", {"method": "all"}),
-    ("best-subset", {"method": "best-subset"}),
-    ("subsets, path distance (paper Eq. 1, Fig. 2 at 0.5)", {"path_cost": "distance", "confidence_threshold": 0.5}),
+DEFAULT = "subsets, robust node cost (default)"
+ONE_THREAD = "subsets, robust node cost (default), 1 thread"
+EXACT = "subsets, robust, exact path (--path-beam 0)"
+CONFIGS = (          # (name, ReconstructionParams keywords, threads: None = the budget)
+    ("all", {"method": "all"}, None),
+    ("best-subset", {"method": "best-subset"}, None),
+    ("subsets, path distance (paper Eq. 1, Fig. 2 at 0.5)", {"path_cost": "distance", "confidence_threshold": 0.5},
+     None),
     ("subsets, former constants (2 mm/px, 5 mm/camera, Fig. 2 at 0.5)",
-     {"path_cost": "distance+reprojection", "confidence_threshold": 0.5}),
-    ("subsets, robust node cost (default)", {}),
+     {"path_cost": "distance+reprojection", "confidence_threshold": 0.5}, None),
+    (EXACT, {"path_beam": 0}, None),
+    (ONE_THREAD, {}, 1),
+    (DEFAULT, {}, None),
 )
 
 _ANIPOSE_SCRIPT = r"""
@@ -75,10 +85,10 @@ for line in sys.stdin:                  # one timed call per request, so that ru
 """
 
 
-def traced(trial, params):
+def traced(trial, params, threads=None):
     """Peak traced memory (bytes) of one reconstruction, and its mean 3D error against the truth (mm)."""
     tracemalloc.start()
-    rec = reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
+    rec = reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params, threads=threads)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     err = np.linalg.norm(rec.joints - trial.keypoints3d, axis=-1)
@@ -141,46 +151,59 @@ def main(argv=None):
           f"({'harsh' if args.harsh else 'fitted to real detections'})")
     rss_input = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps)  # warm-up
-    configs = [c for c in CONFIGS if c[1] == {}] if args.default_only else list(CONFIGS)
-    floor = Floor(trial)
+    configs = [c for c in CONFIGS if c[0] == DEFAULT] if args.default_only else list(CONFIGS)
+    floor, exact_floor = Floor(trial), Floor(trial, beam=0)
     floor.time_once()
     with tempfile.TemporaryDirectory() as tmp:
         ani = Aniposelib(args.aniposelib_python, trial, tmp) if args.aniposelib_python else None
-        times = {name: [] for name, _ in configs}
-        floor_runs, ani_runs = [], []
+        times = {name: [] for name, _, _ in configs}
+        floor_runs, exact_floor_runs, ani_runs = [], [], []
         for _ in range(args.runs):        # interleaved: a change of load hits every column alike
-            for name, kw in configs:
+            for name, kw, threads in configs:
                 params = ReconstructionParams(**kw)
                 t0 = time.perf_counter()
-                reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params)
+                reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps, params=params, threads=threads)
                 times[name].append(time.perf_counter() - t0)
             floor_runs.append(floor.time_once())
+            if not args.default_only:
+                exact_floor_runs.append(exact_floor.time_once())
             if ani is not None:
                 ani_runs.append(ani.time()["s"])
         ransac = ani.time("ransac", args.ransac_frames * n_joints) if ani is not None else None
         if ani is not None:
             ani.close()
     results = {}
-    for name, kw in configs:
+    print(f"thread budget: {thread_budget()} (SPORTSPOSE_THREADS or the CPUs)")
+    for name, kw, threads in configs:
         med = results[name] = statistics.median(times[name])
-        peak, err = traced(trial, ReconstructionParams(**kw))
+        peak, err = traced(trial, ReconstructionParams(**kw), threads)
         print(f"{name:62s} median {med:6.3f} s  {n_frames / med:8.0f} frames/s  "
               f"{n_frames / trial.fps / med:5.1f}x real time  peak {peak / 2**20:6.0f} MiB  "
               f"mean 3D error {err:5.1f} mm")
-    full = results["subsets, robust node cost (default)"]
+    full = results[DEFAULT]
     fl = medians(floor_runs)
     parts = ", ".join(f"{p} {fl[p]:.3f} s" for p in PARTS)
-    print(f"arithmetic floor (benchmarks/reconstruction_floor.py, same input, same rounds): {fl['total']:.3f} s "
-          f"({parts})")
-    print(f"default / floor = {full / fl['total']:.2f} (target <= 2.0); without the node cost in the floor "
-          f"({fl['total_without_node_cost']:.3f} s): {full / fl['total_without_node_cost']:.2f}")
+    print(f"arithmetic floor, beam {floor.beam} (benchmarks/reconstruction_floor.py, same input, same rounds, one "
+          f"core): {fl['total']:.3f} s ({parts})")
+    line = f"default / floor = {full / fl['total']:.2f} on {thread_budget()} threads"
+    if ONE_THREAD in results:
+        line += f", {results[ONE_THREAD] / fl['total']:.2f} on 1 thread"
+    print(f"{line} (target <= 2.0); without the node cost in the floor ({fl['total_without_node_cost']:.3f} s): "
+          f"{full / fl['total_without_node_cost']:.2f}")
+    if exact_floor_runs:
+        ex = medians(exact_floor_runs)
+        print(f"exact path's floor (beam 0): {ex['total']:.3f} s (path sweep {ex['path sweep']:.3f} s); exact path / "
+              f"that = {results[EXACT] / ex['total']:.2f}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
     print(f"peak resident memory of the process: {rss:.0f} MiB ({rss_input:.0f} MiB after making the input)")
     if ani_runs:
-        pairs = [ours / theirs for ours, theirs in zip(times["subsets, robust node cost (default)"], ani_runs)]
-        print(f"aniposelib triangulate: median {statistics.median(ani_runs):.3f} s for {n_frames * n_joints} points; "
-              f"default / that = {full / statistics.median(ani_runs):.1f} (median of the {len(pairs)} paired "
-              f"rounds' ratios {statistics.median(pairs):.1f}; target <= 8)")
+        ani_s = statistics.median(ani_runs)
+        print(f"aniposelib triangulate (one thread): median {ani_s:.3f} s for {n_frames * n_joints} points")
+        for name in (DEFAULT, ONE_THREAD, EXACT):
+            if name in times:
+                pairs = [ours / theirs for ours, theirs in zip(times[name], ani_runs)]
+                print(f"  {name} / that = {results[name] / ani_s:.1f} (median of the {len(pairs)} paired rounds' "
+                      f"ratios {statistics.median(pairs):.1f}; target <= 8)")
         ransac_full = ransac["s"] * n_frames * n_joints / ransac["points"]
         print(f"aniposelib triangulate_ransac: {ransac['s']:.2f} s for {ransac['points']} points, "
               f"~{ransac_full:.0f} s for all (that / default = {ransac_full / full:.0f}x)")

@@ -153,14 +153,10 @@ class PathStream:
             self.width = width = self.beam
             key = np.where(valid, node_cost, np.inf)
             order = np.sort(np.argpartition(key, width - 1, axis=2)[:, :, :width], axis=2)
-            ok = np.take_along_axis(valid, order, axis=2)
-            pts = np.take_along_axis(points, order[..., None], axis=2)
-            node = np.take_along_axis(node_cost, order, axis=2)
+            ok, pts, node = _gather_slots(order, valid, points, node_cost)
         elif width < n_cand:
             order = np.argsort(~valid, axis=2, kind="stable")[:, :, :width]
-            ok = np.take_along_axis(valid, order, axis=2)
-            pts = np.take_along_axis(points, order[..., None], axis=2)
-            node = None if node_cost is None else np.take_along_axis(node_cost, order, axis=2)
+            ok, pts, node = _gather_slots(order, valid, points, node_cost)
         else:
             order, ok, pts, node = None, valid, points, node_cost
         node = np.zeros(ok.shape, np.float32) if node is None else node.astype(np.float32)
@@ -319,6 +315,19 @@ class PathStream:
             self._trace(np.where(open_, n_frames - 1, -1), start_c)
         self._blocks = []
         return self._choice.astype(np.int64)
+
+
+def _gather_slots(order: NDArray[Any], valid: NDArray[np.bool_], points: NDArray[Any], node_cost: NDArray[Any] | None
+                  ) -> tuple[NDArray[np.bool_], NDArray[Any], NDArray[Any] | None]:
+    """Validity (n, J, w), points (n, J, w, 3) and node costs (n, J, w) of the slots ``order``
+    (n, J, w) picks from the candidates (axis 2): one flat index for all three (take_along_axis
+    builds an index grid per call, 3x slower here)."""
+    n, n_joints, n_cand = valid.shape
+    flat = (order + (np.arange(n * n_joints, dtype=np.intp) * n_cand).reshape(n, n_joints, 1)).ravel()
+    ok = valid.reshape(-1)[flat].reshape(order.shape)
+    pts = points.reshape(-1, points.shape[-1])[flat].reshape(order.shape + points.shape[-1:])
+    node = None if node_cost is None else node_cost.reshape(-1)[flat].reshape(order.shape)
+    return ok, pts, node
 
 
 def _prev_candidates(best_prev: NDArray[np.intp], order: NDArray[Any] | None, last_order: NDArray[Any] | None) -> NDArray[np.intp]:
