@@ -23,6 +23,12 @@ per round (paired with ours; target: default <= 8x), and
 
     .venv/bin/python benchmarks/bench_reconstruct.py [--runs 5] [--aniposelib-python PATH]
     .venv/bin/python benchmarks/bench_reconstruct.py --default-only --runs 3 --memory-frames 9000 27000
+    .venv/bin/python benchmarks/bench_reconstruct.py --default-only --runs 1 --beams 0 16 24 32 48
+
+``--beams`` also prints the mean 3D error of the default with each path beam
+(``--path-beam``) on ten synthetic trials (five activities, the fitted and the
+harsh detector, 600 frames, 7 cameras) and its change against the exact path
+(beam 0): deterministic, the same on any machine.
 """
 import argparse
 import json
@@ -137,6 +143,8 @@ def main(argv=None):
     ap.add_argument("--aniposelib-python", metavar="PATH", help="python of a venv with aniposelib")
     ap.add_argument("--ransac-frames", type=int, default=10, help="frames given to triangulate_ransac (scaled)")
     ap.add_argument("--harsh", action="store_true", help="the harsh detector profile (DetectorErrors.harsh())")
+    ap.add_argument("--beams", type=int, nargs="*", default=(), metavar="K",
+                    help="also the mean 3D error with each of these path beams on ten synthetic trials (0: exact)")
     ap.add_argument("--memory-frames", type=int, nargs="*", default=(), metavar="N",
                     help="also the peak traced memory of the default and best-subset at these trial lengths "
                          "(e.g. 9000 27000), and its ratio to the first")
@@ -210,10 +218,38 @@ def main(argv=None):
     elif not args.aniposelib_python:
         print("aniposelib comparison skipped: pass --aniposelib-python PATH (a venv with aniposelib "
               "and opencv-contrib-python-headless)")
+    if args.beams:
+        beam_accuracy(args.beams)
     if args.memory_frames:
         memory_scaling(args.memory_frames, errors)
     print(f"load average after: {load_average()}")
     return 0
+
+
+def beam_accuracy(beams):
+    """Mean 3D error (mm) of the default with each path beam on ten synthetic trials, and its change
+    against the exact path (beam 0, always run first)."""
+    from sportspose.qa.synth.detector import DetectorErrors
+
+    beams = [0] + [b for b in beams if b != 0]
+    print(f"path beam: mean 3D error (mm) per trial, 600 frames, 7 cameras (120 candidates); beams {beams}")
+    change = {b: [] for b in beams[1:]}
+    for detector, errors in (("fitted", DetectorErrors()), ("harsh", DetectorErrors.harsh())):
+        for activity, seed in (("tennis", 3), ("jump", 3), ("soccer", 3), ("baseball_pitch", 4), ("volleyball", 5)):
+            trial = synth_trial(activity, seed=seed, n_frames=600, errors=errors)
+            row = []
+            for b in beams:
+                rec = reconstruct_trial(trial.keypoints2d, trial.rig, fps=trial.fps,
+                                        params=ReconstructionParams(path_beam=b))
+                err = float(np.nanmean(np.linalg.norm(rec.joints - trial.keypoints3d, axis=-1)))
+                if b == 0:
+                    exact = err
+                else:
+                    change[b].append(err - exact)
+                row.append(f"{b}: {err:.3f}")
+            print(f"  {detector:6s} {activity:15s} " + "  ".join(row))
+    for b, d in change.items():
+        print(f"  beam {b}: change against the exact path mean {np.mean(d):+.3f} mm, largest {max(d, key=abs):+.3f} mm")
 
 
 def memory_scaling(lengths, errors):

@@ -58,10 +58,11 @@ class ReconstructionParams:
         The temporal path keeps, per frame and joint, only this many candidates
         of least node cost (a beam search, :mod:`.temporal_path`); 0: every
         candidate (the exact shortest path). Default 32: of the 120 subsets of
-        7 cameras, the path's work falls ~14x; on the synthetic lab the mean 3D
-        error moves by at most 0.03 mm (``benchmarks/bench_reconstruct.py
-        --beams``). With no node cost (``path_cost="distance"``) there is
-        nothing to rank by, and every candidate is kept.
+        7 cameras, the path's work per frame falls ~14x; on ten synthetic
+        trials the mean 3D error moves by +0.003 mm on average and +0.028 mm
+        at most (``benchmarks/bench_reconstruct.py --beams``). With no node
+        cost (``path_cost="distance"``) there is nothing to rank by, and every
+        candidate is kept.
     confidence_threshold : float
         Detector confidence below which a camera may be dropped before the
         subsets are formed (the paper's Fig. 2 rule uses 0.5), in [0, 1].

@@ -16,7 +16,7 @@ With a ``beam`` of K, each frame's layer holds only its K candidates of least
 node cost (a beam search): the sweep's work per frame falls from S^2 to K^2
 distances. The path is then the shortest through those; a candidate outside
 the beam is never chosen. On the synthetic lab (7 cameras, 120 candidates) a
-beam of 32 changes the mean 3D error by at most 0.03 mm (:mod:`.params`).
+beam of 32 changes the mean 3D error by at most 0.028 mm (:mod:`.params`).
 
 :class:`PathStream` takes the candidates a block of frames at a time, so that a
 long trial's candidates are never held together. What it keeps of a frame is
