@@ -4,16 +4,48 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Self, overload
+from typing import Any, NamedTuple, Self, overload
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sportspose.pipeline.camera import projection
 from sportspose.pipeline.camera.model import MAX_TRANSLATION_MM, Camera
 from sportspose.protocols.errors import InputError, check_finite
 from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.tomlfile import read_toml, toml_key, toml_string
+
+
+class _Lenses(NamedTuple):
+    """The cameras of a group that share one lens model, their parameters stacked (k of them)."""
+
+    positions: tuple[int, ...]              # their positions in the group
+    rotation: NDArray[np.float64]           # (k, 3, 3)
+    translation: NDArray[np.float64]        # (k, 3)
+    focal: NDArray[np.float64]              # (k, 2)
+    principal_point: NDArray[np.float64]    # (k, 2)
+    coefficients: NDArray[np.float64]       # (k, n_coefficients)
+    fisheye: bool
+
+
+def _lenses(cameras: tuple[Camera, ...]) -> tuple[_Lenses, ...]:
+    """The cameras grouped by lens model (fisheye, number of coefficients), in order of first appearance."""
+    models: dict[tuple[bool, int], list[int]] = {}
+    for i, c in enumerate(cameras):
+        models.setdefault((c.fisheye, c.distortion.size), []).append(i)
+    out = []
+    for (fisheye, _), positions in models.items():
+        cams = [cameras[i] for i in positions]
+
+        def stacked(values: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+            arr = np.stack(values)
+            arr.setflags(write=False)
+            return arr
+        out.append(_Lenses(tuple(positions), stacked([c.R for c in cams]), stacked([c.translation for c in cams]),
+                           stacked([c.focal for c in cams]), stacked([c.principal_point for c in cams]),
+                           stacked([c.distortion for c in cams]), fisheye))
+    return tuple(out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -23,6 +55,8 @@ class CameraGroup:
     cameras: tuple[Camera, ...]
     # free-form [metadata] of calibration.toml; a read-only MappingProxyType after construction
     metadata: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    # The cameras' parameters stacked per lens model, set once by __post_init__ (for the batched projection).
+    _lenses: tuple[_Lenses, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -31,6 +65,7 @@ class CameraGroup:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise InputError(f"camera names must be unique; {', '.join(dup)} appear more than once")
+        object.__setattr__(self, "_lenses", _lenses(self.cameras))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -88,9 +123,54 @@ class CameraGroup:
         Returns
         -------
         ndarray, shape (..., n_cams, 2)
-            Distorted pixels (:meth:`Camera.project`).
+            Distorted pixels, the same as :meth:`Camera.project` of each camera
+            (all cameras of one lens model at once, :func:`.projection.project_cameras`).
         """
-        return np.stack([c.project(points) for c in self.cameras], axis=-2)
+        return self._project(points, jacobian=False)[0]
+
+    def project_jacobian(self, points: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Pixels in every camera and their derivative by the point.
+
+        Parameters
+        ----------
+        points : ndarray, shape (..., 3)
+            World coordinates, mm.
+
+        Returns
+        -------
+        pixels : ndarray, shape (..., n_cams, 2)
+            As :meth:`Camera.project_jacobian` of each camera.
+        jacobian : ndarray, shape (..., n_cams, 2, 3)
+            d pixel / d world point, px per mm.
+
+        Both are views of component-major arrays, (n_cams, 2, n) and
+        (n_cams, 2, 3, n) for the n points: ``pixels.transpose(1, 2, 0)`` of
+        (n, 3) points is contiguous per camera, as is ``jacobian.transpose(1, 2, 3, 0)``.
+        """
+        pixels, jac = self._project(points, jacobian=True)
+        assert jac is not None
+        return pixels, jac
+
+    def _project(self, points: ArrayLike, *, jacobian: bool) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        points = np.asarray(points, dtype=float)
+        lead, flat = points.shape[:-1], points.reshape(-1, 3)
+        if len(self._lenses) == 1:          # the usual rig: one model, no copy
+            m = self._lenses[0]
+            px, jac = projection.project_cameras(flat, m.rotation, m.translation, m.focal, m.principal_point,
+                                                 m.coefficients, fisheye=m.fisheye, jacobian=jacobian)
+        else:
+            n, C = flat.shape[0], len(self)
+            px = np.empty((C, 2, n)).transpose(0, 2, 1)
+            jac = np.empty((C, 2, 3, n)).transpose(0, 3, 1, 2) if jacobian else None
+            for m in self._lenses:
+                p, j = projection.project_cameras(flat, m.rotation, m.translation, m.focal, m.principal_point,
+                                                  m.coefficients, fisheye=m.fisheye, jacobian=jacobian)
+                px[list(m.positions)] = p
+                if jac is not None:
+                    jac[list(m.positions)] = j
+        # camera axis after the points', as the rest of the package has it
+        pixels = np.moveaxis(px, 0, 1).reshape(lead + (len(self), 2))
+        return pixels, None if jac is None else np.moveaxis(jac, 0, 1).reshape(lead + (len(self), 2, 3))
 
     def undistort(self, pixels: ArrayLike) -> NDArray[np.float64]:
         """Normalised coordinates of each camera's pixels.

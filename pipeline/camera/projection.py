@@ -117,9 +117,10 @@ def _coefficient_columns(d: _Distorted, fx: float | NDArray[np.float64],
 
 
 def _distort(x: NDArray[np.float64], y: NDArray[np.float64], c: NDArray[np.float64], fisheye: bool,
-             jacobian: bool) -> _Distorted:
+             jacobian: bool, by_coefficient: bool = True) -> _Distorted:
+    """The lens model; with ``jacobian``, d xd / d xy and (unless not ``by_coefficient``) by each coefficient."""
     if fisheye:
-        return _distort_fisheye(x, y, c, jacobian)
+        return _distort_fisheye(x, y, c, jacobian, by_coefficient)
     n = c.shape[-1]
     k1, k2, p1, p2 = c[..., 0], c[..., 1], c[..., 2], c[..., 3]
     k3 = c[..., 4] if n > 4 else 0.0
@@ -143,6 +144,8 @@ def _distort(x: NDArray[np.float64], y: NDArray[np.float64], c: NDArray[np.float
     cross = xy2 * g + 2 * p1 * x + 2 * p2 * y
     dxx = radial + 2 * x * x * g + 2 * p1 * y + 6 * p2 * x
     dyy = radial + 2 * y * y * g + 6 * p1 * y + 2 * p2 * x
+    if not by_coefficient:
+        return _Distorted(xd, yd, dxx, cross, cross, dyy)
     r4 = r2 * r2
     inv_den = 1.0 / den if n == 8 else 1.0
     rk = [r2 * inv_den, r4 * inv_den]                                       # d radial / d k1, k2
@@ -157,7 +160,7 @@ def _distort(x: NDArray[np.float64], y: NDArray[np.float64], c: NDArray[np.float
 
 
 def _distort_fisheye(x: NDArray[np.float64], y: NDArray[np.float64], c: NDArray[np.float64],
-                     jacobian: bool) -> _Distorted:
+                     jacobian: bool, by_coefficient: bool = True) -> _Distorted:
     k1, k2, k3, k4 = c[..., 0], c[..., 1], c[..., 2], c[..., 3]
     r2 = x * x + y * y
     r = np.sqrt(r2)
@@ -175,6 +178,8 @@ def _distort_fisheye(x: NDArray[np.float64], y: NDArray[np.float64], c: NDArray[
     q = np.where(small, 2 * (k1 - 1.0 / 3.0),
                  (dtheta_d * safe_r / (1 + r2) - theta * poly) / (safe_r * safe_r * safe_r))
     cross = x * y * q
+    if not by_coefficient:
+        return _Distorted(x * s, y * s, s + x * x * q, cross, cross, s + y * y * q)
     powers = [theta_over_r * t2, theta_over_r * t2 * t2, theta_over_r * t2 ** 3, theta_over_r * t2 ** 4]
     return _Distorted(x * s, y * s, s + x * x * q, cross, cross, s + y * y * q, tuple((x * p, y * p) for p in powers))
 
@@ -260,3 +265,66 @@ def project_jacobian(points: ArrayLike, focal: ArrayLike, principal_point: Array
         d_points[..., row, 2] = -s * (a * x + b * y)
     return ProjectionJacobian(pixels=pixels, d_points=d_points, d_focal=np.stack([d.xd, d.yd], axis=-1),
                               d_coefficients=_coefficient_columns(d, fx, fy))
+
+
+def project_cameras(points: ArrayLike, rotation: ArrayLike, translation: ArrayLike, focal: ArrayLike,
+                    principal_point: ArrayLike, coefficients: ArrayLike, *, fisheye: bool = False,
+                    jacobian: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Pixels of world points in several cameras of one lens model at once (and d pixel / d point).
+
+    The same arithmetic as :func:`project` (:func:`project_jacobian` when
+    ``jacobian``) of ``points @ R.T + t`` per camera, on (n_cams, n) arrays:
+    a few large numpy operations instead of a few per camera.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+        World coordinates (any unit). NaN propagates.
+    rotation : ndarray, shape (n_cams, 3, 3)
+        World -> camera rotation matrices.
+    translation : ndarray, shape (n_cams, 3)
+    focal, principal_point : ndarray, shape (n_cams, 2)
+        (fx, fy) and (cx, cy), px.
+    coefficients : ndarray, shape (n_cams, k)
+        Distortion, OpenCV order (module docstring), one model (k, fisheye) for all.
+    fisheye, jacobian : bool
+
+    Returns
+    -------
+    pixels : ndarray, shape (n_cams, n, 2)
+    d_points : ndarray, shape (n_cams, n, 2, 3), or None unless ``jacobian``
+        d pixel / d world point. Both are views of component-major arrays
+        (n_cams, 2, n) and (n_cams, 2, 3, n): ``pixels[..., i]`` and
+        ``d_points[..., i, j]`` are contiguous per camera.
+    """
+    points = np.asarray(points, dtype=float)
+    R, t = np.asarray(rotation, dtype=float), np.asarray(translation, dtype=float)
+    c = _check_coefficients(coefficients, fisheye)[:, None, :]            # (C, 1, k): over the points
+    f, pp = np.asarray(focal, dtype=float)[:, :, None], np.asarray(principal_point, dtype=float)[:, :, None]
+    # (C, 3, n), rows contiguous: the products of Camera.world_to_camera, in one matrix product
+    cam = (R.reshape(-1, 3) @ points.T).reshape(R.shape[0], 3, points.shape[0])
+    cam += t[:, :, None]
+    pixels = np.empty((R.shape[0], 2, points.shape[0]))
+    if not jacobian:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x, y = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
+        d = _distort(x, y, c, fisheye, False)
+        np.add(f[:, 0] * d.xd, pp[:, 0], out=pixels[:, 0])
+        np.add(f[:, 1] * d.yd, pp[:, 1], out=pixels[:, 1])
+        return pixels.transpose(0, 2, 1), None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iz = 1.0 / cam[:, 2]
+        x, y = cam[:, 0] * iz, cam[:, 1] * iz
+        d = _distort(x, y, c, fisheye, True, by_coefficient=False)
+    assert d.dxx is not None and d.dxy is not None and d.dyx is not None and d.dyy is not None  # jacobian=True
+    np.add(f[:, 0] * d.xd, pp[:, 0], out=pixels[:, 0])
+    np.add(f[:, 1] * d.yd, pp[:, 1], out=pixels[:, 1])
+    # By the camera-frame point as project_jacobian, then by the world point: R^T (3 x 3) per row.
+    d_cam = np.empty((R.shape[0], 2, 3, points.shape[0]))
+    for row, (fr, a, b) in enumerate(((f[:, 0], d.dxx, d.dxy), (f[:, 1], d.dyx, d.dyy))):
+        s = fr * iz
+        np.multiply(s, a, out=d_cam[:, row, 0])
+        np.multiply(s, b, out=d_cam[:, row, 1])
+        np.multiply(-s, a * x + b * y, out=d_cam[:, row, 2])
+    d_points = np.swapaxes(R, 1, 2)[:, None] @ d_cam                     # (C, 2, 3, n)
+    return pixels.transpose(0, 2, 1), d_points.transpose(0, 3, 1, 2)

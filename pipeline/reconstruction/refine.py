@@ -38,8 +38,10 @@ def reprojection_error(cameras: "CameraGroup", points: NDArray[np.float64], pixe
     ndarray, shape (n_points,)
         px; NaN where the point is NaN or no camera is masked in.
     """
-    proj = cameras.project(points)
-    d2 = ((proj - pixels) ** 2).sum(axis=-1)
+    # (C, n) arrays on the projection's own layout; d2 back to (n, C) to sum over the cameras as before
+    proj, pix = cameras.project(points).transpose(1, 2, 0), np.asarray(pixels, dtype=float).transpose(1, 2, 0)
+    dx, dy = proj[:, 0] - pix[:, 0], proj[:, 1] - pix[:, 1]
+    d2 = np.ascontiguousarray((dx * dx + dy * dy).T)
     n = mask.sum(axis=1)
     total = np.where(mask, d2, 0.0).sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -47,14 +49,31 @@ def reprojection_error(cameras: "CameraGroup", points: NDArray[np.float64], pixe
     return np.where((n > 0) & np.isfinite(out), out, np.nan)
 
 
-def _cost(cameras: "CameraGroup", points: NDArray[np.float64], pixels: NDArray[np.float64],
-          w2: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Weighted squared reprojection error per point, (n,): w2 (n, C) squared weights (0: not used)."""
-    total = np.zeros(points.shape[0])
-    for c, camera in enumerate(cameras):
-        r = camera.project(points) - pixels[:, c]
-        total += np.where(w2[:, c] > 0, w2[:, c] * (r * r).sum(axis=1), 0.0)
-    return total
+def _cost(r: NDArray[np.float64], w2: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Weighted squared reprojection error per point, (n,), of residuals r (C, 2, n); w2 (C, n) (0: not used)."""
+    return np.where(w2 > 0, w2 * (r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]), 0.0).sum(axis=0)
+
+
+def _normal_equations(r: NDArray[np.float64], J: NDArray[np.float64], w2: NDArray[np.float64]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """J^T W J (its 6 unique entries, (6, n)) and J^T W r ((3, n)), summed over the cameras in order.
+
+    r (C, 2, n) residuals, J (C, 2, 3, n) their derivative by the point, w2 (C, n) squared weights
+    (0: not used); a camera whose residual or derivative is not finite is left out of the point.
+    """
+    if np.isfinite(r.sum() + J.sum()):
+        # All finite (the usual case): weight 0 alone leaves a camera out.
+        jw = J * w2[:, None, None]
+    else:
+        ok = (w2 > 0) & np.isfinite(J).all(axis=(1, 2)) & np.isfinite(r).all(axis=1)
+        J = np.where(ok[:, None, None], J, 0.0)
+        r = np.where(ok[:, None], r, 0.0)
+        jw = J * np.where(ok, w2, 0.0)[:, None, None]                   # rows of J, weighted
+    A = np.empty((6, r.shape[-1]))
+    for k, (i, m) in enumerate(_SYM):
+        np.sum(jw[:, 0, i] * J[:, 0, m] + jw[:, 1, i] * J[:, 1, m], axis=0, out=A[k])
+    g = (jw[:, 0] * r[:, None, 0] + jw[:, 1] * r[:, None, 1]).sum(axis=0)
+    return A, g
 
 
 def refine_points(cameras: "CameraGroup", points: ArrayLike, pixels: ArrayLike, weights: ArrayLike, *,
@@ -89,33 +108,37 @@ def refine_points(cameras: "CameraGroup", points: ArrayLike, pixels: ArrayLike, 
     if not live.any() or iterations == 0:
         return x
     idx = np.flatnonzero(live)
-    X, P, W2 = x[idx], pix[idx], w[idx] ** 2
-    cost = _cost(cameras, X, P, W2)
+    X = x[idx]
+    # Cameras first, components contiguous (C, 2, n), as CameraGroup.project_jacobian lays its arrays out.
+    P, W2 = np.ascontiguousarray(pix[idx].transpose(1, 2, 0)), np.ascontiguousarray((w[idx] ** 2).T)
+    # Every point is projected into every camera at once (weight 0 where unused), once per
+    # iteration: the projection at the tried point gives its cost and, where it is taken,
+    # the next iteration's residuals and Jacobian.
+    proj, J = cameras.project_jacobian(X)
+    r = proj.transpose(1, 2, 0) - P
+    cost = _cost(cameras.project(X).transpose(1, 2, 0) - P, W2)
+    A, g = _normal_equations(r, J.transpose(1, 2, 3, 0), W2)
     lam = np.full(X.shape[0], _LAMBDA0)
-    for _ in range(iterations):
-        # J^T W J (its 6 unique entries) and J^T W r, summed over the cameras; every point is
-        # projected into every camera (a loop over cameras, points batched), weight 0 where unused.
-        A = np.zeros((6, X.shape[0]))
-        g = np.zeros((3, X.shape[0]))
-        for c, camera in enumerate(cameras):
-            proj, J = camera.project_jacobian(X)
-            r = proj - P[:, c]
-            wc = np.where((W2[:, c] > 0) & np.isfinite(J).all(axis=(1, 2)) & np.isfinite(r).all(axis=1),
-                          W2[:, c], 0.0)
-            J = np.where(wc[:, None, None] > 0, J, 0.0)
-            r = np.where(wc[:, None] > 0, r, 0.0)
-            j0, j1 = J[:, 0].T * wc, J[:, 1].T * wc                     # (3, n): rows of J, weighted
-            for k, (i, m) in enumerate(_SYM):
-                A[k] += j0[i] * J[:, 0, m] + j1[i] * J[:, 1, m]
-            g += j0 * r[:, 0] + j1 * r[:, 1]
+    for it in range(iterations):
         diag, eps = 1.0 + lam, lam * 1e-12                             # M + lam (diag(M) + 1e-12 I)
         step = -solve_symmetric3(A[0] * diag + eps, A[1], A[2], A[3] * diag + eps, A[4],
                                  A[5] * diag + eps, g[0], g[1], g[2])
         X_new = X + np.where(np.isfinite(step), step, 0.0)
-        cost_new = _cost(cameras, X_new, P, W2)
+        last = it == iterations - 1
+        if last:                                                       # only its cost is needed
+            r = cameras.project(X_new).transpose(1, 2, 0) - P
+        else:
+            proj, J = cameras.project_jacobian(X_new)
+            r = cameras.project(X_new).transpose(1, 2, 0) - P
+        cost_new = _cost(r, W2)
+        if not last:
+            r = proj.transpose(1, 2, 0) - P
         better = np.isfinite(cost_new) & (cost_new < cost)
         X = np.where(better[:, None], X_new, X)
         cost = np.where(better, cost_new, cost)
         lam = np.where(better, lam * 0.3, lam * 10.0)
+        if not last:
+            A_new, g_new = _normal_equations(r, J.transpose(1, 2, 3, 0), W2)
+            A, g = np.where(better, A_new, A), np.where(better, g_new, g)
     x[idx] = X
     return x
