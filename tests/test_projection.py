@@ -134,3 +134,77 @@ def test_skew_is_the_cross_product_and_builds_rotations():
     np.testing.assert_allclose(skew(v) + np.swapaxes(skew(v), -1, -2), 0, atol=0)
     for r in v:
         np.testing.assert_allclose(rodrigues_to_matrix(r), cv2.Rodrigues(r)[0], atol=1e-12)
+
+
+def _mixed_rig():
+    """Seven cameras of four lens models, interleaved, around the origin (a CameraGroup groups them)."""
+    from sportspose.pipeline.camera.group import CameraGroup
+    rng = np.random.default_rng(21)
+    models = [(STANDARD[:5], False), (FISHEYE, True), (STANDARD[:4], False), (STANDARD, False),
+              (STANDARD[:5] * 0.5, False), (FISHEYE * 2, True), (STANDARD[:4] * -1, False)]
+    cams = []
+    for i, (d, fisheye) in enumerate(models):
+        K = _K() * [[1 + 0.05 * i], [1 - 0.03 * i], [1]]
+        K[2] = [0, 0, 1]
+        cams.append(Camera(name=f"c{i}", size=(1920, 1200), matrix=K, distortion=d,
+                           rotation=rng.uniform(-0.3, 0.3, 3), translation=rng.uniform(-200, 200, 3) + [0, 0, 2500],
+                           fisheye=fisheye))
+    return CameraGroup(tuple(cams))
+
+
+def test_rig_projection_is_each_cameras_and_opencvs():
+    # CameraGroup.project / project_jacobian: all cameras of one lens model at once
+    # (projection.project_cameras), bit-identical to each Camera's own path, which OpenCV checks.
+    rig = _mixed_rig()
+    assert [m.positions for m in rig._lenses] == [(0, 4), (1, 5), (2, 6), (3,)]
+    rng = np.random.default_rng(22)
+    X = rng.uniform(-600, 600, (4, 25, 3))
+    X[1, 3] = np.nan
+    px = rig.project(X)
+    pj, J = rig.project_jacobian(X)
+    assert px.shape == pj.shape == (4, 25, 7, 2) and J.shape == (4, 25, 7, 2, 3)
+    assert np.isnan(px[1, 3]).all() and np.isfinite(np.delete(px.reshape(100, 7, 2), 28, axis=0)).all()
+    flat = X.reshape(-1, 3)
+    for c, cam in enumerate(rig):
+        np.testing.assert_array_equal(px[..., c, :], cam.project(X))
+        one_px, one_J = cam.project_jacobian(X)
+        np.testing.assert_array_equal(pj[..., c, :], one_px)
+        np.testing.assert_array_equal(J[..., c, :, :], one_J)
+        ok = np.isfinite(flat).all(axis=1)
+        if cam.fisheye:
+            ref, Jcv = cv2.fisheye.projectPoints(flat[ok].reshape(-1, 1, 3), cam.rotation, cam.translation,
+                                                 cam.matrix, cam.distortion)
+            d_t = Jcv[:, 11:14].reshape(-1, 2, 3)
+        else:
+            ref, Jcv = cv2.projectPoints(flat[ok], cam.rotation, cam.translation, cam.matrix, cam.distortion)
+            d_t = Jcv[:, 3:6].reshape(-1, 2, 3)
+        np.testing.assert_allclose(px.reshape(-1, 7, 2)[ok, c], ref.reshape(-1, 2), rtol=0, atol=1e-6)
+        # OpenCV's derivative by the translation is the derivative by the camera-frame point
+        np.testing.assert_allclose(J.reshape(-1, 7, 2, 3)[ok, c], d_t @ cam.R, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(J[0], _numeric(rig.project, X[0], 1e-3), rtol=1e-6, atol=1e-7)
+    assert rig.project(np.zeros(3)).shape == (7, 2) and rig.project(np.zeros((0, 3))).shape == (0, 7, 2)
+
+
+def test_project_cameras_is_project_per_camera():
+    # The batched function itself, one standard and one fisheye model: the same bits as
+    # project / project_jacobian of the camera-frame points, and OpenCV's pixels.
+    rng = np.random.default_rng(23)
+    for coefficients, fisheye in ((STANDARD, False), (FISHEYE, True)):
+        R = np.stack([rodrigues_to_matrix(r) for r in rng.uniform(-0.2, 0.2, (3, 3))])
+        t = rng.uniform(-100, 100, (3, 3)) + [0, 0, 2000]
+        f, c = FOCAL * rng.uniform(0.9, 1.1, (3, 1)), CENTRE + rng.uniform(-20, 20, (3, 2))
+        k = coefficients * rng.uniform(0.5, 1.5, (3, 1))
+        X = rng.uniform(-500, 500, (50, 3))
+        px, none = projection.project_cameras(X, R, t, f, c, k, fisheye=fisheye)
+        pj, J = projection.project_cameras(X, R, t, f, c, k, fisheye=fisheye, jacobian=True)
+        assert none is None and J is not None and px.shape == (3, 50, 2) and J.shape == (3, 50, 2, 3)
+        for i in range(3):
+            Xc = X @ R[i].T + t[i]
+            np.testing.assert_array_equal(px[i], projection.project(Xc, f[i], c[i], k[i], fisheye=fisheye))
+            one = projection.project_jacobian(Xc, f[i], c[i], k[i], fisheye=fisheye)
+            np.testing.assert_array_equal(pj[i], one.pixels)
+            np.testing.assert_array_equal(J[i], one.d_points @ R[i])
+            K = np.array([[f[i, 0], 0, c[i, 0]], [0, f[i, 1], c[i, 1]], [0, 0, 1]])
+            cv = (cv2.fisheye.projectPoints(Xc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, k[i])[0] if fisheye
+                  else cv2.projectPoints(Xc, np.zeros(3), np.zeros(3), K, k[i])[0])
+            np.testing.assert_allclose(px[i], cv.reshape(-1, 2), rtol=0, atol=1e-8)

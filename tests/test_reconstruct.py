@@ -274,6 +274,84 @@ def test_refinement_reaches_the_least_squares_optimum_of_the_full_lens_model():
         assert cost(refined[i]) <= cost(start[i]) and cost(default[i]) <= cost(opt) * 1.001 + 1e-6
 
 
+def _refine_per_camera(cameras, points, pixels, weights, iterations=3):
+    """refine_points as it was, one camera at a time (each iteration projects twice): the reference."""
+    from sportspose.pipeline.linalg import solve_symmetric3
+    sym = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+    def cost(X, P, W2):
+        total = np.zeros(X.shape[0])
+        for c, camera in enumerate(cameras):
+            r = camera.project(X) - P[:, c]
+            total += np.where(W2[:, c] > 0, W2[:, c] * (r * r).sum(axis=1), 0.0)
+        return total
+
+    x = np.array(points, dtype=float)
+    w = np.where(np.isfinite(pixels).all(axis=-1), weights, 0.0)
+    w = np.where(np.isfinite(w), w, 0.0)
+    pix = np.where(w[..., None] > 0, pixels, 0.0)
+    idx = np.flatnonzero(np.isfinite(x).all(axis=1) & ((w > 0).sum(axis=1) >= 2))
+    X, P, W2 = x[idx], pix[idx], w[idx] ** 2
+    c0 = cost(X, P, W2)
+    lam = np.full(X.shape[0], 1e-3)
+    for _ in range(iterations):
+        A, g = np.zeros((6, X.shape[0])), np.zeros((3, X.shape[0]))
+        for c, camera in enumerate(cameras):
+            proj, J = camera.project_jacobian(X)
+            r = proj - P[:, c]
+            wc = np.where((W2[:, c] > 0) & np.isfinite(J).all(axis=(1, 2)) & np.isfinite(r).all(axis=1), W2[:, c], 0.0)
+            J, r = np.where(wc[:, None, None] > 0, J, 0.0), np.where(wc[:, None] > 0, r, 0.0)
+            j0, j1 = J[:, 0].T * wc, J[:, 1].T * wc
+            for k, (i, m) in enumerate(sym):
+                A[k] += j0[i] * J[:, 0, m] + j1[i] * J[:, 1, m]
+            g += j0 * r[:, 0] + j1 * r[:, 1]
+        diag, eps = 1.0 + lam, lam * 1e-12
+        step = -solve_symmetric3(A[0] * diag + eps, A[1], A[2], A[3] * diag + eps, A[4], A[5] * diag + eps, *g)
+        X_new = X + np.where(np.isfinite(step), step, 0.0)
+        c1 = cost(X_new, P, W2)
+        better = np.isfinite(c1) & (c1 < c0)
+        X, c0, lam = np.where(better[:, None], X_new, X), np.where(better, c1, c0), np.where(better, lam * 0.3, lam * 10.0)
+    x[idx] = X
+    return x
+
+
+def test_refinement_is_bit_identical_to_the_per_camera_loop(small):
+    # refine_points projects the whole rig at once and reuses the projection at the tried
+    # point; reprojection_error projects the rig at once: the same bits as camera by camera.
+    from sportspose.pipeline.camera.model import Camera
+    from sportspose.pipeline.reconstruction.reconstruct import observations
+    from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
+
+    rig = small.rig
+    rec = reconstruct_trial(small.keypoints2d, rig, fps=small.fps, params=ReconstructionParams(refine=False, smooth=False))
+    conf, _, pixels, _ = observations(small.keypoints2d, rig)
+    used = (rec.subsets[..., None] >> np.arange(len(rig))) & 1 == 1                      # (F, J, C)
+    pts, pix = rec.unsmoothed.reshape(-1, 3), pixels.reshape(-1, len(rig), 2)
+    w, mask = np.where(used, conf, 0.0).reshape(-1, len(rig)), used.reshape(-1, len(rig))
+    for iterations in (1, 3, 6):
+        ours = refine_points(rig, pts, pix, w, iterations=iterations)
+        np.testing.assert_array_equal(ours, _refine_per_camera(rig, pts, pix, w, iterations))
+    old_error = np.sqrt(np.where(mask, ((np.stack([c.project(ours) for c in rig], axis=1) - pix) ** 2).sum(-1), 0.0).sum(1)
+                        / mask.sum(1))
+    err = reprojection_error(rig, ours, pix, mask)
+    np.testing.assert_array_equal(err, np.where((mask.sum(1) > 0) & np.isfinite(old_error), old_error, np.nan))
+    assert np.isfinite(err).mean() > 0.9
+    # A camera whose residual and Jacobian are not finite at the start (the point in its
+    # image plane, z = 0) is left out of that point's normal equations, as before.
+    odd = rig.replace_cameras([Camera(name="origin", size=(1920, 1080), matrix=rig[0].matrix, distortion=rig[0].distortion,
+                                      rotation=np.zeros(3), translation=np.zeros(3)), *rig.cameras[1:]])
+    X = np.array([[300.0, -200.0, 0.0], [250.0, 100.0, 900.0]])
+    P = odd.project(X + [[8.0, -5.0, 3.0]])
+    P[0, 0] = [900.0, 500.0]
+    W = np.full((2, len(odd)), 0.8)
+    with np.errstate(all="ignore"):
+        ours, ref = refine_points(odd, X, P, W), _refine_per_camera(odd, X, P, W)
+    np.testing.assert_array_equal(ours, ref)
+    # the first point's cost is not finite, so no step is taken; the other point, in the same solve, moves
+    np.testing.assert_array_equal(ours[0], X[0])
+    assert np.abs(ours[1] - X[1]).max() > 1.0
+
+
 def test_reconstruction_refinement_lowers_reprojection_error(small):
     # The chosen subsets are the same; refinement moves each point to lower its
     # confidence-weighted pixel residual (distorted image, full lens model).
