@@ -4,8 +4,8 @@ Each point is moved to minimise the confidence-weighted squared distance, in
 distorted image pixels, between its projection (:meth:`Camera.project`, the
 full OpenCV model) and the detections of the cameras that a mask allows. All
 points are solved together by Levenberg-Marquardt: a 3 x 3 system per point,
-with the analytic Jacobian of the projection (:func:`Camera.project_jacobian`,
-from :mod:`sportspose.pipeline.camera.projection`).
+with the analytic Jacobian of the projection (:meth:`CameraGroup.project_jacobian`:
+every point into every camera at once, :func:`.projection.project_cameras`).
 """
 from typing import TYPE_CHECKING
 
