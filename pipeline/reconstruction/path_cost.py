@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
-_CHUNK = 64                         # frames of candidates scored together (bounds memory, stays in cache)
+_CHUNK = 32                         # frames of candidates scored together: their work space stays in cache
 
 
 @dataclass(frozen=True)
@@ -178,19 +178,21 @@ def msac_node_cost(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: ND
     ndarray, shape (n, n_joints, n_subsets)
         0 where invalid (those vertices are never chosen).
     """
-    n, n_joints, n_sub, _ = points.shape
+    n_sub = points.shape[2]
     out = np.zeros(valid.shape)
+    flat = out.reshape(-1, n_sub)                                                  # (n J, S)
+    ok = np.asarray(valid, dtype=bool).reshape(-1, n_sub)
+    k = np.float64(0.5 * noise.mm_per_px * noise.sigma_px)
 
-    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
-        act = active[sl].reshape(-1, len(focal))                                       # (f J, C)
-        total = np.zeros((obs.shape[0], n_sub), dtype=np.float32)
-        for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
-            total += np.where(act[:, c:c + 1], r2, np.float32(0.0))
-        out[sl] = total.reshape(sl.stop - sl.start, n_joints, n_sub)
+    def score(rows: slice, r2: Iterator[tuple[int, NDArray[np.float32]]]) -> None:
+        total = np.zeros((n_sub, rows.stop - rows.start), dtype=np.float32)
+        for _, r in r2:             # in camera order: the float32 sum of the active cameras' r^2
+            np.add(total, r, out=total)
+        np.multiply(total.T, k, out=flat[rows], where=ok[rows])                # in float64; 0 where invalid
 
-    _in_chunks(score, points, valid, xy, focal, noise, tau)
-    out[~valid] = 0.0
-    return (0.5 * noise.mm_per_px * noise.sigma_px) * out
+    # An inactive camera's cap is 0, so that it adds 0 (r^2 >= 0 or NaN, and fmin(NaN, 0) = 0).
+    _in_chunks(score, np.asarray(active, dtype=bool), points, xy, extrinsics, focal, noise, tau)
+    return out
 
 
 def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
@@ -206,45 +208,74 @@ def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArra
     ndarray of float32, shape (n, n_joints, n_subsets, n_cams)
         tau^2 where the camera has no detection or the point is behind it; 0 where the candidate is invalid.
     """
-    n, n_joints, n_sub, _ = points.shape
-    out = np.zeros(valid.shape + (len(focal),), dtype=np.float32)
+    n_sub, n_cams = points.shape[2], len(focal)
+    out = np.zeros(valid.shape + (n_cams,), dtype=np.float32)
+    flat = out.reshape(-1, n_sub, n_cams)
 
-    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
-        for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
-            out[sl, ..., c] = r2.reshape(sl.stop - sl.start, n_joints, n_sub)
+    def score(rows: slice, r2: Iterator[tuple[int, NDArray[np.float32]]]) -> None:
+        for c, r in r2:
+            flat[rows, :, c] = r.T
 
-    _in_chunks(score, points, valid, xy, focal, noise, tau)
+    _in_chunks(score, None, points, xy, extrinsics, focal, noise, tau)
     out[~valid] = 0.0
     return out
 
 
-def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], extrinsics: ArrayLike, scale: NDArray[np.float32],
-                   cap: np.float32, n_sub: int) -> Iterator[tuple[int, NDArray[np.float32]]]:
-    """(camera, truncated r^2 (f J, S)) for each camera: float32, one contiguous array per camera."""
+def _in_chunks(score: Callable[[slice, Iterator[tuple[int, NDArray[np.float32]]]], None], active: NDArray[np.bool_] | None,
+               points: NDArray[np.float64], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
+               tau: float) -> None:
+    """Run ``score(rows, r2)`` over chunks of frames (small enough to stay in cache): ``rows`` the chunk's
+    m (frame, joint) rows, ``r2`` their :func:`_camera_scores` (S, m), capped at tau^2 where ``active``
+    (n, J, C) (None: every camera) and at 0 elsewhere. Invalid candidates are scored too (callers mask them)."""
+    n, n_joints, n_sub, _ = points.shape
+    n_cams = len(focal)
     P = np.asarray(extrinsics, dtype=np.float32)
-    for c in range(len(P)):
-        cam = (X @ P[c, :, :3].T + P[c, :, 3]).reshape(-1, n_sub, 3)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_z = 1.0 / cam[..., 2]
-            dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
-            dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
-        r2 = np.fmin((dx * dx + dy * dy) * scale[c], cap)     # NaN (unseen, degenerate) -> the cap
-        r2[cam[..., 2] <= 0] = cap                             # behind the camera: no agreement
-        yield c, r2
-
-
-def _in_chunks(score: Callable[[slice, NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], np.float32], None],
-               points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], focal: NDArray[np.float64],
-               noise: NoiseEstimate, tau: float) -> None:
-    """Run ``score(sl, X, obs, scale, cap)`` over chunks of frames (small enough to stay in cache)."""
-    n = points.shape[0]
+    R, t = P[:, :, :3].reshape(-1, 3), P[:, :, 3].reshape(-1, 1)                  # (3C, 3), (3C, 1)
     scale = np.asarray(focal, dtype=np.float32) ** 2 / np.float32(noise.sigma_px ** 2)
-    cap = np.float32(tau * tau)
-    for c0 in range(0, n, _CHUNK):
-        sl = slice(c0, min(c0 + _CHUNK, n))
-        X = np.where(valid[sl][..., None], points[sl], 0.0).astype(np.float32).reshape(-1, 3)
-        obs = xy[sl].astype(np.float32).reshape(-1, 1, len(focal), 2)                   # (f J, 1, C, 2)
-        score(sl, X, obs, scale, cap)
+    tau2 = np.float32(tau * tau)
+    pts = points.reshape(-1, n_sub, 3)                                             # (n J, S, 3)
+    obs = np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1, n_cams, 2).transpose(1, 2, 0))   # (C, 2, n J)
+    cap = np.full((n_cams, n * n_joints), tau2) if active is None else \
+        np.where(np.ascontiguousarray(active.reshape(-1, n_cams).T), tau2, np.float32(0.0))             # (C, n J)
+    step = _CHUNK * n_joints
+    X = np.empty(3 * n_sub * step, dtype=np.float32)
+    proj = np.empty(3 * n_cams * n_sub * step, dtype=np.float32)
+    zeros = np.zeros(n_sub * step, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for r0 in range(0, n * n_joints, step):
+            rows = slice(r0, min(r0 + step, n * n_joints))
+            m = rows.stop - rows.start
+            Xc = X[:3 * n_sub * m].reshape(3, n_sub, m)
+            np.copyto(Xc, pts[rows].transpose(2, 1, 0), casting="same_kind")      # (3, S, m); NaN where invalid
+            score(rows, _camera_scores(Xc.reshape(3, -1), obs[:, :, rows], R, t, scale, cap[:, rows],
+                                       proj[:3 * n_cams * n_sub * m].reshape(3 * n_cams, n_sub, m), zeros[:n_sub * m]))
+
+
+def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], R: NDArray[np.float32], t: NDArray[np.float32], scale: NDArray[np.float32],
+                   cap: NDArray[np.float32], proj: NDArray[np.float32], zeros: NDArray[np.float32]) -> Iterator[tuple[int, NDArray[np.float32]]]:
+    """(camera, min(r^2 / sigma^2, cap) (S, m)) for each camera, float32, of the candidates X (3, S m) of
+    m rows (the row axis last, so that the row's observations obs (C, 2, m) and caps (C, m) broadcast
+    along contiguous axes); ``proj`` (3C, S, m) is the work space (each r^2 a view of it), ``zeros`` (S m,)
+    (numpy's min and max against a scalar are not vectorised)."""
+    flat = proj.reshape(len(proj), -1)
+    np.matmul(R, X, out=flat)                   # camera coordinates, one contiguous row per axis and camera
+    flat += t
+    for c in range(len(scale)):
+        dx, dy, z = proj[3 * c], proj[3 * c + 1], flat[3 * c + 2]
+        # Behind the camera (z <= 0): 1 / max(z, 0) is infinite, r^2 inf or NaN, so the cap below.
+        np.maximum(z, zeros, out=z)
+        np.divide(1.0, z, out=z)
+        iz = z.reshape(dx.shape)
+        np.multiply(dx, iz, out=dx)
+        np.subtract(dx, obs[c, 0], out=dx)
+        np.multiply(dy, iz, out=dy)
+        np.subtract(dy, obs[c, 1], out=dy)
+        np.multiply(dx, dx, out=dx)
+        np.multiply(dy, dy, out=dy)
+        np.add(dx, dy, out=dx)
+        np.multiply(dx, scale[c], out=dx)
+        np.fmin(dx, cap[c], out=dx)             # NaN (unseen, degenerate, behind) -> the cap
+        yield c, dx
 
 
 def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
