@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
+_MEDIAN_SAMPLED = 8192              # np.median beyond this many values by a sample's quantiles (_median)
 _CHUNK = 32                         # frames of candidates scored together: their work space stays in cache
 
 
@@ -128,31 +129,97 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
     -------
     NoiseEstimate
     """
-    xy_j = np.asarray(xy, dtype=float)                                          # (F, J, C, 2)
-    act = np.asarray(active, dtype=bool) & np.isfinite(xy_j).all(axis=-1)
+    xy_j = np.asarray(xy, dtype=float)
+    n_cams = xy_j.shape[-2]
+    act = np.asarray(active, dtype=bool) & np.isfinite(xy_j[..., 0]) & np.isfinite(xy_j[..., 1])
     conf = np.asarray(confidence, dtype=float)
-    terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics)           # (F, J, C, 10)
+    # Flat over the points: terms (p, C, 10), xy (p, C, 2), act (p, C).
+    terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics).reshape(-1, n_cams, 10)
+    xy_j, act = xy_j.reshape(-1, n_cams, 2), act.reshape(-1, n_cams)
     tau = outlier_threshold(significance)
+    # Each round re-solves only the points whose cameras changed (the others' residuals stay as they
+    # were); the terms of an inactive camera are 0 already, so the first round sums them unmasked.
     use = act
-    sigma = None
-    for _ in range(int(iterations) + 1):
-        X = solve_normal(np.moveaxis((terms * use[..., None]).sum(axis=-2), -1, 0))   # (F, J, 3)
-        res, depth = _residuals(X, xy_j, extrinsics, focal)
-        n = np.asarray(use.sum(axis=-1))                                        # (F, J)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dof = np.sqrt(2.0 * n / (2.0 * n - 3.0))                            # n >= 2: 2n residuals, 3 fitted
-        ok = use & (n >= 2)[..., None] & np.asarray(np.isfinite(X).all(axis=-1))[..., None] & (depth > 0)
-        comps = np.abs(res * dof[..., None, None])[ok]                          # (m, 2)
+    X = solve_normal(np.moveaxis(_camera_sum(terms), -1, 0))                     # (p, 3)
+    res, depth = _residuals(X, xy_j, extrinsics, focal)                        # (p, C, 2), (p, C)
+    dist = np.sqrt(res[..., 0] * res[..., 0] + res[..., 1] * res[..., 1])      # as np.linalg.norm
+    n = _camera_count(use)
+    comps_all, solved = _scaled_residuals(res, n), np.isfinite(X).all(axis=-1) & (n >= 2)
+    sigma, counted = None, act
+    for it in range(int(iterations) + 1):
+        ok = use & solved[:, None] & (depth > 0)
+        comps = np.compress(ok.ravel(), comps_all.reshape(-1, 2), axis=0)       # (m, 2): comps_all[ok], faster
         if comps.size == 0:
             break
-        sigma, counted = max(_MAD_TO_SD * float(np.median(comps)), 1e-3), ok
+        sigma, counted = max(_MAD_TO_SD * _median(comps.ravel()), 1e-3), ok
+        if it == iterations:
+            break
         with np.errstate(invalid="ignore"):
-            agree = act & (np.linalg.norm(res, axis=-1) <= tau * sigma)
-        use = np.where((agree.sum(axis=-1) >= 2)[..., None], agree, act)        # points without 2 agreeing: as they are
+            agree = act & (dist <= tau * sigma)
+        new_use = np.where((_camera_count(agree) >= 2)[:, None], agree, act)  # points without 2 agreeing: as they are
+        redo = np.flatnonzero(_camera_count(new_use != use))
+        if redo.size == 0:
+            break                           # a fixed point: every later round would be this one
+        use = new_use
+        # (A single point is solved as two: numpy's matmul of one row takes BLAS's gemv, other bits.)
+        rows = np.repeat(redo, 2) if redo.size == 1 else redo
+        Xr = solve_normal(np.moveaxis(_camera_sum(terms[rows] * use[rows][..., None]), -1, 0))
+        rr, dr = _residuals(Xr, xy_j[rows], extrinsics, focal)
+        nr = _camera_count(use[rows])
+        if redo.size == 1:
+            Xr, rr, dr, nr = Xr[:1], rr[:1], dr[:1], nr[:1]
+        X[redo], res[redo], depth[redo], n[redo] = Xr, rr, dr, nr
+        dist[redo] = np.sqrt(rr[..., 0] * rr[..., 0] + rr[..., 1] * rr[..., 1])
+        comps_all[redo], solved[redo] = _scaled_residuals(rr, nr), np.isfinite(Xr).all(axis=-1) & (nr >= 2)
     if sigma is None:
         return NoiseEstimate(float(fallback_px), float(fallback_mm_per_px), 0)
-    mm_per_px = float(np.median((depth / np.asarray(focal, dtype=float))[counted]))
+    mm_per_px = _median((depth / np.asarray(focal, dtype=float))[counted])
     return NoiseEstimate(sigma, mm_per_px, int(counted.sum()))
+
+
+def _camera_sum(terms: NDArray[np.float64]) -> NDArray[np.float64]:
+    """terms (p, C, k) summed over the cameras (p, k): in camera order, as ``terms.sum(axis=-2)``, with one
+    add per camera instead of numpy's reduction over a short strided axis."""
+    out = terms[:, 0].copy()
+    for c in range(1, terms.shape[1]):
+        out += terms[:, c]
+    return out
+
+
+def _camera_count(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """mask (p, C) -> (p,): the cameras set per point, as ``mask.sum(axis=-1)`` (one add per camera)."""
+    out = mask[:, 0].astype(np.int64)
+    for c in range(1, mask.shape[1]):
+        out += mask[:, c]
+    return out
+
+
+def _median(v: NDArray[np.float64]) -> float:
+    """``np.median`` of v (m,) (overwritten), faster on a large array: its middle order statistics are
+    taken among the values between the 0.48 and 0.52 quantiles of a sample of it, where those hold them
+    (np.median otherwise, and where there is a NaN)."""
+    n = v.size
+    if n >= _MEDIAN_SAMPLED:
+        sample = v[::16].copy()
+        i_lo, i_hi = int(0.48 * sample.size), int(0.52 * sample.size)
+        sample.partition((i_lo, i_hi))
+        lo, hi = sample[i_lo], sample[i_hi]
+        below, above = np.count_nonzero(v < lo), np.count_nonzero(v > hi)
+        inside = v[(v >= lo) & (v <= hi)]
+        k0, k1 = (n - 1) // 2, n // 2                                           # the same when n is odd
+        if below <= k0 and k1 < below + inside.size and below + inside.size + above == n:
+            inside.partition((k0 - below, k1 - below))
+            a, b = inside[k0 - below], inside[k1 - below]
+            return float(a if k0 == k1 else (a + b) / 2.0)                      # as np.median's mean of the two
+    return float(np.median(v, overwrite_input=True))
+
+
+def _scaled_residuals(res: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+    """|residual components| (p, C, 2) of points solved over n (p,) cameras, scaled by sqrt(2n / (2n - 3))
+    (2n residuals, 3 coordinates fitted; meaningful for n >= 2)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dof = np.sqrt(2.0 * n / (2.0 * n - 3.0))
+    return np.abs(res * dof[:, None, None])
 
 
 def msac_node_cost(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64],
