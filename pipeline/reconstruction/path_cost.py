@@ -52,7 +52,7 @@ from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
 _MEDIAN_SAMPLED = 8192              # np.median beyond this many values by a sample's quantiles (_median)
-_CHUNK = 32                         # frames of candidates scored together: their work space stays in cache
+_CHUNK = 32                         # frames of candidates scored together (measured: 16 to 48 alike, 64 slower)
 
 
 @dataclass(frozen=True)
@@ -88,8 +88,13 @@ def _residuals(points: NDArray[np.float64], xy_j: NDArray[np.float64], extrinsic
     P = np.asarray(extrinsics, dtype=float)
     cam = (points.reshape(-1, 3) @ P[:, :, :3].reshape(-1, 3).T + P[:, :, 3].reshape(-1)).reshape(
         points.shape[:-1] + P.shape[:1] + (3,))                                          # (..., C, 3)
+    f = np.asarray(focal, dtype=float)
+    res = np.empty(cam.shape[:-1] + (2,))
     with np.errstate(divide="ignore", invalid="ignore"):
-        res = (cam[..., :2] / cam[..., 2:3] - xy_j) * np.asarray(focal, dtype=float)[:, None]
+        for a in range(2):          # (x / z - x_obs) * focal, one image axis at a time: no (..., 2) broadcasts
+            np.divide(cam[..., a], cam[..., 2], out=res[..., a])
+            res[..., a] -= xy_j[..., a]
+            res[..., a] *= f
     return res, cam[..., 2]
 
 
@@ -142,7 +147,7 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
     use = act
     X = solve_normal(np.moveaxis(_camera_sum(terms), -1, 0))                     # (p, 3)
     res, depth = _residuals(X, xy_j, extrinsics, focal)                        # (p, C, 2), (p, C)
-    dist = np.sqrt(res[..., 0] * res[..., 0] + res[..., 1] * res[..., 1])      # as np.linalg.norm
+    dist = _norm(res)
     n = _camera_count(use)
     comps_all, solved = _scaled_residuals(res, n), np.isfinite(X).all(axis=-1) & (n >= 2)
     sigma, counted = None, act
@@ -169,7 +174,7 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
         if redo.size == 1:
             Xr, rr, dr, nr = Xr[:1], rr[:1], dr[:1], nr[:1]
         X[redo], res[redo], depth[redo], n[redo] = Xr, rr, dr, nr
-        dist[redo] = np.sqrt(rr[..., 0] * rr[..., 0] + rr[..., 1] * rr[..., 1])
+        dist[redo] = _norm(rr)
         comps_all[redo], solved[redo] = _scaled_residuals(rr, nr), np.isfinite(Xr).all(axis=-1) & (nr >= 2)
     if sigma is None:
         return NoiseEstimate(float(fallback_px), float(fallback_mm_per_px), 0)
@@ -184,6 +189,11 @@ def _camera_sum(terms: NDArray[np.float64]) -> NDArray[np.float64]:
     for c in range(1, terms.shape[1]):
         out += terms[:, c]
     return out
+
+
+def _norm(res: NDArray[np.float64]) -> NDArray[np.float64]:
+    """|res| (...,) of residual vectors (..., 2), as ``np.linalg.norm(res, axis=-1)`` without its reduction."""
+    return np.sqrt(res[..., 0] * res[..., 0] + res[..., 1] * res[..., 1])
 
 
 def _camera_count(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
@@ -367,8 +377,10 @@ def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArra
     """
     xy_j = np.asarray(xy, dtype=float)
     det = np.asarray(seen, dtype=bool)
-    res, depth = _residuals(np.where(np.isfinite(points), points, 0.0), xy_j, extrinsics, focal)
+    finite = np.isfinite(points)
+    res, depth = _residuals(np.where(finite, points, 0.0), xy_j, extrinsics, focal)
     with np.errstate(invalid="ignore"):
-        agree = det & (np.linalg.norm(res, axis=-1) <= tau * noise.sigma_px) & (depth > 0)
-    ok = np.isfinite(points).all(axis=-1) & (agree.sum(axis=-1) >= 2)
+        agree = det & (_norm(res) <= tau * noise.sigma_px) & (depth > 0)
+    n_agree = _camera_count(agree.reshape(-1, agree.shape[-1])).reshape(agree.shape[:-1])
+    ok = finite[..., 0] & finite[..., 1] & finite[..., 2] & (n_agree >= 2)
     return np.where(ok[..., None], agree, fallback)
