@@ -166,12 +166,13 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
         if redo.size == 0:
             break                           # a fixed point: every later round would be this one
         use = new_use
-        # (A single point is solved as two: numpy's matmul of one row takes BLAS's gemv, other bits.)
-        rows = np.repeat(redo, 2) if redo.size == 1 else redo
+        # A single point of several is solved as two: numpy's matmul of one row takes BLAS's gemv, other bits.
+        pad = redo.size == 1 < len(X)
+        rows = np.repeat(redo, 2) if pad else redo
         Xr = solve_normal(np.moveaxis(_camera_sum(terms[rows] * use[rows][..., None]), -1, 0))
         rr, dr = _residuals(Xr, xy_j[rows], extrinsics, focal)
         nr = _camera_count(use[rows])
-        if redo.size == 1:
+        if pad:
             Xr, rr, dr, nr = Xr[:1], rr[:1], dr[:1], nr[:1]
         X[redo], res[redo], depth[redo], n[redo] = Xr, rr, dr, nr
         dist[redo] = _norm(rr)
