@@ -13,7 +13,12 @@ import pytest
 from sportspose.pipeline.reconstruction import path_cost as pc
 from sportspose.pipeline.reconstruction import reconstruct as rc
 from sportspose.pipeline.reconstruction.params import ReconstructionParams
-from sportspose.pipeline.reconstruction.triangulation import candidate_generator, iter_candidates, normal_terms, solve_normal
+from sportspose.pipeline.reconstruction.triangulation import (
+    candidate_generator,
+    iter_candidates,
+    normal_terms,
+    solve_normal,
+)
 from sportspose.qa.synth import synth_trial
 from sportspose.qa.synth.detector import DetectorErrors
 
@@ -80,7 +85,7 @@ def _old_chunks(score, points, valid, xy, focal, noise, tau, chunk=64):
 
 
 def _old_msac_node_cost(points, valid, xy, active, extrinsics, focal, noise, tau):
-    n, n_joints, n_sub, _ = points.shape
+    _, n_joints, n_sub, _ = points.shape
     out = np.zeros(valid.shape)
 
     def score(sl, X, obs, scale, cap):
@@ -96,7 +101,7 @@ def _old_msac_node_cost(points, valid, xy, active, extrinsics, focal, noise, tau
 
 
 def _old_view_costs(points, valid, xy, extrinsics, focal, noise, tau):
-    n, n_joints, n_sub, _ = points.shape
+    _, n_joints, n_sub, _ = points.shape
     out = np.zeros(valid.shape + (len(focal),), dtype=np.float32)
 
     def score(sl, X, obs, scale, cap):
@@ -135,8 +140,8 @@ def block():
     valid = cand.valid.copy()
     valid[3, 4, 7:9] = True
     noise = trial.noise()
-    return dict(points=points, valid=valid, xy=xy, active=active, seen=seen, conf=conf, P=trial.P,
-                focal=trial.focal, noise=noise, tau=pc.outlier_threshold(params.outlier_significance))
+    return {"points": points, "valid": valid, "xy": xy, "active": active, "seen": seen, "conf": conf, "P": trial.P,
+            "focal": trial.focal, "noise": noise, "tau": pc.outlier_threshold(params.outlier_significance)}
 
 
 def test_node_cost_bit_identical_to_the_former_one(block):
@@ -146,7 +151,7 @@ def test_node_cost_bit_identical_to_the_former_one(block):
     assert new.dtype == old.dtype == np.float64 and new.shape == old.shape
     np.testing.assert_array_equal(new, old)
     assert (new[3, 4, 7:9] > 0).all() and (new[~b["valid"]] == 0).all()
-    for n in (1, 33):                                          # one frame; a chunk and one frame
+    for n in (1, 40):                                          # one frame; a chunk (624 rows) and a part
         sub = tuple(a[:n] for a in args[:4]) + args[4:]
         np.testing.assert_array_equal(pc.msac_node_cost(*sub), _old_msac_node_cost(*sub))
 

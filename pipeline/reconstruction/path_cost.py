@@ -40,10 +40,8 @@ OpenPose errors (P2: 28.1 px against 27.8 px); without it 27.3 px.
 The former hand-set constants (2 mm per px of the mean member residual, 5 mm
 per camera left out) remain as ``path_cost="distance+reprojection"``.
 """
-from dataclasses import dataclass
-
 from collections.abc import Callable, Iterator
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -52,7 +50,9 @@ from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
 _MEDIAN_SAMPLED = 8192              # np.median beyond this many values by a sample's quantiles (_median)
-_CHUNK = 32                         # frames of candidates scored together (measured: 16 to 48 alike, 64 slower)
+# Candidates scored together: their camera coordinates (3C x S x rows, float32) in this many bytes, a
+# fixed work space for any rig (36 frames of 7 cameras' 120 subsets; 16 to 64 frames measured alike, 8 slower).
+_CHUNK_BYTES = 6 * 2**20
 
 
 @dataclass(frozen=True)
@@ -315,7 +315,7 @@ def _in_chunks(score: Callable[[slice, Iterator[tuple[int, NDArray[np.float32]]]
     obs = np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1, n_cams, 2).transpose(1, 2, 0))   # (C, 2, n J)
     cap = np.full((n_cams, n * n_joints), tau2) if active is None else \
         np.where(np.ascontiguousarray(active.reshape(-1, n_cams).T), tau2, np.float32(0.0))             # (C, n J)
-    step = _CHUNK * n_joints
+    step = max(1, _CHUNK_BYTES // (12 * n_cams * n_sub))                         # rows per chunk
     X = np.empty(3 * n_sub * step, dtype=np.float32)
     proj = np.empty(3 * n_cams * n_sub * step, dtype=np.float32)
     zeros = np.zeros(n_sub * step, dtype=np.float32)
