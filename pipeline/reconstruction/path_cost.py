@@ -302,8 +302,8 @@ def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArra
 def _in_chunks(score: Callable[[slice, Iterator[tuple[int, NDArray[np.float32]]]], None], active: NDArray[np.bool_] | None,
                points: NDArray[np.float64], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
                tau: float) -> None:
-    """Run ``score(rows, r2)`` over chunks of frames (small enough to stay in cache): ``rows`` the chunk's
-    m (frame, joint) rows, ``r2`` their :func:`_camera_scores` (S, m), capped at tau^2 where ``active``
+    """Run ``score(rows, r2)`` over chunks of (frame, joint) rows (:data:`_CHUNK_BYTES`): ``rows`` the chunk's
+    m rows, ``r2`` their :func:`_camera_scores` (S, m), capped at tau^2 where ``active``
     (n, J, C) (None: every camera) and at 0 elsewhere. Invalid candidates are scored too (callers mask them)."""
     n, n_joints, n_sub, _ = points.shape
     n_cams = len(focal)
