@@ -40,10 +40,8 @@ OpenPose errors (P2: 28.1 px against 27.8 px); without it 27.3 px.
 The former hand-set constants (2 mm per px of the mean member residual, 5 mm
 per camera left out) remain as ``path_cost="distance+reprojection"``.
 """
-from dataclasses import dataclass
-
 from collections.abc import Callable, Iterator
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,7 +49,10 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
-_CHUNK = 64                         # frames of candidates scored together (bounds memory, stays in cache)
+_MEDIAN_SAMPLED = 8192              # np.median beyond this many values by a sample's quantiles (_median)
+# Candidates scored together: their camera coordinates (3C x S x rows, float32) in this many bytes, a
+# fixed work space for any rig (36 frames of 7 cameras' 120 subsets; 16 to 64 frames measured alike, 8 slower).
+_CHUNK_BYTES = 6 * 2**20
 
 
 @dataclass(frozen=True)
@@ -87,8 +88,13 @@ def _residuals(points: NDArray[np.float64], xy_j: NDArray[np.float64], extrinsic
     P = np.asarray(extrinsics, dtype=float)
     cam = (points.reshape(-1, 3) @ P[:, :, :3].reshape(-1, 3).T + P[:, :, 3].reshape(-1)).reshape(
         points.shape[:-1] + P.shape[:1] + (3,))                                          # (..., C, 3)
+    f = np.asarray(focal, dtype=float)
+    res = np.empty(cam.shape[:-1] + (2,))
     with np.errstate(divide="ignore", invalid="ignore"):
-        res = (cam[..., :2] / cam[..., 2:3] - xy_j) * np.asarray(focal, dtype=float)[:, None]
+        for a in range(2):          # (x / z - x_obs) * focal, one image axis at a time: no (..., 2) broadcasts
+            np.divide(cam[..., a], cam[..., 2], out=res[..., a])
+            res[..., a] -= xy_j[..., a]
+            res[..., a] *= f
     return res, cam[..., 2]
 
 
@@ -128,31 +134,103 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
     -------
     NoiseEstimate
     """
-    xy_j = np.asarray(xy, dtype=float)                                          # (F, J, C, 2)
-    act = np.asarray(active, dtype=bool) & np.isfinite(xy_j).all(axis=-1)
+    xy_j = np.asarray(xy, dtype=float)
+    n_cams = xy_j.shape[-2]
+    act = np.asarray(active, dtype=bool) & np.isfinite(xy_j[..., 0]) & np.isfinite(xy_j[..., 1])
     conf = np.asarray(confidence, dtype=float)
-    terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics)           # (F, J, C, 10)
+    # Flat over the points: terms (p, C, 10), xy (p, C, 2), act (p, C).
+    terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics).reshape(-1, n_cams, 10)
+    xy_j, act = xy_j.reshape(-1, n_cams, 2), act.reshape(-1, n_cams)
     tau = outlier_threshold(significance)
+    # Each round re-solves only the points whose cameras changed (the others' residuals stay as they
+    # were); the terms of an inactive camera are 0 already, so the first round sums them unmasked.
     use = act
-    sigma = None
-    for _ in range(int(iterations) + 1):
-        X = solve_normal(np.moveaxis((terms * use[..., None]).sum(axis=-2), -1, 0))   # (F, J, 3)
-        res, depth = _residuals(X, xy_j, extrinsics, focal)
-        n = np.asarray(use.sum(axis=-1))                                        # (F, J)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dof = np.sqrt(2.0 * n / (2.0 * n - 3.0))                            # n >= 2: 2n residuals, 3 fitted
-        ok = use & (n >= 2)[..., None] & np.asarray(np.isfinite(X).all(axis=-1))[..., None] & (depth > 0)
-        comps = np.abs(res * dof[..., None, None])[ok]                          # (m, 2)
+    X = solve_normal(np.moveaxis(_camera_sum(terms), -1, 0))                     # (p, 3)
+    res, depth = _residuals(X, xy_j, extrinsics, focal)                        # (p, C, 2), (p, C)
+    dist = _norm(res)
+    n = _camera_count(use)
+    comps_all, solved = _scaled_residuals(res, n), np.isfinite(X).all(axis=-1) & (n >= 2)
+    sigma, counted = None, act
+    for it in range(int(iterations) + 1):
+        ok = use & solved[:, None] & (depth > 0)
+        comps = np.compress(ok.ravel(), comps_all.reshape(-1, 2), axis=0)       # (m, 2): comps_all[ok], faster
         if comps.size == 0:
             break
-        sigma, counted = max(_MAD_TO_SD * float(np.median(comps)), 1e-3), ok
+        sigma, counted = max(_MAD_TO_SD * _median(comps.ravel()), 1e-3), ok
+        if it == iterations:
+            break
         with np.errstate(invalid="ignore"):
-            agree = act & (np.linalg.norm(res, axis=-1) <= tau * sigma)
-        use = np.where((agree.sum(axis=-1) >= 2)[..., None], agree, act)        # points without 2 agreeing: as they are
+            agree = act & (dist <= tau * sigma)
+        new_use = np.where((_camera_count(agree) >= 2)[:, None], agree, act)  # points without 2 agreeing: as they are
+        redo = np.flatnonzero(_camera_count(new_use != use))
+        if redo.size == 0:
+            break                           # a fixed point: every later round would be this one
+        use = new_use
+        # A single point of several is solved as two: numpy's matmul of one row takes BLAS's gemv, other bits.
+        pad = redo.size == 1 < len(X)
+        rows = np.repeat(redo, 2) if pad else redo
+        Xr = solve_normal(np.moveaxis(_camera_sum(terms[rows] * use[rows][..., None]), -1, 0))
+        rr, dr = _residuals(Xr, xy_j[rows], extrinsics, focal)
+        nr = _camera_count(use[rows])
+        if pad:
+            Xr, rr, dr, nr = Xr[:1], rr[:1], dr[:1], nr[:1]
+        X[redo], res[redo], depth[redo], n[redo] = Xr, rr, dr, nr
+        dist[redo] = _norm(rr)
+        comps_all[redo], solved[redo] = _scaled_residuals(rr, nr), np.isfinite(Xr).all(axis=-1) & (nr >= 2)
     if sigma is None:
         return NoiseEstimate(float(fallback_px), float(fallback_mm_per_px), 0)
-    mm_per_px = float(np.median((depth / np.asarray(focal, dtype=float))[counted]))
+    mm_per_px = _median((depth / np.asarray(focal, dtype=float))[counted])
     return NoiseEstimate(sigma, mm_per_px, int(counted.sum()))
+
+
+def _camera_sum(terms: NDArray[np.float64]) -> NDArray[np.float64]:
+    """terms (p, C, k) summed over the cameras (p, k): in camera order, as ``terms.sum(axis=-2)``, with one
+    add per camera instead of numpy's reduction over a short strided axis."""
+    out = terms[:, 0].copy()
+    for c in range(1, terms.shape[1]):
+        out += terms[:, c]
+    return out
+
+
+def _norm(res: NDArray[np.float64]) -> NDArray[np.float64]:
+    """|res| (...,) of residual vectors (..., 2), as ``np.linalg.norm(res, axis=-1)`` without its reduction."""
+    return np.sqrt(res[..., 0] * res[..., 0] + res[..., 1] * res[..., 1])
+
+
+def _camera_count(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """mask (p, C) -> (p,): the cameras set per point, as ``mask.sum(axis=-1)`` (one add per camera)."""
+    out = mask[:, 0].astype(np.int64)
+    for c in range(1, mask.shape[1]):
+        out += mask[:, c]
+    return out
+
+
+def _median(v: NDArray[np.float64]) -> float:
+    """``np.median`` of v (m,) (overwritten), faster on a large array: its middle order statistics are
+    taken among the values between the 0.48 and 0.52 quantiles of a sample of it, where those hold them
+    (np.median otherwise, and where there is a NaN)."""
+    n = v.size
+    if n >= _MEDIAN_SAMPLED:
+        sample = v[::16].copy()
+        i_lo, i_hi = int(0.48 * sample.size), int(0.52 * sample.size)
+        sample.partition((i_lo, i_hi))
+        lo, hi = sample[i_lo], sample[i_hi]
+        below, above = np.count_nonzero(v < lo), np.count_nonzero(v > hi)
+        inside = v[(v >= lo) & (v <= hi)]
+        k0, k1 = (n - 1) // 2, n // 2                                           # the same when n is odd
+        if below <= k0 and k1 < below + inside.size and below + inside.size + above == n:
+            inside.partition((k0 - below, k1 - below))
+            a, b = inside[k0 - below], inside[k1 - below]
+            return float(a if k0 == k1 else (a + b) / 2.0)                      # as np.median's mean of the two
+    return float(np.median(v, overwrite_input=True))
+
+
+def _scaled_residuals(res: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+    """|residual components| (p, C, 2) of points solved over n (p,) cameras, scaled by sqrt(2n / (2n - 3))
+    (2n residuals, 3 coordinates fitted; meaningful for n >= 2)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dof = np.sqrt(2.0 * n / (2.0 * n - 3.0))
+    return np.abs(res * dof[:, None, None])
 
 
 def msac_node_cost(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64],
@@ -178,19 +256,21 @@ def msac_node_cost(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: ND
     ndarray, shape (n, n_joints, n_subsets)
         0 where invalid (those vertices are never chosen).
     """
-    n, n_joints, n_sub, _ = points.shape
+    n_sub = points.shape[2]
     out = np.zeros(valid.shape)
+    flat = out.reshape(-1, n_sub)                                                  # (n J, S)
+    ok = np.asarray(valid, dtype=bool).reshape(-1, n_sub)
+    k = np.float64(0.5 * noise.mm_per_px * noise.sigma_px)
 
-    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
-        act = active[sl].reshape(-1, len(focal))                                       # (f J, C)
-        total = np.zeros((obs.shape[0], n_sub), dtype=np.float32)
-        for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
-            total += np.where(act[:, c:c + 1], r2, np.float32(0.0))
-        out[sl] = total.reshape(sl.stop - sl.start, n_joints, n_sub)
+    def score(rows: slice, r2: Iterator[tuple[int, NDArray[np.float32]]]) -> None:
+        total = np.zeros((n_sub, rows.stop - rows.start), dtype=np.float32)
+        for _, r in r2:             # in camera order: the float32 sum of the active cameras' r^2
+            np.add(total, r, out=total)
+        np.multiply(total.T, k, out=flat[rows], where=ok[rows])                # in float64; 0 where invalid
 
-    _in_chunks(score, points, valid, xy, focal, noise, tau)
-    out[~valid] = 0.0
-    return (0.5 * noise.mm_per_px * noise.sigma_px) * out
+    # An inactive camera's cap is 0, so that it adds 0 (r^2 >= 0 or NaN, and fmin(NaN, 0) = 0).
+    _in_chunks(score, np.asarray(active, dtype=bool), points, xy, extrinsics, focal, noise, tau)
+    return out
 
 
 def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
@@ -206,45 +286,74 @@ def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArra
     ndarray of float32, shape (n, n_joints, n_subsets, n_cams)
         tau^2 where the camera has no detection or the point is behind it; 0 where the candidate is invalid.
     """
-    n, n_joints, n_sub, _ = points.shape
-    out = np.zeros(valid.shape + (len(focal),), dtype=np.float32)
+    n_sub, n_cams = points.shape[2], len(focal)
+    out = np.zeros(valid.shape + (n_cams,), dtype=np.float32)
+    flat = out.reshape(-1, n_sub, n_cams)
 
-    def score(sl: slice, X: NDArray[np.float32], obs: NDArray[np.float32], scale: NDArray[np.float32], cap: np.float32) -> None:
-        for c, r2 in _camera_scores(X, obs, extrinsics, scale, cap, n_sub):
-            out[sl, ..., c] = r2.reshape(sl.stop - sl.start, n_joints, n_sub)
+    def score(rows: slice, r2: Iterator[tuple[int, NDArray[np.float32]]]) -> None:
+        for c, r in r2:
+            flat[rows, :, c] = r.T
 
-    _in_chunks(score, points, valid, xy, focal, noise, tau)
+    _in_chunks(score, None, points, xy, extrinsics, focal, noise, tau)
     out[~valid] = 0.0
     return out
 
 
-def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], extrinsics: ArrayLike, scale: NDArray[np.float32],
-                   cap: np.float32, n_sub: int) -> Iterator[tuple[int, NDArray[np.float32]]]:
-    """(camera, truncated r^2 (f J, S)) for each camera: float32, one contiguous array per camera."""
+def _in_chunks(score: Callable[[slice, Iterator[tuple[int, NDArray[np.float32]]]], None], active: NDArray[np.bool_] | None,
+               points: NDArray[np.float64], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
+               tau: float) -> None:
+    """Run ``score(rows, r2)`` over chunks of (frame, joint) rows (:data:`_CHUNK_BYTES`): ``rows`` the chunk's
+    m rows, ``r2`` their :func:`_camera_scores` (S, m), capped at tau^2 where ``active``
+    (n, J, C) (None: every camera) and at 0 elsewhere. Invalid candidates are scored too (callers mask them)."""
+    n, n_joints, n_sub, _ = points.shape
+    n_cams = len(focal)
     P = np.asarray(extrinsics, dtype=np.float32)
-    for c in range(len(P)):
-        cam = (X @ P[c, :, :3].T + P[c, :, 3]).reshape(-1, n_sub, 3)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_z = 1.0 / cam[..., 2]
-            dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
-            dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
-        r2 = np.fmin((dx * dx + dy * dy) * scale[c], cap)     # NaN (unseen, degenerate) -> the cap
-        r2[cam[..., 2] <= 0] = cap                             # behind the camera: no agreement
-        yield c, r2
-
-
-def _in_chunks(score: Callable[[slice, NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], np.float32], None],
-               points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArray[np.float64], focal: NDArray[np.float64],
-               noise: NoiseEstimate, tau: float) -> None:
-    """Run ``score(sl, X, obs, scale, cap)`` over chunks of frames (small enough to stay in cache)."""
-    n = points.shape[0]
+    R, t = P[:, :, :3].reshape(-1, 3), P[:, :, 3].reshape(-1, 1)                  # (3C, 3), (3C, 1)
     scale = np.asarray(focal, dtype=np.float32) ** 2 / np.float32(noise.sigma_px ** 2)
-    cap = np.float32(tau * tau)
-    for c0 in range(0, n, _CHUNK):
-        sl = slice(c0, min(c0 + _CHUNK, n))
-        X = np.where(valid[sl][..., None], points[sl], 0.0).astype(np.float32).reshape(-1, 3)
-        obs = xy[sl].astype(np.float32).reshape(-1, 1, len(focal), 2)                   # (f J, 1, C, 2)
-        score(sl, X, obs, scale, cap)
+    tau2 = np.float32(tau * tau)
+    pts = points.reshape(-1, n_sub, 3)                                             # (n J, S, 3)
+    obs = np.ascontiguousarray(np.asarray(xy, dtype=np.float32).reshape(-1, n_cams, 2).transpose(1, 2, 0))   # (C, 2, n J)
+    cap = np.full((n_cams, n * n_joints), tau2) if active is None else \
+        np.where(np.ascontiguousarray(active.reshape(-1, n_cams).T), tau2, np.float32(0.0))             # (C, n J)
+    step = max(1, _CHUNK_BYTES // (12 * n_cams * n_sub))                         # rows per chunk
+    X = np.empty(3 * n_sub * step, dtype=np.float32)
+    proj = np.empty(3 * n_cams * n_sub * step, dtype=np.float32)
+    zeros = np.zeros(n_sub * step, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for r0 in range(0, n * n_joints, step):
+            rows = slice(r0, min(r0 + step, n * n_joints))
+            m = rows.stop - rows.start
+            Xc = X[:3 * n_sub * m].reshape(3, n_sub, m)
+            np.copyto(Xc, pts[rows].transpose(2, 1, 0), casting="same_kind")      # (3, S, m); NaN where invalid
+            score(rows, _camera_scores(Xc.reshape(3, -1), obs[:, :, rows], R, t, scale, cap[:, rows],
+                                       proj[:3 * n_cams * n_sub * m].reshape(3 * n_cams, n_sub, m), zeros[:n_sub * m]))
+
+
+def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], R: NDArray[np.float32], t: NDArray[np.float32], scale: NDArray[np.float32],
+                   cap: NDArray[np.float32], proj: NDArray[np.float32], zeros: NDArray[np.float32]) -> Iterator[tuple[int, NDArray[np.float32]]]:
+    """(camera, min(r^2 / sigma^2, cap) (S, m)) for each camera, float32, of the candidates X (3, S m) of
+    m rows (the row axis last, so that the row's observations obs (C, 2, m) and caps (C, m) broadcast
+    along contiguous axes); ``proj`` (3C, S, m) is the work space (each r^2 a view of it), ``zeros`` (S m,)
+    (numpy's min and max against a scalar are not vectorised)."""
+    flat = proj.reshape(len(proj), -1)
+    np.matmul(R, X, out=flat)                   # camera coordinates, one contiguous row per axis and camera
+    flat += t
+    for c in range(len(scale)):
+        dx, dy, z = proj[3 * c], proj[3 * c + 1], flat[3 * c + 2]
+        # Behind the camera (z <= 0): 1 / max(z, 0) is infinite, r^2 inf or NaN, so the cap below.
+        np.maximum(z, zeros, out=z)
+        np.divide(1.0, z, out=z)
+        iz = z.reshape(dx.shape)
+        np.multiply(dx, iz, out=dx)
+        np.subtract(dx, obs[c, 0], out=dx)
+        np.multiply(dy, iz, out=dy)
+        np.subtract(dy, obs[c, 1], out=dy)
+        np.multiply(dx, dx, out=dx)
+        np.multiply(dy, dy, out=dy)
+        np.add(dx, dy, out=dx)
+        np.multiply(dx, scale[c], out=dx)
+        np.fmin(dx, cap[c], out=dx)             # NaN (unseen, degenerate, behind) -> the cap
+        yield c, dx
 
 
 def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
@@ -269,8 +378,10 @@ def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArra
     """
     xy_j = np.asarray(xy, dtype=float)
     det = np.asarray(seen, dtype=bool)
-    res, depth = _residuals(np.where(np.isfinite(points), points, 0.0), xy_j, extrinsics, focal)
+    finite = np.isfinite(points)
+    res, depth = _residuals(np.where(finite, points, 0.0), xy_j, extrinsics, focal)
     with np.errstate(invalid="ignore"):
-        agree = det & (np.linalg.norm(res, axis=-1) <= tau * noise.sigma_px) & (depth > 0)
-    ok = np.isfinite(points).all(axis=-1) & (agree.sum(axis=-1) >= 2)
+        agree = det & (_norm(res) <= tau * noise.sigma_px) & (depth > 0)
+    n_agree = _camera_count(agree.reshape(-1, agree.shape[-1])).reshape(agree.shape[:-1])
+    ok = finite[..., 0] & finite[..., 1] & finite[..., 2] & (n_agree >= 2)
     return np.where(ok[..., None], agree, fallback)
