@@ -142,7 +142,8 @@ def test_cli_rig_over_the_cap_exits_2_with_the_count(ten_camera_session, tmp_pat
 
 
 def test_memory_is_refused_up_front_with_the_figure(ten_camera_session, tmp_path, capsys, monkeypatch):
-    need, n_cand = rc.memory_estimate(20, 10)
+    from sportspose.pipeline.threads import thread_budget
+    need, n_cand = rc.memory_estimate(20, 10, threads=thread_budget())   # the blocks in flight on the CLI's threads
     assert n_cand == 90 and need > 0
     monkeypatch.setattr(rc, "available_memory", lambda: need - 1)
     assert main(["reconstruct", str(ten_camera_session), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
