@@ -7,8 +7,9 @@ trial, four pieces of arithmetic that no implementation of it can skip:
    summed over every camera subset, one (10, points, C) @ (C, S) product;
 2. closed-form solves: the symmetric 3 x 3 system of every subset, by the
    adjugate (``pipeline.linalg.solve_symmetric3``);
-3. node cost: every candidate projected into every camera (float32), its
-   residual squared, truncated and summed over the active cameras;
+3. node cost: every candidate projected into every camera (float32, all
+   cameras' coordinates in one product), its residual squared, truncated
+   and summed over the cameras;
 4. path sweep: the beam (``ReconstructionParams.path_beam``, K = 32 by
    default) of each frame and joint, its K candidates of least node cost (one
    argpartition over the candidates), then per frame one (J, K, 5) @ (J, 5, K)
@@ -68,31 +69,53 @@ def _solves(summed):
 
 
 def _node_cost(points, xy, P, focal):
-    """The node cost of each chunk's candidates, a list of (f J, S) float32."""
-    P32 = P.astype(np.float32)
+    """The node cost of each chunk's candidates, a list of (S, f J) float32.
+
+    As a tuned implementation lays it out: the candidates' coordinates (3, S m) against all
+    cameras' rotations in one (3C, 3) @ (3, S m) product, then per camera the division by
+    depth, the residual against observations that broadcast along the contiguous axis,
+    squared, scaled, truncated and summed, all in place in one work space.
+    """
+    n_cams = P.shape[0]
+    R = P[:, :, :3].reshape(-1, 3).astype(np.float32)
+    t = P[:, :, 3].reshape(-1, 1).astype(np.float32)
     scale = (focal.astype(np.float32) / np.float32(2.0)) ** 2
     cap = np.float32(13.8)
     out = []
     for X, obs in zip(points, (xy[c0:c0 + CHUNK] for c0 in range(0, xy.shape[0], CHUNK))):
         f, n_joints, n_sub, _ = X.shape
-        X = X.astype(np.float32).reshape(-1, 3)
-        obs = obs.astype(np.float32).reshape(f * n_joints, 1, -1, 2)
-        total = np.zeros((f * n_joints, n_sub), np.float32)
-        for c in range(P32.shape[0]):
-            cam = (X @ P32[c, :, :3].T + P32[c, :, 3]).reshape(-1, n_sub, 3)
-            inv_z = 1.0 / cam[..., 2]
-            dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
-            dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
-            total += np.fmin((dx * dx + dy * dy) * scale[c], cap)
+        X, obs = X.reshape(-1, n_sub, 3), obs.reshape(-1, n_cams, 2)
+        total = np.zeros((n_sub, X.shape[0]), np.float32)
+        step = max(1, 6 * 2**20 // (12 * n_cams * n_sub))          # rows whose work space stays in cache
+        for r0 in range(0, X.shape[0], step):
+            rows = slice(r0, min(r0 + step, X.shape[0]))
+            m = rows.stop - rows.start
+            Xc = np.ascontiguousarray(X[rows].transpose(2, 1, 0), dtype=np.float32).reshape(3, -1)
+            ob = np.ascontiguousarray(obs[rows].transpose(1, 2, 0), dtype=np.float32)          # (C, 2, m)
+            proj = (R @ Xc + t).reshape(3 * n_cams, n_sub, m)
+            acc = total[:, rows]
+            for c in range(n_cams):
+                dx, dy, z = proj[3 * c], proj[3 * c + 1], proj[3 * c + 2]
+                np.divide(1.0, z, out=z)
+                np.multiply(dx, z, out=dx)
+                np.subtract(dx, ob[c, 0], out=dx)
+                np.multiply(dy, z, out=dy)
+                np.subtract(dy, ob[c, 1], out=dy)
+                np.multiply(dx, dx, out=dx)
+                np.multiply(dy, dy, out=dy)
+                np.add(dx, dy, out=dx)
+                np.multiply(dx, scale[c], out=dx)
+                np.fmin(dx, cap, out=dx)
+                np.add(acc, dx, out=acc)
         out.append(total)
     return out
 
 
 def _beam(costs, beam):
     """Each chunk's beam: indices (f, J, K) of the K candidates of least node cost (all: None)."""
-    if not beam or beam >= costs[0].shape[-1]:
+    if not beam or beam >= costs[0].shape[0]:
         return None
-    return [np.argpartition(c, beam - 1, axis=-1)[:, :beam] for c in costs]
+    return [np.argpartition(c.T, beam - 1, axis=-1)[:, :beam] for c in costs]
 
 
 def _sweep_rows(points, beams):

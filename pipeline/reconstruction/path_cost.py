@@ -100,7 +100,7 @@ def _residuals(points: NDArray[np.float64], xy_j: NDArray[np.float64], extrinsic
 
 def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], *,
                    significance: float = 0.001, iterations: int = 3, fallback_px: float = 2.0,
-                   fallback_mm_per_px: float = 3.0) -> NoiseEstimate:
+                   fallback_mm_per_px: float = 3.0, terms: NDArray[np.float64] | None = None) -> NoiseEstimate:
     """Robust detector noise of a trial from the residuals of its DLT over the agreeing cameras.
 
     The all-camera DLT of every point gives residuals; sigma is 1.4826 x the
@@ -129,6 +129,8 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
         Re-solutions over the agreeing cameras after the all-camera one.
     fallback_px, fallback_mm_per_px : float
         Used where no point is seen by two cameras (nothing to choose then anyway).
+    terms : ndarray, shape (n_frames, n_joints, n_cams, 10), optional
+        :func:`normal_terms` of ``xy`` with the active cameras' confidences, if already computed.
 
     Returns
     -------
@@ -139,7 +141,9 @@ def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], act
     act = np.asarray(active, dtype=bool) & np.isfinite(xy_j[..., 0]) & np.isfinite(xy_j[..., 1])
     conf = np.asarray(confidence, dtype=float)
     # Flat over the points: terms (p, C, 10), xy (p, C, 2), act (p, C).
-    terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics).reshape(-1, n_cams, 10)
+    if terms is None:
+        terms = normal_terms(xy_j, np.where(act, conf, 0.0), extrinsics)
+    terms = terms.reshape(-1, n_cams, 10)
     xy_j, act = xy_j.reshape(-1, n_cams, 2), act.reshape(-1, n_cams)
     tau = outlier_threshold(significance)
     # Each round re-solves only the points whose cameras changed (the others' residuals stay as they

@@ -259,18 +259,21 @@ def noise_frames(n_frames: int) -> NDArray[np.int64]:
     return np.unique(np.linspace(0, n_frames - 1, NOISE_FRAMES).round().astype(np.int64))
 
 
-def path_noise(xy: NDArray[np.float64], conf: NDArray[np.float64], active: NDArray[np.bool_], cameras: CameraGroup, params: ReconstructionParams) -> NoiseEstimate:
+def path_noise(xy: NDArray[np.float64], conf: NDArray[np.float64], active: NDArray[np.bool_], cameras: CameraGroup, params: ReconstructionParams, *,
+               terms: NDArray[np.float64] | None = None) -> NoiseEstimate:
     """The :class:`NoiseEstimate` of the ``robust`` path cost and the consensus sets
     (``params.noise_px`` fixes sigma).
 
     ``xy`` (F, J, C, 2) normalised coordinates, ``conf`` and ``active`` (F, J, C); of a trial
-    longer than :data:`NOISE_FRAMES`, those frames evenly spaced are used.
+    longer than :data:`NOISE_FRAMES`, those frames evenly spaced are used. ``terms``: their
+    :func:`normal_terms` with the active cameras' confidences, if already computed.
     """
     idx = noise_frames(xy.shape[0])
     if idx.size < xy.shape[0]:
         xy, conf, active = xy[idx], conf[idx], active[idx]
+        terms = None if terms is None else terms[idx]
     noise = estimate_noise(xy, conf, active, cameras.extrinsics, _focal(cameras),
-                           significance=params.outlier_significance)
+                           significance=params.outlier_significance, terms=terms)
     if params.noise_px is not None:
         noise = NoiseEstimate(float(params.noise_px), noise.mm_per_px, noise.n_residuals)
     return noise
@@ -322,8 +325,22 @@ class _Trial:
         self.P, self.focal = cameras.extrinsics, _focal(cameras)
         self.n_frames, self.n_cams = keypoints.shape[:2]
         # A trial no longer than the noise sample is observed once, for the noise and both passes:
-        # that is the noise sample's memory (memory_estimate counts it), and two undistortions fewer.
+        # that is the noise sample's memory (memory_estimate counts it), and two undistortions and
+        # two sets of normal terms fewer.
         self._all = self._observe(slice(None)) if self.n_frames <= NOISE_FRAMES else None
+        self._all_terms = None
+        if self._all is not None:
+            conf, _, _, xy, active = self._all
+            self._all_terms = normal_terms(xy, np.where(active, conf, 0.0), self.P)
+            self._all_terms.flags.writeable = False
+
+    def terms(self, frames: slice | NDArray[np.int64], conf: NDArray[np.float64], xy: NDArray[np.float64],
+              active: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """:func:`normal_terms` (n, J, C, 10) of ``frames`` with the active cameras' confidences
+        (``conf``, ``xy``, ``active``: :meth:`observe` of those frames)."""
+        if self._all_terms is not None:
+            return self._all_terms[frames]
+        return normal_terms(xy, np.where(active, conf, 0.0), self.P)
 
     def observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         """conf, seen, pixels, xy (:func:`observations`) and the active cameras of ``frames``
@@ -344,8 +361,9 @@ class _Trial:
         return out
 
     def noise(self) -> NoiseEstimate:
-        conf, _, _, xy, active = self.observe(noise_frames(self.n_frames))
-        return path_noise(xy, conf, active, self.cameras, self.params)
+        frames = noise_frames(self.n_frames)
+        conf, _, _, xy, active = self.observe(frames)
+        return path_noise(xy, conf, active, self.cameras, self.params, terms=self.terms(frames, conf, xy, active))
 
 
 def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParams,
@@ -364,7 +382,7 @@ def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParam
 
     def vertices(sl: slice) -> tuple[slice, Candidates, NDArray[np.bool_], NDArray[np.float64] | None]:
         conf, _, _, xy, active = trial.observe(sl)
-        terms = normal_terms(xy, np.where(active, conf, 0.0), trial.P)
+        terms = trial.terms(sl, conf, xy, active)
         cand = gen.solve(terms, xy, active, trial.P, trial.focal, error=need_error)
         if stream is None:
             return sl, cand, cand.valid, None
@@ -390,16 +408,19 @@ def _choices(trial: _Trial, gen: CandidateGenerator, params: ReconstructionParam
 
 
 def _chosen(trial: _Trial, gen: CandidateGenerator | None, choice: NDArray[np.int64] | None, conf: NDArray[np.float64], seen: NDArray[np.bool_], xy: NDArray[np.float64],
-            active: NDArray[np.bool_], params: ReconstructionParams, noise: NoiseEstimate | None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+            active: NDArray[np.bool_], params: ReconstructionParams, noise: NoiseEstimate | None, *,
+            terms: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Points (n, J, 3) and camera masks (n, J, C) of a block: the chosen candidates re-solved, then for
-    the robust path over the cameras that agree with them (``method="all"``: every seen camera)."""
+    the robust path over the cameras that agree with them (``method="all"``: every seen camera).
+    ``terms``: the block's :func:`normal_terms` with the active cameras' confidences, if known."""
     P = trial.P
     if params.method == "all":
         used = seen & (seen.sum(axis=2, keepdims=True) >= params.min_cameras)
         pts = _solve(normal_terms(xy, np.where(seen, conf, 0.0), P), used)
         return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
     assert gen is not None and choice is not None          # methods with candidates
-    terms = normal_terms(xy, np.where(active, conf, 0.0), P)
+    if terms is None:
+        terms = normal_terms(xy, np.where(active, conf, 0.0), P)
     used = gen.cameras_of(choice, terms, xy, active, P)
     pts = _solve(terms, used)
     if params.method == "subsets" and params.path_cost == "robust":
@@ -582,7 +603,8 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
                                       NDArray[np.bool_]]:
         """The block's refined points (n J, 3), their cameras (n, J, C), RMS error (n, J), seen (n, J, C)."""
         conf, seen, pixels, xy, active = trial.observe(sl)
-        pts, used = _chosen(trial, gen, None if choice is None else choice[sl], conf, seen, xy, active, params, noise)
+        pts, used = _chosen(trial, gen, None if choice is None else choice[sl], conf, seen, xy, active, params, noise,
+                            terms=None if gen is None else trial.terms(sl, conf, xy, active))
         flat_pts = pts.reshape(-1, 3)
         flat_pix = pixels.reshape(-1, n_cams, 2)
         flat_used = used.reshape(-1, n_cams)
