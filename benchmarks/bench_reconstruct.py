@@ -252,16 +252,25 @@ def beam_accuracy(beams):
         print(f"  beam {b}: change against the exact path mean {np.mean(d):+.3f} mm, largest {max(d, key=abs):+.3f} mm")
 
 
-def memory_scaling(lengths, errors):
-    """Peak traced memory of the default and of best-subset per trial length, and the ratio to the first."""
+def memory_scaling(lengths, errors, repeats=3):
+    """Peak traced memory of the default and of best-subset per trial length, and the ratio to the first.
+
+    On one thread the peak is deterministic. On the thread budget it depends on how the blocks
+    in flight happen to overlap (each thread's temporaries), so the largest of ``repeats`` runs
+    is given: it is bounded by the blocks in flight, not by the trial.
+    """
     first = {}
     for n in lengths:
         trial = synth_trial("range_of_motion", seed=0, n_frames=n, errors=errors)
-        for name, kw in (("default", {}), ("best-subset", {"method": "best-subset"})):
-            peak, _ = traced(trial, ReconstructionParams(**kw))
+        for name, kw, threads in (("default, 1 thread", {}, 1), ("best-subset, 1 thread", {"method": "best-subset"}, 1),
+                                  (f"default, {thread_budget()} threads", {}, None),
+                                  (f"best-subset, {thread_budget()} threads", {"method": "best-subset"}, None)):
+            runs = 1 if threads == 1 else repeats
+            peak = max(traced(trial, ReconstructionParams(**kw), threads)[0] for _ in range(runs))
             first.setdefault(name, peak)
-            print(f"{n:7d} frames, {name:12s}: peak traced {peak / 2**20:7.1f} MiB "
-                  f"({peak / first[name]:.2f}x that at {lengths[0]} frames; target <= 1.2x)")
+            print(f"{n:7d} frames, {name:22s}: peak traced {peak / 2**20:7.1f} MiB"
+                  f"{'' if runs == 1 else f' (largest of {runs})'} ({peak / first[name]:.2f}x that at "
+                  f"{lengths[0]} frames; target <= 1.2x)")
 
 
 if __name__ == "__main__":
