@@ -273,3 +273,43 @@ def test_candidate_counts_and_the_cap():
         candidate_generator(7, max_candidates=0)
     with pytest.raises(InputError, match="candidates is 'all' but expected one of auto, exhaustive, consensus"):
         candidate_generator(7, kind="all")
+
+
+def test_subset_bitmasks_are_the_sum_of_camera_bits():
+    from sportspose.pipeline.reconstruction.triangulation import subset_bitmasks
+    rng = np.random.default_rng(11)
+    for n_cams in (1, 2, 7, 8, 9, 16, 17, 40, 62):
+        masks = rng.random((5, 3, n_cams)) > 0.5
+        expected = (masks.astype(np.int64) << np.arange(n_cams, dtype=np.int64)).sum(axis=-1)
+        got = subset_bitmasks(masks)
+        assert got.dtype == np.int64 and got.shape == (5, 3)
+        np.testing.assert_array_equal(got, expected)
+    assert subset_bitmasks(np.ones(7, bool)) == 127 and subset_bitmasks(np.zeros((0, 7), bool)).shape == (0,)
+    with pytest.raises(InputError, match="63 cameras"):
+        subset_bitmasks(np.ones((2, 63), bool))
+
+
+def test_consensus_inliers_against_a_plain_projection():
+    # Candidates near and far from 16 cameras' rays, some behind a camera, some NaN, some cameras
+    # inactive: the chunked float32 test against each camera projected on its own in float64.
+    from sportspose.pipeline.reconstruction.triangulation import _inliers
+    from sportspose.qa.synth import make_rig
+    rng = np.random.default_rng(5)
+    rig = make_rig(seed=0, n_cams=16)
+    P = rig.extrinsics
+    truth = rng.normal(0, 400, (40, 3, 1, 3)) + [0.0, 0.0, 1000.0]
+    X = truth + rng.normal(0, 30, (40, 3, 9, 3))
+    X[0, 0, 0] = np.nan
+    X[1, 0, :2] = rig.cameras[0].center + 50 * (rig.cameras[0].center - truth[1, 0, 0])   # behind camera 0
+    cam = np.einsum("cij,...j->...ci", P[:, :, :3], truth[..., 0, :]) + P[:, :, 3]      # (40, 3, C, 3)
+    xy = (cam[..., :2] / cam[..., 2:3])[:, :, None] + rng.normal(0, 2e-3, (40, 3, 1, 16, 2))
+    inactive = rng.random((40, 3, 1, 16)) < 0.2
+    limit2 = np.full(16, 0.01 ** 2)
+    got = _inliers(X, xy, inactive, P, limit2)
+    c = np.einsum("cij,...j->...ci", P[:, :, :3], X) + P[:, :, 3]                        # (40, 3, 9, C, 3)
+    r2 = ((c[..., :2] / c[..., 2:3] - xy) ** 2).sum(-1)
+    expected = (r2 <= limit2) & (c[..., 2] > 0) & ~inactive & np.isfinite(X).all(-1)[..., None]
+    near = np.abs(r2 - limit2) < 1e-6 * limit2                                          # float32 may differ there
+    assert got.shape == expected.shape and 0.05 < expected.mean() < 0.95
+    np.testing.assert_array_equal(got[~near], expected[~near])
+    assert not got[0, 0, 0].any() and not got[1, 0, :2, 0].any()

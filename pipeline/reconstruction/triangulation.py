@@ -62,6 +62,7 @@ GENERATORS = ("auto", "exhaustive", "consensus")
 DEFAULT_MAX_CANDIDATES = 256
 # Bitmasks of camera sets are int64.
 MAX_CAMERAS = 63
+_INLIER_CHUNK_BYTES = 4 * 2**20       # work space of the consensus sets' inlier test
 _CHUNK = 64          # frames solved together (their temporaries stay in cache)
 
 
@@ -107,7 +108,14 @@ def subset_bitmasks(subsets: ArrayLike) -> NDArray[np.int64]:
     ndarray of int64, shape (...,)
     """
     subsets = np.asarray(subsets, dtype=bool)
-    return (subsets.astype(np.int64) << np.arange(subsets.shape[-1], dtype=np.int64)).sum(axis=-1)
+    n_cams = subsets.shape[-1]
+    if n_cams > 62:
+        raise InputError(f"subsets has {n_cams} cameras but a bitmask holds at most 62")
+    # Bit c = camera c: the bits packed little-endian into 8 bytes, read as one integer each.
+    packed = np.packbits(subsets, axis=-1, bitorder="little")                  # (..., ceil(C / 8)) uint8
+    word = np.zeros(subsets.shape[:-1] + (8,), dtype=np.uint8)
+    word[..., :packed.shape[-1]] = packed
+    return word.view("<i8")[..., 0].astype(np.int64)
 
 
 def bitmask_cameras(bitmask: ArrayLike, n_cams: int) -> NDArray[np.bool_]:
@@ -536,17 +544,34 @@ def _inliers(X: NDArray[np.float64], xy: NDArray[np.float64], inactive: NDArray[
     """Cameras whose observation is within the inlier threshold of each point: (..., S, C) bool.
 
     X (..., S, 3) points, xy (..., 1, C, 2) observations, inactive (..., 1, C), limit2 (C,).
+    Worked in float32, in chunks of rows that stay in cache, with all cameras' coordinates from
+    one (3C, 3) @ (3, S m) product: each camera's x, y, depth are then contiguous rows, and the
+    observations of the m rows broadcast along the contiguous axis.
     """
-    X32 = np.where(np.isfinite(X), X, 0.0).astype(np.float32)
     n_cams = P.shape[0]
+    n_sub = X.shape[-2]
+    rows = int(np.prod(X.shape[:-2]))
+    finite = np.isfinite(X)
+    pts = np.where(finite, X, 0.0).reshape(rows, n_sub, 3)
+    obs = np.ascontiguousarray(np.asarray(xy).reshape(rows, n_cams, 2).transpose(1, 2, 0), dtype=np.float32)  # (C, 2, rows)
     R = P[:, :, :3].reshape(3 * n_cams, 3).astype(np.float32)                      # row 3c + k: axis k of camera c
-    t = P[:, :, 3].reshape(3 * n_cams).astype(np.float32)
-    cam = (X32.reshape(-1, 3) @ R.T + t).reshape(X.shape[:-1] + (n_cams, 3))        # (..., S, C, 3)
+    t = P[:, :, 3].reshape(3 * n_cams, 1).astype(np.float32)
+    lim = limit2.astype(np.float32)
+    out = np.empty((rows, n_sub, n_cams), dtype=bool)
+    step = max(1, _INLIER_CHUNK_BYTES // (12 * n_cams * n_sub))
     with np.errstate(divide="ignore", invalid="ignore"):
-        dx = cam[..., 0] / cam[..., 2] - xy[..., 0].astype(np.float32)
-        dy = cam[..., 1] / cam[..., 2] - xy[..., 1].astype(np.float32)
-        inside = (dx * dx + dy * dy <= limit2.astype(np.float32)) & (cam[..., 2] > 0)
-    return inside & ~inactive & np.asarray(np.isfinite(X).all(axis=-1))[..., None]
+        for r0 in range(0, rows, step):
+            r = slice(r0, min(r0 + step, rows))
+            Xc = np.ascontiguousarray(pts[r].transpose(2, 1, 0), dtype=np.float32).reshape(3, -1)   # (3, S m)
+            cam = (R @ Xc + t).reshape(3 * n_cams, n_sub, r.stop - r.start)
+            for c in range(n_cams):               # cameras: contiguous (S, m) rows
+                x, y, z = cam[3 * c], cam[3 * c + 1], cam[3 * c + 2]
+                dx = x / z - obs[c, 0, r]
+                dy = y / z - obs[c, 1, r]
+                out[r, :, c] = ((dx * dx + dy * dy <= lim[c]) & (z > 0)).T
+    out &= ~np.broadcast_to(inactive, X.shape[:-2] + (1, n_cams)).reshape(rows, 1, n_cams)
+    out &= finite.all(axis=-1).reshape(rows, n_sub, 1)
+    return out.reshape(X.shape[:-1] + (n_cams,))
 
 
 def _consensus(terms: NDArray[np.float64], xy: NDArray[np.float64], inactive: NDArray[np.bool_], pairs: NDArray[np.bool_], P: NDArray[np.float64], X_pair: NDArray[np.float64], ok_pair: NDArray[np.bool_], limit2: NDArray[np.float64],
