@@ -128,6 +128,29 @@ def test_cli_max_candidates_not_positive_exits_2(value, ten_camera_session, tmp_
     _one_line_exit_2(capsys, "--max-candidates")
 
 
+@pytest.mark.parametrize("value", ["-1", "2.5", "many"])
+def test_cli_path_beam_not_a_count_exits_2(value, ten_camera_session, tmp_path, capsys):
+    assert main(["reconstruct", str(ten_camera_session), "--out", str(tmp_path / "o"), "--path-beam", value,
+                 "--no-progress"]) == 2
+    _one_line_exit_2(capsys, "--path-beam")
+    for bad in (-1, 2.5, True):
+        with pytest.raises(InputError, match="path_beam is .* but must be a whole number >= 0"):
+            ReconstructionParams(path_beam=bad)
+
+
+def test_cli_path_beam_is_used_and_recorded(ten_camera_session, tmp_path):
+    # 90 consensus candidates: a beam of 8 narrows the path, 0 keeps every candidate; both recorded.
+    import json
+    out = {}
+    for beam in ("8", "0"):
+        assert main(["reconstruct", str(ten_camera_session), "--out", str(tmp_path / beam), "--path-beam", beam,
+                     "--no-progress"]) == 0
+        with np.load(tmp_path / beam / "jump_01" / "poses3d.npz", allow_pickle=False) as z:
+            assert json.loads(str(z["params"]))["path_beam"] == int(beam)
+            out[beam] = z["joints"]
+    assert np.isfinite(out["8"]).mean() > 0.9 and np.nanmax(np.abs(out["8"] - out["0"])) < 50.0
+
+
 def test_cli_rig_over_the_cap_exits_2_with_the_count(ten_camera_session, tmp_path, capsys):
     assert main(["reconstruct", str(ten_camera_session), "--out", str(tmp_path / "o"), "--candidates", "exhaustive",
                  "--no-progress"]) == 2
