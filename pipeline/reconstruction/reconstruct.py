@@ -329,7 +329,7 @@ class _Trial:
         # two sets of normal terms fewer.
         self._all = self._observe(slice(None)) if self.n_frames <= NOISE_FRAMES else None
         self._all_terms = None
-        if self._all is not None:
+        if self._all is not None and params.method != "all":     # "all" solves over the seen cameras
             conf, _, _, xy, active = self._all
             self._all_terms = normal_terms(xy, np.where(active, conf, 0.0), self.P)
             self._all_terms.flags.writeable = False
