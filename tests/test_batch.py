@@ -422,7 +422,7 @@ def test_synth_subjects_writes_a_dataset_of_one_rig(tmp_path, capsys):
 
 
 def test_thread_budget_is_set_per_process(monkeypatch):
-    # (The reconstruction itself runs on one thread since issue 15 dropped its pools.)
+    # (The detectors and the reconstruction read it: a batch task sets it to 1.)
     from sportspose.pipeline.threads import THREADS_ENV, thread_budget
 
     monkeypatch.setenv(THREADS_ENV, "1")
