@@ -278,15 +278,15 @@ def test_candidate_counts_and_the_cap():
 def test_subset_bitmasks_are_the_sum_of_camera_bits():
     from sportspose.pipeline.reconstruction.triangulation import subset_bitmasks
     rng = np.random.default_rng(11)
-    for n_cams in (1, 2, 7, 8, 9, 16, 17, 40, 62):
+    for n_cams in (1, 2, 7, 8, 9, 16, 17, 40, 62, 63):
         masks = rng.random((5, 3, n_cams)) > 0.5
         expected = (masks.astype(np.int64) << np.arange(n_cams, dtype=np.int64)).sum(axis=-1)
         got = subset_bitmasks(masks)
         assert got.dtype == np.int64 and got.shape == (5, 3)
         np.testing.assert_array_equal(got, expected)
     assert subset_bitmasks(np.ones(7, bool)) == 127 and subset_bitmasks(np.zeros((0, 7), bool)).shape == (0,)
-    with pytest.raises(InputError, match="63 cameras"):
-        subset_bitmasks(np.ones((2, 63), bool))
+    with pytest.raises(InputError, match="64 cameras but a bitmask holds at most 63"):
+        subset_bitmasks(np.ones((2, 64), bool))
 
 
 def test_consensus_inliers_against_a_plain_projection():

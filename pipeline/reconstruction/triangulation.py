@@ -109,8 +109,8 @@ def subset_bitmasks(subsets: ArrayLike) -> NDArray[np.int64]:
     """
     subsets = np.asarray(subsets, dtype=bool)
     n_cams = subsets.shape[-1]
-    if n_cams > 62:
-        raise InputError(f"subsets has {n_cams} cameras but a bitmask holds at most 62")
+    if n_cams > MAX_CAMERAS:
+        raise InputError(f"subsets has {n_cams} cameras but a bitmask holds at most {MAX_CAMERAS}")
     # Bit c = camera c: the bits packed little-endian into 8 bytes, read as one integer each.
     packed = np.packbits(subsets, axis=-1, bitorder="little")                  # (..., ceil(C / 8)) uint8
     word = np.zeros(subsets.shape[:-1] + (8,), dtype=np.uint8)
