@@ -111,34 +111,27 @@ def refine_points(cameras: "CameraGroup", points: ArrayLike, pixels: ArrayLike, 
     X = x[idx]
     # Cameras first, components contiguous (C, 2, n), as CameraGroup.project_jacobian lays its arrays out.
     P, W2 = np.ascontiguousarray(pix[idx].transpose(1, 2, 0)), np.ascontiguousarray((w[idx] ** 2).T)
-    # Every point is projected into every camera at once (weight 0 where unused), once per
-    # iteration: the projection at the tried point gives its cost and, where it is taken,
-    # the next iteration's residuals and Jacobian.
+    # Every point is projected into every camera at once (weight 0 where unused). The cost takes
+    # CameraGroup.project (x / z, as Camera.project), the normal equations the pixels and Jacobian
+    # of project_jacobian (x * (1 / z)): the accept / reject decisions stay those of the
+    # per-camera code to the bit. The normal equations at a tried point are kept where it is taken.
     proj, J = cameras.project_jacobian(X)
-    r = proj.transpose(1, 2, 0) - P
     cost = _cost(cameras.project(X).transpose(1, 2, 0) - P, W2)
-    A, g = _normal_equations(r, J.transpose(1, 2, 3, 0), W2)
+    A, g = _normal_equations(proj.transpose(1, 2, 0) - P, J.transpose(1, 2, 3, 0), W2)
     lam = np.full(X.shape[0], _LAMBDA0)
     for it in range(iterations):
         diag, eps = 1.0 + lam, lam * 1e-12                             # M + lam (diag(M) + 1e-12 I)
         step = -solve_symmetric3(A[0] * diag + eps, A[1], A[2], A[3] * diag + eps, A[4],
                                  A[5] * diag + eps, g[0], g[1], g[2])
         X_new = X + np.where(np.isfinite(step), step, 0.0)
-        last = it == iterations - 1
-        if last:                                                       # only its cost is needed
-            r = cameras.project(X_new).transpose(1, 2, 0) - P
-        else:
-            proj, J = cameras.project_jacobian(X_new)
-            r = cameras.project(X_new).transpose(1, 2, 0) - P
-        cost_new = _cost(r, W2)
-        if not last:
-            r = proj.transpose(1, 2, 0) - P
+        cost_new = _cost(cameras.project(X_new).transpose(1, 2, 0) - P, W2)
         better = np.isfinite(cost_new) & (cost_new < cost)
         X = np.where(better[:, None], X_new, X)
         cost = np.where(better, cost_new, cost)
         lam = np.where(better, lam * 0.3, lam * 10.0)
-        if not last:
-            A_new, g_new = _normal_equations(r, J.transpose(1, 2, 3, 0), W2)
+        if it < iterations - 1:                                        # the next iteration's system
+            proj, J = cameras.project_jacobian(X_new)
+            A_new, g_new = _normal_equations(proj.transpose(1, 2, 0) - P, J.transpose(1, 2, 3, 0), W2)
             A, g = np.where(better, A_new, A), np.where(better, g_new, g)
     x[idx] = X
     return x
