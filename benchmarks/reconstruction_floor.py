@@ -8,8 +8,8 @@ trial, four pieces of arithmetic that no implementation of it can skip:
 2. closed-form solves: the symmetric 3 x 3 system of every subset, by the
    adjugate (``pipeline.linalg.solve_symmetric3``);
 3. node cost: every candidate projected into every camera (float32, all
-   cameras' coordinates in one product), its residual squared, truncated
-   and summed over the cameras;
+   cameras' coordinates in one product: the pipeline's own kernel), its
+   residual squared, truncated and summed over the cameras;
 4. path sweep: the beam (``ReconstructionParams.path_beam``, K = 32 by
    default) of each frame and joint, its K candidates of least node cost (one
    argpartition over the candidates), then per frame one (J, K, 5) @ (J, 5, K)
@@ -39,6 +39,7 @@ import numpy as np
 
 from sportspose.pipeline.linalg import solve_symmetric3
 from sportspose.pipeline.reconstruction.params import ReconstructionParams
+from sportspose.pipeline.reconstruction.path_cost import _camera_scores
 from sportspose.pipeline.reconstruction.reconstruct import _focal, observations
 from sportspose.pipeline.reconstruction.triangulation import camera_subsets, normal_terms
 from sportspose.qa.synth import synth_trial
@@ -71,42 +72,32 @@ def _solves(summed):
 def _node_cost(points, xy, P, focal):
     """The node cost of each chunk's candidates, a list of (S, f J) float32.
 
-    As a tuned implementation lays it out: the candidates' coordinates (3, S m) against all
-    cameras' rotations in one (3C, 3) @ (3, S m) product, then per camera the division by
-    depth, the residual against observations that broadcast along the contiguous axis,
-    squared, scaled, truncated and summed, all in place in one work space.
+    The pipeline's own kernel (``path_cost._camera_scores``: the candidates' coordinates
+    (3, S m) against all cameras' rotations in one (3C, 3) @ (3, S m) product, then per camera
+    the division by depth, the residual, squared, scaled and truncated, in place), summed over
+    the cameras, without its set-up: every camera active, one cap, no validity.
     """
     n_cams = P.shape[0]
     R = P[:, :, :3].reshape(-1, 3).astype(np.float32)
     t = P[:, :, 3].reshape(-1, 1).astype(np.float32)
     scale = (focal.astype(np.float32) / np.float32(2.0)) ** 2
-    cap = np.float32(13.8)
     out = []
     for X, obs in zip(points, (xy[c0:c0 + CHUNK] for c0 in range(0, xy.shape[0], CHUNK))):
         f, n_joints, n_sub, _ = X.shape
         X, obs = X.reshape(-1, n_sub, 3), obs.reshape(-1, n_cams, 2)
         total = np.zeros((n_sub, X.shape[0]), np.float32)
         step = max(1, 6 * 2**20 // (12 * n_cams * n_sub))          # rows whose work space stays in cache
+        cap = np.full((n_cams, step), np.float32(13.8))
+        zeros = np.zeros(n_sub * step, np.float32)
         for r0 in range(0, X.shape[0], step):
             rows = slice(r0, min(r0 + step, X.shape[0]))
             m = rows.stop - rows.start
             Xc = np.ascontiguousarray(X[rows].transpose(2, 1, 0), dtype=np.float32).reshape(3, -1)
             ob = np.ascontiguousarray(obs[rows].transpose(1, 2, 0), dtype=np.float32)          # (C, 2, m)
-            proj = (R @ Xc + t).reshape(3 * n_cams, n_sub, m)
+            work = np.empty((3 * n_cams, n_sub, m), np.float32)
             acc = total[:, rows]
-            for c in range(n_cams):
-                dx, dy, z = proj[3 * c], proj[3 * c + 1], proj[3 * c + 2]
-                np.divide(1.0, z, out=z)
-                np.multiply(dx, z, out=dx)
-                np.subtract(dx, ob[c, 0], out=dx)
-                np.multiply(dy, z, out=dy)
-                np.subtract(dy, ob[c, 1], out=dy)
-                np.multiply(dx, dx, out=dx)
-                np.multiply(dy, dy, out=dy)
-                np.add(dx, dy, out=dx)
-                np.multiply(dx, scale[c], out=dx)
-                np.fmin(dx, cap, out=dx)
-                np.add(acc, dx, out=acc)
+            for _, r2 in _camera_scores(Xc, ob, R, t, scale, cap[:, :m], work, zeros[:n_sub * m]):
+                np.add(acc, r2, out=acc)
         out.append(total)
     return out
 
