@@ -19,7 +19,12 @@ caliscope's principal points lie 16-41 px from the centre. Also tried: k3 = 0
 2.2-3.3), the rational and fisheye models (up to 8 and 12). Only holding
 caliscope's own principal points, the rest from these videos, gives 0.5-1.1
 deg (median reprojection 0.491 px against 0.488 at the centre and 0.555
-free): these videos cannot tell those principal points apart.
+free): these videos cannot tell those principal points apart. Nor is it the
+optimiser or the board: started from caliscope's intrinsics, the adjustment
+comes back to ours (the test below), and releasing each corner's position out
+of the board's plane (Strobl and Hirzinger's "release object") moves none by
+more than 0.1 mm, lowers the cost by 0.1 % and changes no rotation by more
+than 0.35 deg.
 """
 from pathlib import Path
 
@@ -29,6 +34,7 @@ import pandas as pd
 import pytest
 
 from sportspose.pipeline.calibration.board_detection import BoardObservations, detect_board, detect_inputs, make_detector
+from sportspose.pipeline.calibration.bundle_adjust import bundle_adjust
 from sportspose.pipeline.calibration.params import CalibrationParams
 from sportspose.pipeline.calibration.rig import calibrate_rig, load_intrinsics
 from sportspose.pipeline.camera.importers import load_calibration
@@ -177,6 +183,43 @@ def test_intrinsics_from_the_same_videos_agree_with_caliscope(from_views, calisc
     # The board covers 12-29 % of each image: k3 is flagged for every camera.
     assert sorted(w.split(":")[0] for w in from_views.warnings) == [f"camera cam_{c}" for c in range(4)]
     assert all(s.intrinsics == "views" for s in from_views.stats)
+
+
+def _camera_params(group):
+    """bundle_adjust's camera parameters of a rig, shape (n_cams, 18)."""
+    cams = np.zeros((len(group.names), 18))
+    for c, cam in enumerate(group):
+        cams[c, :6] = np.r_[cam.rotation, cam.translation]
+        cams[c, 6:10] = cam.matrix[0, 0], cam.matrix[1, 1], cam.matrix[0, 2], cam.matrix[1, 2]
+        cams[c, 10:10 + cam.distortion.size] = cam.distortion
+    return cams
+
+
+def _final_adjustment(result, board):
+    """The board parameters and observations of ``result``'s final adjustment, as bundle_adjust takes them."""
+    frames = np.unique(result.obs_frame)
+    boards = np.c_[result.board_rotations[frames], result.board_translations[frames]]
+    view = np.searchsorted(frames, result.obs_frame)
+    return boards, (board.points_3d, result.obs_camera, view, result.obs_point, result.observed)
+
+
+def test_the_principal_points_from_these_videos_are_their_one_minimum(from_views, caliscope, board):
+    """Why the rotations miss 1 deg is not the optimiser: started from caliscope's intrinsics (those held, the
+    poses adjusted first), the adjustment of the same corners comes back to our principal points, 15-44 px from
+    caliscope's, and caliscope's held intrinsics cost these corners 7-8 % more."""
+    cams, theirs = _camera_params(from_views.cameras), _camera_params(caliscope.subset(from_views.cameras.names))
+    boards, args = _final_adjustment(from_views, board)
+    kw = dict(fixed_camera=0, max_iterations=200, ftol=1e-12)
+    start = np.c_[cams[:, :6], theirs[:, 6:]]
+    held_c, held_b, held = bundle_adjust(start, boards, *args, intrinsics="fixed", **kw)
+    back_c, _, back = bundle_adjust(held_c, held_b, *args, intrinsics="refine", **kw)
+    _, _, ours = bundle_adjust(cams, boards, *args, intrinsics="refine", **kw)
+    assert back.success and ours.success
+    np.testing.assert_allclose(back_c[:, 8:10], cams[:, 8:10], atol=0.5)
+    assert back.cost == pytest.approx(ours.cost, rel=1e-6)
+    assert 1.05 * ours.cost < held.cost < 1.12 * ours.cost, (held.cost, ours.cost)
+    gap = np.linalg.norm(cams[:, 8:10] - theirs[:, 8:10], axis=1)
+    assert 12 < gap.min() and gap.max() < 50, gap
 
 
 def test_extrinsics_with_caliscopes_intrinsics_agree_with_caliscope(with_caliscope_intrinsics, caliscope):
