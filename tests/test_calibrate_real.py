@@ -24,7 +24,10 @@ optimiser or the board: started from caliscope's intrinsics, the adjustment
 comes back to ours (the test below), and releasing each corner's position out
 of the board's plane (Strobl and Hirzinger's "release object") moves none by
 more than 0.1 mm, lowers the cost by 0.1 % and changes no rotation by more
-than 0.35 deg.
+than 0.35 deg. The static background's straight edges (plumb-line residuals
+added to the adjustment; branch exp/scene-lines) straighten the periphery,
+where caliscope's lens is the better one, but move no principal point by more
+than 8 px and leave the rotations 1.0-3.5 deg from caliscope's.
 """
 from pathlib import Path
 
