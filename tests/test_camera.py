@@ -58,6 +58,26 @@ def test_undistort_inverts_distortion(fisheye):
     np.testing.assert_allclose(back, xy, atol=1e-9)
 
 
+def test_undistort_finishes_where_opencvs_iteration_stops_short():
+    """A strong k3 (a webcam lens fitted from central views): OpenCV's fixed-point iteration misses some pixels near
+    the edge by up to a pixel; Newton's method on the forward model finishes them, and converged pixels keep
+    OpenCV's answer bit for bit."""
+    K = np.array([[650.0, 0, 638.1], [0, 652.0, 373.0], [0, 0, 1]])
+    D = np.array([0.342, -1.779, -0.004, -0.002, 4.045])
+    cam = Camera(name="cam_2", size=(1280, 720), matrix=K, distortion=D, rotation=np.zeros(3), translation=np.zeros(3))
+    gx, gy = np.meshgrid(np.arange(4.0, 1280, 8), np.arange(4.0, 720, 8))
+    px = np.c_[gx.ravel(), gy.ravel()]
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    theirs = cv2.undistortPoints(px.reshape(-1, 1, 2), K, D, None, None, None, crit).reshape(-1, 2)
+    miss = np.linalg.norm(cam.distort(theirs) - px, axis=1)
+    assert miss.max() > 0.5 and (miss > 1e-6).mean() < 0.1              # the case is real, and rare
+    ours = cam.undistort(px)
+    assert np.linalg.norm(cam.distort(ours) - px, axis=1).max() < 1e-6
+    converged = miss <= 1e-6
+    np.testing.assert_array_equal(ours[converged], theirs[converged])
+    assert cam.undistortable(px).all()                                  # this lens does not fold
+
+
 def test_center_and_projection_matrix():
     rng = np.random.default_rng(1)
     cam = random_camera(rng, n_dist=4).replace(distortion=np.zeros(4))

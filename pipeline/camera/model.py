@@ -30,6 +30,9 @@ MAX_ROTATION_ANGLE = 2 * np.pi + 1e-9
 MAX_TRANSLATION_MM = 1e6          # 1 km from the world origin
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+# OpenCV's result is finished by Newton's method where it misses its pixel by more than this.
+_NEWTON_FROM_PX = 1e-6
+_NEWTON_STEPS = 8
 
 
 def _check_intrinsics(K: NDArray[np.float64], size: tuple[float, float], what: str) -> None:
@@ -222,7 +225,11 @@ class Camera:
         Returns
         -------
         ndarray, shape (..., 2)
-            Inverse of :meth:`distort` (iterated to 1e-12), via OpenCV.
+            Inverse of :meth:`distort` (iterated to 1e-12), via OpenCV; where
+            OpenCV's fixed-point iteration stops short (strong distortion near
+            the image's edges, up to a pixel or two off), finished by Newton's
+            method on the forward model. See :meth:`undistortable` for pixels
+            that have no inverse.
         """
         pixels = np.asarray(pixels, dtype=float)
         out = np.full(pixels.shape, np.nan)
@@ -236,9 +243,59 @@ class Camera:
             else:
                 und = cv2.undistortPoints(src, K, D, None, None, None, _UNDISTORT_CRITERIA)
             res = np.full(flat.shape, np.nan)
-            res[ok] = und.reshape(-1, 2)
+            res[ok] = self._finish_undistort(flat[ok], np.asarray(und, dtype=float).reshape(-1, 2))
             out = res.reshape(pixels.shape)
         return out
+
+    def _finish_undistort(self, pixels: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``xy`` (n, 2) with Newton steps where it does not distort back to ``pixels`` (n, 2) within 1e-6 px.
+
+        A step is kept only where it lowers the error, so converged points stay
+        as OpenCV gave them, bit for bit.
+        """
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            err = np.linalg.norm(self.distort(xy) - pixels, axis=-1)
+            rows = np.flatnonzero(~(err <= _NEWTON_FROM_PX))
+            if rows.size == 0:
+                return xy
+            q = (pixels[rows] - self.principal_point) / self.focal
+            x, best, best_err = xy[rows].copy(), xy[rows].copy(), err[rows]
+            for _ in range(_NEWTON_STEPS):
+                xd, d_xy, _ = projection.distort_jacobian(x, self.distortion, fisheye=self.fisheye)
+                r = xd - q                                       # the 2 x 2 solve by hand: a singular one steps 0
+                a, b, c, d = d_xy[:, 0, 0], d_xy[:, 0, 1], d_xy[:, 1, 0], d_xy[:, 1, 1]
+                det = a * d - b * c
+                step = np.stack([d * r[:, 0] - b * r[:, 1], a * r[:, 1] - c * r[:, 0]], axis=-1) / det[:, None]
+                x = x - np.where(np.isfinite(step), step, 0.0)
+                e = np.linalg.norm(projection.to_pixels(projection.distort(x, self.distortion, fisheye=self.fisheye),
+                                                        self.focal, self.principal_point) - pixels[rows], axis=-1)
+                better = e < best_err
+                best[better], best_err[better] = x[better], e[better]
+        out = xy.copy()
+        out[rows] = best
+        return out
+
+    def undistortable(self, pixels: ArrayLike, *, tol_px: float = 0.01) -> NDArray[np.bool_]:
+        """True where :meth:`undistort` inverts :meth:`distort`, shape (...,) for pixels (..., 2).
+
+        A lens model fitted to views that never reached the image's edges can
+        fold back there (a high-order term turns the periphery inwards). Past
+        the fold a pixel has no undistorted position on the lens's first sheet:
+        the iteration returns one that does not distort back to it, or one
+        beyond the fold (a large k3 turns the model outwards again). A point is
+        taken as undistorted when it distorts back to the pixel within
+        ``tol_px`` and the model's Jacobian stays positive on the way out to it
+        from the optical axis (checked at 16 points), i.e. when the model is
+        one-to-one there. Elsewhere the ray through that pixel would be wrong.
+        """
+        pixels = np.asarray(pixels, dtype=float)
+        xy = self.undistort(pixels)
+        with np.errstate(invalid="ignore", over="ignore"):
+            ok = np.linalg.norm(self.distort(xy) - pixels, axis=-1) <= tol_px
+            for t in np.linspace(1 / 16, 1.0, 16):
+                _, d_xy, _ = projection.distort_jacobian(t * xy, self.distortion, fisheye=self.fisheye)
+                ok &= np.linalg.det(d_xy) > 0
+        return ok
 
     def in_image(self, pixels: ArrayLike, *, margin: float = 0.0) -> NDArray[np.bool_]:
         """True where pixels (..., 2) fall inside the image (minus ``margin`` px)."""
