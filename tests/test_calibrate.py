@@ -19,6 +19,7 @@ from sportspose.pipeline.calibration.bundle_adjust import (
     reprojection_residuals,
 )
 from sportspose.pipeline.calibration.rig import CalibrationParams, calibrate_rig
+from sportspose.pipeline.calibration.views import FOLD_MIN_FRACTION, lens_fold
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.rotation import rodrigues_to_matrix, rodrigues_with_jacobian
 from sportspose.protocols.board import default_board
@@ -361,7 +362,7 @@ def test_cameras_are_named_by_file_stem_as_detect_matches_them(tmp_path, capture
     assert find_camera_videos(tmp_path, obs.names) == {"lab.cam_01": path}
 
 
-def test_cli_calibrates_image_folders(capture, tmp_path):
+def test_cli_calibrates_image_folders(capture, tmp_path, capsys):
     """Three neighbouring cameras written as JPEG folders, through ``sportspose calibrate``."""
     board = capture["board"]
     n_frames = capture["obs"].n_frames
@@ -382,7 +383,7 @@ def test_cli_calibrates_image_folders(capture, tmp_path):
     with open(tmp_path / "calibration_report.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["camera", "n_views", "n_rejected", "n_points", "mean_px", "median_px", "rms_px", "p95_px",
-                             "coverage", "radial_reach", "intrinsics", "frame_offset"]
+                             "coverage", "radial_reach", "intrinsics", "frame_offset", "folded"]
     assert [r["camera"] for r in rows] == ["cam_01", "cam_02", "cam_03", "all"]
     # The "all" row is every corner: the cameras' counts add up, its mean is the file's error.
     assert int(rows[3]["n_points"]) == sum(int(r["n_points"]) for r in rows[:3])
@@ -392,6 +393,13 @@ def test_cli_calibrates_image_folders(capture, tmp_path):
         assert float(r["mean_px"]) <= float(r["rms_px"])                   # the RMS weighs the large ones more
     for r in rows[:3]:
         assert r["intrinsics"] == "views" and 0 < float(r["coverage"]) <= 1 and int(r["frame_offset"]) == 0
+    # The rendered lenses invert over the whole image; a fitted one that folds (its k3 extrapolated past the
+    # corners the board reached) is warned about, with the share the report gives.
+    printed = capsys.readouterr().out
+    for r in rows[:3]:
+        assert not lens_fold(capture["rig"][r["camera"]]).folded.any()
+        folds = f"camera {r['camera']}: its lens model folds back inside the image: {float(r['folded']):.1%}"
+        assert (folds in printed) == (float(r["folded"]) > FOLD_MIN_FRACTION), (r["camera"], r["folded"])
     # The coverage plot: one panel per camera holding that camera's corners.
     assert cv2.imread(str(tmp_path / "calibration_coverage.png")) is not None
     report = (tmp_path / "calibration_report.txt").read_text()

@@ -40,6 +40,7 @@ from sportspose.pipeline.calibration.board_detection import BoardObservations, d
 from sportspose.pipeline.calibration.bundle_adjust import bundle_adjust
 from sportspose.pipeline.calibration.params import CalibrationParams
 from sportspose.pipeline.calibration.rig import calibrate_rig, load_intrinsics
+from sportspose.pipeline.calibration.views import lens_fold
 from sportspose.pipeline.camera.importers import load_calibration
 from sportspose.protocols.board import board_from_table, load_board
 from sportspose.protocols.errors import InputError
@@ -183,8 +184,17 @@ def test_intrinsics_from_the_same_videos_agree_with_caliscope(from_views, calisc
     # Issue 11 asks for 1 deg; these videos do not pin the principal points (see the module docstring),
     # measured 1.5-2.7 deg: a bound that catches a regression, not the target.
     assert a["rot_deg"].max() < 3.0, a["rot_deg"]
-    # The board covers 12-29 % of each image: k3 is flagged for every camera.
-    assert sorted(w.split(":")[0] for w in from_views.warnings) == [f"camera cam_{c}" for c in range(4)]
+    # The board covers 12-29 % of each image: k3 is flagged for every camera, and two of the fitted lenses
+    # fold back inside their images (k3 -3.2 and -0.7): a fifth and more of the image has no ray there.
+    # caliscope's, from recordings that reached the corners, fold nowhere.
+    k3 = [w.split(":")[0] for w in from_views.warnings if "k3 is not to be trusted" in w]
+    assert sorted(k3) == [f"camera cam_{c}" for c in range(4)]
+    folded = [f.fraction for f in from_views.folds]
+    assert folded[0] > 0.3 and folded[1] > 0.15 and folded[2] == folded[3] == 0, folded
+    folds = [w.split(":")[0] for w in from_views.warnings if "folds back inside the image" in w]
+    assert folds == ["camera cam_0", "camera cam_1"]
+    assert f"camera cam_0: its lens model folds back inside the image: {folded[0]:.1%}" in " ".join(from_views.warnings)
+    assert all(lens_fold(cam).fraction == 0 for cam in caliscope)
     assert all(s.intrinsics == "views" for s in from_views.stats)
 
 

@@ -14,8 +14,16 @@ from sportspose.pipeline.calibration.bundle_adjust import _residuals_and_jacobia
 from sportspose.pipeline.calibration.intrinsics import calibrate_intrinsics
 from sportspose.pipeline.calibration.params import CalibrationParams
 from sportspose.pipeline.calibration.rig import calibrate_rig
-from sportspose.pipeline.calibration.views import image_coverage, k3_warning, select_views, view_features
+from sportspose.pipeline.calibration.views import (
+    fold_warning,
+    image_coverage,
+    k3_warning,
+    lens_fold,
+    select_views,
+    view_features,
+)
 from sportspose.pipeline.camera.group import CameraGroup
+from sportspose.pipeline.camera.model import Camera
 from sportspose.pipeline.camera.rotation import rodrigues_to_matrix
 from sportspose.protocols.board import ChessBoard
 from sportspose.protocols.errors import InputError
@@ -209,6 +217,44 @@ def test_coverage_and_k3_warning_on_known_layouts():
     line = k3_warning("cam_3", centre, "k1k2p1p2k3")
     assert line.startswith("camera cam_3: k3 is not to be trusted: corners cover 8% of the image")
     assert k3_warning("cam_3", centre, "k1k2p1p2") is None      # no k3 to distrust
+
+
+def _lens(distortion, *, fisheye=False, f=1000.0):
+    return Camera(name="cam", size=(1280.0, 720.0), matrix=np.array([[f, 0, 639.5], [0, f, 359.5], [0, 0, 1.0]]),
+                  distortion=np.asarray(distortion, float), rotation=np.zeros(3), translation=np.zeros(3),
+                  fisheye=fisheye)
+
+
+def test_a_lens_that_folds_is_found_where_it_folds():
+    """r_d = r (1 + k1 r^2) with k1 < 0 turns back at r = 1 / sqrt(-3 k1), where r_d = 2/3 of that: pixels farther
+    from the principal point than f r_d have no undistorted position, and only those."""
+    k1 = -0.5
+    reach_px = 1000.0 * (2 / 3) / np.sqrt(-3 * k1)                       # 544.3 px
+    cam = _lens([k1, 0, 0, 0, 0])
+    fold = lens_fold(cam)
+    gx, gy = np.meshgrid(np.arange(4.0, 1280, 8), np.arange(4.0, 720, 8))
+    radius = np.hypot(gx - 639.5, gy - 359.5)
+    # At the circle the lens's slope falls to 0 and undistortion is ill-conditioned: a 3 px band is a tie.
+    away = np.abs(radius - reach_px) > 3.0
+    np.testing.assert_array_equal(fold.folded[away], radius[away] > reach_px)
+    assert fold.fraction == pytest.approx((radius > reach_px).mean(), abs=0.002) and fold.fraction > 0.2
+    line = fold_warning("cam_0", fold, "k1k2p1p2k3")
+    assert line.startswith(f"camera cam_0: its lens model folds back inside the image: {fold.fraction:.1%} of "
+                           "the image (its edges and corners) cannot be undistorted")
+    assert "--distortion k1k2p1p2" in line
+    assert "--distortion" not in fold_warning("cam_0", fold, "k1k2p1p2")          # no simpler model to offer
+    assert fold_warning("cam_0", fold, None).endswith("Check the calibration the intrinsics came from")
+    # Undistorting a pixel past the fold returns a point that does not distort back to it.
+    px = np.array([[639.5 + reach_px + 40, 359.5], [639.5 + reach_px - 40, 359.5]])
+    assert cam.undistortable(px).tolist() == [False, True]
+
+
+@pytest.mark.parametrize("distortion, fisheye", [([-0.2, 0.05, 0.001, -0.001, 0.0], False),
+                                                  ([0.1, -0.05, 0.0, 0.0, 0.01], False),
+                                                  (RATIONAL, False), (FISHEYE, True)])
+def test_lenses_that_invert_everywhere_are_not_warned_about(distortion, fisheye):
+    fold = lens_fold(_lens(distortion, fisheye=fisheye, f=700.0))
+    assert fold.fraction == 0.0 and fold_warning("cam", fold, "k1k2p1p2k3") is None
 
 
 # ---------------------------------------------------------------------------

@@ -49,7 +49,16 @@ from sportspose.pipeline.calibration.intrinsics import Intrinsics, calibrate_int
 from sportspose.pipeline.calibration.params import DISTORTION_MODELS, CalibrationParams
 from sportspose.pipeline.calibration.pose_graph import board_poses_in_camera, relative_poses, spanning_tree
 from sportspose.pipeline.calibration.sync import FrameOffset, estimate_frame_offsets
-from sportspose.pipeline.calibration.views import Coverage, ViewSelection, image_coverage, k3_warning, select_views
+from sportspose.pipeline.calibration.views import (
+    Coverage,
+    LensFold,
+    ViewSelection,
+    fold_warning,
+    image_coverage,
+    k3_warning,
+    lens_fold,
+    select_views,
+)
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import MAX_ABS_DISTORTION, Camera
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
@@ -121,6 +130,8 @@ class CalibrationResult:
         The last frame-offset check (empty with ``sync="none"`` or one camera).
     mirrored_views : tuple of int
         Per camera, the kept views in which the board was found mirrored.
+    folds : tuple of LensFold
+        Per camera, where its lens model cannot be undistorted.
     warnings : tuple of str
     """
 
@@ -143,6 +154,7 @@ class CalibrationResult:
     frame_offsets: tuple[int, ...] = ()
     sync: tuple[FrameOffset, ...] = ()
     mirrored_views: tuple[int, ...] = ()
+    folds: tuple[LensFold, ...] = ()
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -413,6 +425,11 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
                 warnings.append(line)
         if e.size == 0:
             warnings.append(f"camera {names[c]}: no corner left after rejecting views that do not fit the rig")
+    folds = tuple(lens_fold(cam) for cam in cameras)
+    for c, fold in enumerate(folds):
+        line = fold_warning(names[c], fold, params.distortion_model if fixed[c] is None else None)
+        if line:
+            warnings.append(line)
     mirrored = (0,) * n_cams
     if observations.mirrored is not None:
         mirrored = tuple(int(v) for v in (np.asarray(observations.mirrored)[:, frames] & usable).sum(axis=1))
@@ -431,7 +448,7 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
                              success=bool(opt.success), message=str(opt.message), selection=selection,
                              zhang=tuple(zhang), coverage=tuple(coverage),
                              frame_offsets=tuple(int(o) for o in offsets), sync=sync,
-                             mirrored_views=mirrored, warnings=tuple(warnings))
+                             mirrored_views=mirrored, folds=folds, warnings=tuple(warnings))
 
 
 def _drop_empty_views(boards: NDArray[np.float64], obs_view: NDArray[np.intp], used: NDArray[np.intp],

@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.calibration.intrinsics import usable_views
 from sportspose.pipeline.calibration.params import DistortionModel, ViewMethod
+from sportspose.pipeline.camera.model import Camera
 from sportspose.protocols.board import Board
 
 GRID = (8, 6)                                     # image cells along x and y for coverage
@@ -288,3 +289,52 @@ def k3_warning(name: str, coverage: Coverage, model: DistortionModel) -> str | N
     fix = "--distortion k1k2p1p2" if model == "k1k2p1p2k3" else "a simpler --distortion model"
     return (f"camera {name}: {term} is not to be trusted: " + "; ".join(why)
             + f". Record the board near the image corners and edges, or use {fix}, or fixed --intrinsics")
+
+
+#: Spacing of the pixel grid on which a lens is checked for folds, px.
+FOLD_STEP_PX = 8.0
+#: Share of the image past a fold above which a camera is warned about.
+FOLD_MIN_FRACTION = 0.001
+
+
+@dataclass(frozen=True)
+class LensFold:
+    """Where one camera's lens model cannot be undistorted (:meth:`Camera.undistortable`).
+
+    Attributes
+    ----------
+    folded : ndarray of bool, shape (gy, gx)
+        True at grid pixels (every ``step_px`` from ``step_px / 2``) that do not undistort.
+    fraction : float
+        Share of the grid that does not undistort.
+    step_px : float
+    """
+
+    folded: NDArray[np.bool_]
+    fraction: float
+    step_px: float = FOLD_STEP_PX
+
+
+def lens_fold(camera: Camera, *, step_px: float = FOLD_STEP_PX) -> LensFold:
+    """Check a camera's lens on a pixel grid over its whole image."""
+    w, h = (float(v) for v in camera.size)
+    gx, gy = np.meshgrid(np.arange(step_px / 2, w, step_px), np.arange(step_px / 2, h, step_px))
+    folded = ~camera.undistortable(np.stack([gx, gy], axis=-1))
+    return LensFold(folded=folded, fraction=float(folded.mean()), step_px=float(step_px))
+
+
+def fold_warning(name: str, fold: LensFold, model: DistortionModel | None) -> str | None:
+    """A warning line when a camera's lens folds on more than :data:`FOLD_MIN_FRACTION` of its image, else None.
+
+    ``model`` is the lens model fitted from the views, None for intrinsics taken from a file.
+    """
+    if fold.fraction <= FOLD_MIN_FRACTION:
+        return None
+    where = "its edges and corners" if fold.folded[[0, -1]].any() or fold.folded[:, [0, -1]].any() else "part of it"
+    if model is None:
+        fix = "Check the calibration the intrinsics came from"
+    else:
+        simpler = "--distortion k1k2p1p2 or " if model != "k1k2p1p2" else ""
+        fix = f"Record the board out to the image corners, or use {simpler}fixed --intrinsics"
+    return (f"camera {name}: its lens model folds back inside the image: {fold.fraction:.1%} of the image "
+            f"({where}) cannot be undistorted, so points detected there get no valid ray. {fix}")

@@ -3,13 +3,15 @@
 ``calibration_table(result)`` gives one row per camera (views used and
 rejected, corners, mean / median / RMS / 95th percentile reprojection error in
 px, the share of image cells the corners cover and how far out they reach,
-where the intrinsics came from, the frame offset applied) and a row ``all``;
+where the intrinsics came from, the frame offset applied, the share of the
+image its lens model cannot undistort) and a row ``all``;
 ``write_calibration_report`` writes it as CSV, as text, and two PNGs:
 ``<prefix>_cameras.png`` (camera positions and viewing directions around the
 capture volume spanned by the board poses used, top view and side view) and
 ``<prefix>_coverage.png`` (per camera, the used board corners over its image
 area and the cells they cover: a poorly covered corner of the image is where
-distortion is guessed).
+distortion is guessed; shaded red where the fitted lens folds back and cannot
+be undistorted).
 """
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,23 +28,24 @@ if TYPE_CHECKING:  # the calibration and matplotlib are imported where they are 
     from sportspose.protocols.board import Board
 
 COLUMNS = ("camera", "n_views", "n_rejected", "n_points", "mean_px", "median_px", "rms_px", "p95_px",
-           "coverage", "radial_reach", "intrinsics", "frame_offset")
+           "coverage", "radial_reach", "intrinsics", "frame_offset", "folded")
 
 
 def calibration_table(result: "CalibrationResult") -> pd.DataFrame:
     """Per-camera reprojection statistics as a DataFrame with :data:`COLUMNS`, then a row ``all``."""
     offsets = result.frame_offsets or (0,) * len(result.stats)
     cover = result.coverage or (None,) * len(result.stats)
+    folds = result.folds or (None,) * len(result.stats)
     rows = []
-    for s, cov, off in zip(result.stats, cover, offsets):
+    for s, cov, off, fold in zip(result.stats, cover, offsets, folds):
         rows.append((s.name, s.n_views, s.n_rejected, s.n_points, s.mean_px, s.median_px, s.rms_px, s.p95_px,
                      np.nan if cov is None else cov.fraction, np.nan if cov is None else cov.radial_reach,
-                     s.intrinsics, int(off)))
+                     s.intrinsics, int(off), np.nan if fold is None else fold.fraction))
     e = np.linalg.norm(result.residuals, axis=1)
     views = int(np.unique(result.obs_frame).size)
     rows.append(("all", views, int(sum(s.n_rejected for s in result.stats)), int(e.size), float(e.mean()),
                  float(np.median(e)), float(np.sqrt(np.mean(e * e))), float(np.percentile(e, 95)),
-                 np.nan, np.nan, "", 0))
+                 np.nan, np.nan, "", 0, np.nan))
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
@@ -135,10 +138,10 @@ def report_paths(prefix: StrPath) -> dict[str, Path]:
 
 
 def plot_coverage(result: "CalibrationResult", path: StrPath) -> None:
-    """Per camera: the used board corners over its image and the share of grid cells they cover, PNG."""
+    """Per camera: the used board corners over its image, the grid cells they cover and where the lens folds, PNG."""
     from matplotlib.figure import Figure
 
-    from sportspose.pipeline.calibration.views import K3_MIN_FRACTION, K3_MIN_REACH
+    from sportspose.pipeline.calibration.views import FOLD_MIN_FRACTION, K3_MIN_FRACTION, K3_MIN_REACH
 
     cams = result.cameras
     n = len(cams)
@@ -146,7 +149,7 @@ def plot_coverage(result: "CalibrationResult", path: StrPath) -> None:
     nrows = -(-n // ncols)
     fig = Figure(figsize=(5.2 * ncols, 3.4 * nrows + 0.6))
     axes = np.atleast_1d(fig.subplots(nrows, ncols)).ravel()
-    warned = {w.split(":")[0].removeprefix("camera ") for w in result.warnings}
+    warned = {w.split(":")[0].removeprefix("camera ") for w in result.warnings if "not to be trusted" in w}
     for k, (ax, cam) in enumerate(zip(axes, cams)):
         w, h = cam.size
         m = result.obs_camera == k
@@ -160,6 +163,10 @@ def plot_coverage(result: "CalibrationResult", path: StrPath) -> None:
                 ax.axvline(x, color="0.8", lw=0.5)
             for y in np.linspace(0, h, gy + 1):
                 ax.axhline(y, color="0.8", lw=0.5)
+        fold = result.folds[k] if result.folds else None
+        if fold is not None and fold.folded.any():
+            ax.imshow(np.ma.masked_where(~fold.folded, fold.folded), extent=(0, w, h, 0), cmap="Reds", vmin=0,
+                      vmax=1.2, alpha=0.55, interpolation="nearest")
         ax.scatter(px[:, 0], px[:, 1], s=2, color="tab:blue", alpha=0.5, linewidths=0)
         ax.set_xlim(0, w)
         ax.set_ylim(h, 0)
@@ -169,8 +176,12 @@ def plot_coverage(result: "CalibrationResult", path: StrPath) -> None:
         if cov is not None:
             title += f"\n{cov.fraction:.0%} of cells, reach {cov.radial_reach:.0%}"
         bad = cam.name in warned
-        ax.set_title(title + ("  (k3 not to be trusted)" if bad else ""), fontsize=9,
-                     color="tab:red" if bad else "black")
+        folded = 0.0 if fold is None else fold.fraction
+        if bad:
+            title += "  (k3 not to be trusted)"
+        if folded > FOLD_MIN_FRACTION:
+            title += f"\nred: lens folds, {folded:.0%} of the image not undistortable"
+        ax.set_title(title, fontsize=9, color="tab:red" if bad or folded > FOLD_MIN_FRACTION else "black")
         ax.set_xlabel("x (px)")
         ax.set_ylabel("y (px)")
     for ax in axes[n:]:
