@@ -393,13 +393,24 @@ def test_cli_calibrates_image_folders(capture, tmp_path, capsys):
         assert float(r["mean_px"]) <= float(r["rms_px"])                   # the RMS weighs the large ones more
     for r in rows[:3]:
         assert r["intrinsics"] == "views" and 0 < float(r["coverage"]) <= 1 and int(r["frame_offset"]) == 0
-    # The rendered lenses invert over the whole image; a fitted one that folds (its k3 extrapolated past the
-    # corners the board reached) is warned about, with the share the report gives.
+    # The rendered lenses invert over the whole image. With the board in the middle 36 % of the images, k3 free
+    # folds two of the fitted ones back at the edges; their corners fit as well with k3 = 0, so it is held there
+    # (and said), and the lens then inverts everywhere: every pixel has a ray again (how good a ray at the border
+    # is, the corners there cannot tell: that is the k3 and coverage warning's point).
     printed = capsys.readouterr().out
+    held = [line.removeprefix("warning: camera ").split(":")[0] for line in printed.splitlines()
+            if "k3 is held at 0" in line]
+    assert held and set(held) <= set(group.names), printed
     for r in rows[:3]:
-        assert not lens_fold(capture["rig"][r["camera"]]).folded.any()
+        truth, cam = capture["rig"][r["camera"]], group[r["camera"]]
+        assert not lens_fold(truth).folded.any()
         folds = f"camera {r['camera']}: its lens model folds back inside the image: {float(r['folded']):.1%}"
         assert (folds in printed) == (float(r["folded"]) > FOLD_MIN_FRACTION), (r["camera"], r["folded"])
+        if r["camera"] in held:
+            assert cam.distortion[4] == 0.0 and float(r["folded"]) == 0.0
+            line = next(w for w in printed.splitlines() if w.startswith(f"warning: camera {r['camera']}: its fitted"))
+            before, after = (float(v) for v in line.split("(RMS ")[1].split(" px)")[0].split(" -> "))
+            assert after <= 1.02 * before
     # The coverage plot: one panel per camera holding that camera's corners.
     assert cv2.imread(str(tmp_path / "calibration_coverage.png")) is not None
     report = (tmp_path / "calibration_report.txt").read_text()

@@ -184,16 +184,18 @@ def test_intrinsics_from_the_same_videos_agree_with_caliscope(from_views, calisc
     # Issue 11 asks for 1 deg; these videos do not pin the principal points (see the module docstring),
     # measured 1.5-2.7 deg: a bound that catches a regression, not the target.
     assert a["rot_deg"].max() < 3.0, a["rot_deg"]
-    # The board covers 12-29 % of each image: k3 is flagged for every camera, and two of the fitted lenses
-    # fold back inside their images (k3 -3.2 and -0.7): a fifth and more of the image has no ray there.
-    # caliscope's, from recordings that reached the corners, fold nowhere.
-    k3 = [w.split(":")[0] for w in from_views.warnings if "k3 is not to be trusted" in w]
-    assert sorted(k3) == [f"camera cam_{c}" for c in range(4)]
+    # The board covers 12-29 % of each image, and with k3 free the lenses of cam_0 and cam_1 fold back on 37 % and
+    # 21 % of their images (k3 -3.2 and -0.7: no ray there). Their corners fit as well with k3 = 0, so it is held
+    # there and said; cam_1 still folds on 1.5 % (warned). cam_2 and cam_3 keep k3, flagged as not to be trusted.
+    # caliscope's lenses, from recordings that reached the corners, fold nowhere.
+    said = {w.split(":")[0].removeprefix("camera ") + ": " + kind for w in from_views.warnings
+            for kind in ("held", "k3", "folds") if {"held": "k3 is held at 0", "k3": "k3 is not to be trusted",
+                                                      "folds": "lens model folds back"}[kind] in w}
+    assert said == {"cam_0: held", "cam_1: held", "cam_1: folds", "cam_2: k3", "cam_3: k3"}, said
+    assert "camera cam_0: its fitted lens folded back on 37." in " ".join(from_views.warnings)
     folded = [f.fraction for f in from_views.folds]
-    assert folded[0] > 0.3 and folded[1] > 0.15 and folded[2] == folded[3] == 0, folded
-    folds = [w.split(":")[0] for w in from_views.warnings if "folds back inside the image" in w]
-    assert folds == ["camera cam_0", "camera cam_1"]
-    assert f"camera cam_0: its lens model folds back inside the image: {folded[0]:.1%}" in " ".join(from_views.warnings)
+    assert folded[0] == folded[2] == folded[3] == 0 and 0.005 < folded[1] < 0.03, folded
+    assert [c.distortion[4] for c in from_views.cameras][:2] == [0.0, 0.0]
     assert all(lens_fold(cam).fraction == 0 for cam in caliscope)
     assert all(s.intrinsics == "views" for s in from_views.stats)
 
@@ -222,9 +224,12 @@ def test_the_principal_points_from_these_videos_are_their_one_minimum(from_views
     caliscope's, and caliscope's held intrinsics cost these corners 7-8 % more."""
     cams, theirs = _camera_params(from_views.cameras), _camera_params(caliscope.subset(from_views.cameras.names))
     boards, args = _final_adjustment(from_views, board)
-    kw = dict(fixed_camera=0, max_iterations=200, ftol=1e-12)
+    # The model as calibrated: k3 held at 0 where it folded the lens (cam_0, cam_1), free elsewhere.
+    n_dist = np.where(cams[:, 14] == 0, 4, 5)
+    kw = dict(fixed_camera=0, max_iterations=200, ftol=1e-12, n_dist=n_dist)
     start = np.c_[cams[:, :6], theirs[:, 6:]]
     held_c, held_b, held = bundle_adjust(start, boards, *args, intrinsics="fixed", **kw)
+    held_c[n_dist == 4, 14] = 0.0
     back_c, _, back = bundle_adjust(held_c, held_b, *args, intrinsics="refine", **kw)
     _, _, ours = bundle_adjust(cams, boards, *args, intrinsics="refine", **kw)
     assert back.success and ours.success

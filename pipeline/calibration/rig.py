@@ -20,7 +20,10 @@
    steps) instead, slower, kept as a check. First with the intrinsics held,
    then, after dropping camera views that do not fit the rig
    (``reject_view_factor``: a board that moved between the cameras'
-   exposures, a wrong detection), with everything free.
+   exposures, a wrong detection), with everything free. A camera whose
+   fitted lens then folds back inside its image (k3 extrapolated past the
+   corners its views reached: no ray there) is adjusted again with k3 = 0
+   when its corners fit as well without it.
 5. World frame: the reference camera's frame (``world="camera"``), or the
    board lying on the floor in one frame (``world="floor"``): board x -> world
    X, board y -> world -Y, board z (into the board, i.e. into the floor) ->
@@ -44,12 +47,19 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from sportspose.pipeline.calibration.bundle_adjust import _N_CAM, _N_DIST, bundle_adjust, reprojection_residuals
+from sportspose.pipeline.calibration.bundle_adjust import (
+    _N_CAM,
+    _N_DIST,
+    AdjustmentInfo,
+    bundle_adjust,
+    reprojection_residuals,
+)
 from sportspose.pipeline.calibration.intrinsics import Intrinsics, calibrate_intrinsics
 from sportspose.pipeline.calibration.params import DISTORTION_MODELS, CalibrationParams
 from sportspose.pipeline.calibration.pose_graph import board_poses_in_camera, relative_poses, spanning_tree
 from sportspose.pipeline.calibration.sync import FrameOffset, estimate_frame_offsets
 from sportspose.pipeline.calibration.views import (
+    FOLD_MIN_FRACTION,
     Coverage,
     LensFold,
     ViewSelection,
@@ -368,6 +378,10 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
             cams, boards, opt = bundle_adjust(held, boards, pts3, cam_i, obs_view, point_i, observed,
                                               intrinsics="refine", n_dist=refined, fixed_intrinsics=keep_intrinsics,
                                               **kw)
+        if params.distortion_model == "k1k2p1p2k3":
+            cams, boards, opt, refined = _hold_folding_k3(
+                cams, boards, opt, refined, keep_intrinsics, names, observations.sizes, fisheye, warnings,
+                (pts3, cam_i, obs_view, point_i, observed), kw)
     if params.outlier_px is not None:
         r = np.linalg.norm(reprojection_residuals(cams, boards, pts3, cam_i, obs_view, point_i, observed, fisheye), axis=1)
         keep = r <= params.outlier_px
@@ -396,12 +410,11 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
     else:
         where = f"camera {names[ref]}"
     size = observations.sizes
-    cameras = [Camera(name=names[c], size=size[c],
-                      matrix=np.array([[cams[c, 6], 0.0, cams[c, 8]], [0.0, cams[c, 7], cams[c, 9]], [0.0, 0.0, 1.0]]),
-                      distortion=cams[c, 10:10 + n_dist[c]],
-                      rotation=matrix_to_rodrigues(Rc[c]), translation=tc[c], fisheye=bool(fisheye[c]))
-               for c in range(n_cams)]
+    cameras = [_camera(names[c], size[c], cams[c], n_dist[c], bool(fisheye[c])).replace(
+                   rotation=matrix_to_rodrigues(Rc[c]), translation=tc[c]) for c in range(n_cams)]
     norms = np.linalg.norm(resid, axis=1)
+    # Cameras whose k3 was held at 0 because it folded the lens: fitted with k1 k2 p1 p2 alone.
+    k3_held = (refined == 4) & ~keep_intrinsics & (params.distortion_model == "k1k2p1p2k3")
     stats, coverage = [], []
     for c in range(n_cams):
         m = cam_i == c
@@ -420,14 +433,15 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
         cov = image_coverage(observed[m], size[c], n_views=n_used)
         coverage.append(cov)
         if fixed[c] is None:
-            line = k3_warning(names[c], cov, params.distortion_model)
+            line = k3_warning(names[c], cov, "k1k2p1p2" if k3_held[c] else params.distortion_model)
             if line:
                 warnings.append(line)
         if e.size == 0:
             warnings.append(f"camera {names[c]}: no corner left after rejecting views that do not fit the rig")
     folds = tuple(lens_fold(cam) for cam in cameras)
     for c, fold in enumerate(folds):
-        line = fold_warning(names[c], fold, params.distortion_model if fixed[c] is None else None)
+        model = None if fixed[c] is not None else "k1k2p1p2" if k3_held[c] else params.distortion_model
+        line = fold_warning(names[c], fold, model)
         if line:
             warnings.append(line)
     mirrored = (0,) * n_cams
@@ -449,6 +463,61 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
                              zhang=tuple(zhang), coverage=tuple(coverage),
                              frame_offsets=tuple(int(o) for o in offsets), sync=sync,
                              mirrored_views=mirrored, folds=folds, warnings=tuple(warnings))
+
+
+def _camera(name: str, size: tuple[float, float], params: NDArray[np.float64], n_dist: int, fisheye: bool) -> Camera:
+    """The Camera of one row of the bundle adjustment's camera parameters (its first ``n_dist`` coefficients)."""
+    p = params
+    return Camera(name=name, size=size, matrix=np.array([[p[6], 0.0, p[8]], [0.0, p[7], p[9]], [0.0, 0.0, 1.0]]),
+                  distortion=p[10:10 + n_dist], rotation=p[:3], translation=p[3:6], fisheye=fisheye)
+
+
+def _hold_folding_k3(cams: NDArray[np.float64], boards: NDArray[np.float64], opt: AdjustmentInfo,
+                     refined: NDArray[np.int64], keep: NDArray[np.bool_], names: Sequence[str],
+                     sizes: Sequence[tuple[float, float]], fisheye: NDArray[np.bool_], warnings: list[str],
+                     obs: tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp],
+                                NDArray[np.float64]], kw: dict[str, Any],
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], AdjustmentInfo, NDArray[np.int64]]:
+    """Adjust again with k3 = 0 for the cameras whose fitted lens folds back inside the image.
+
+    Views that stay near the image centre leave k3 (the r^6 term) to
+    extrapolation, and it can turn the periphery back on itself: there the
+    lens has no inverse, and a point detected there no ray. When the corners
+    fit as well without it (RMS within 2 %), k3 is held at 0 for those
+    cameras and the warning says so; otherwise the first result stands (and
+    the fold is warned about later, as for any lens).
+
+    ``obs`` holds the board points and the observations as
+    :func:`bundle_adjust` takes them, ``kw`` its other settings; a line per
+    camera held is appended to ``warnings``.
+
+    Returns
+    -------
+    cams, boards, opt, refined
+        As given, or from the adjustment with k3 held.
+    """
+    folding = [c for c in range(cams.shape[0]) if not keep[c] and refined[c] == 5
+               and lens_fold(_camera(names[c], sizes[c], cams[c], 5, bool(fisheye[c]))).fraction > FOLD_MIN_FRACTION]
+    if not folding:
+        return cams, boards, opt, refined
+    trial, n_dist = cams.copy(), refined.copy()
+    trial[folding, 14], n_dist[folding] = 0.0, 4
+    new_c, new_b, new_opt = bundle_adjust(trial, boards, *obs, intrinsics="refine", n_dist=n_dist,
+                                          fixed_intrinsics=keep, **kw)
+    cam_i = obs[1]
+    before = np.linalg.norm(reprojection_residuals(cams, boards, *obs, fisheye), axis=1)
+    after = np.linalg.norm(reprojection_residuals(new_c, new_b, *obs, fisheye), axis=1)
+    rms = [(float(np.sqrt(np.mean(before[cam_i == c] ** 2))), float(np.sqrt(np.mean(after[cam_i == c] ** 2))))
+           for c in folding]
+    if not new_opt.success or any(b > 1.02 * a for a, b in rms):
+        return cams, boards, opt, refined
+    for c, (a, b) in zip(folding, rms):
+        was = lens_fold(_camera(names[c], sizes[c], cams[c], 5, bool(fisheye[c]))).fraction
+        now = lens_fold(_camera(names[c], sizes[c], new_c[c], 5, bool(fisheye[c]))).fraction
+        warnings.append(f"camera {names[c]}: its fitted lens folded back on {was:.1%} of the image (k3 {cams[c, 14]:.3g}, "
+                        f"extrapolated past the corners the views reached); k3 is held at 0 for it, which fits the "
+                        f"corners as well (RMS {a:.3f} -> {b:.3f} px) and folds on {now:.1%}")
+    return new_c, new_b, new_opt, n_dist
 
 
 def _drop_empty_views(boards: NDArray[np.float64], obs_view: NDArray[np.intp], used: NDArray[np.intp],
