@@ -227,6 +227,25 @@ def test_convert_cli(tmp_path):
     assert main(["calibration", "convert", str(weird), str(out)]) == 2
 
 
+def test_convert_warns_of_a_lens_that_folds_back(tmp_path, capsys):
+    """A caliscope file whose first lens folds (k1 -0.5 at f 900: no ray past 490 px from the centre) is converted,
+    with a warning that names the camera and the share of its image; the second lens is fine."""
+    src = tmp_path / "camera_array.toml"
+    src.write_text(CALISCOPE.replace("distortions = [-0.1, 0.01", "distortions = [-0.5, 0.0").replace(
+        "ignore = true", "ignore = false"))
+    out = tmp_path / "calibration.toml"
+    assert main(["calibration", "convert", str(src), str(out)]) == 0
+    printed = capsys.readouterr().out
+    warned = [line for line in printed.splitlines() if line.startswith("warning: camera ")]
+    assert len(warned) == 1 and warned[0].startswith("warning: camera cam_0: its lens model folds back inside the "
+                                                     "image: "), printed
+    share = float(warned[0].split("image: ")[1].split("%")[0]) / 100
+    gx, gy = np.meshgrid(np.arange(4.0, 1280, 8), np.arange(4.0, 720, 8))
+    reach = 900 * (2 / 3) / np.sqrt(1.5)                                 # r (1 + k1 r^2) at its maximum, px
+    assert share == pytest.approx((np.hypot(gx - 640, gy - 360) > reach).mean(), abs=0.003)
+    assert CameraGroup.from_toml(out)["cam_0"].distortion[0] == -0.5       # converted as given
+
+
 # ---------------------------------------------------------------------------
 # caliscope camera_array.toml
 CALISCOPE = """[cameras.0]

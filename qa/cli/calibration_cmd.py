@@ -71,4 +71,11 @@ def run(args: argparse.Namespace) -> int:
                       ("cameras_without_extrinsics", "have no rotation or translation: they sit at the world origin")):
         if group.metadata.get(key):
             print(f"note: cameras {', '.join(group.metadata[key])} {what}")
+    # A lens that folds back inside its image (or a wrong convention, e.g. QTM's distortion divisor) has no ray there.
+    from sportspose.pipeline.calibration.views import fold_warning, lens_fold
+
+    for cam in group:
+        line = fold_warning(cam.name, lens_fold(cam), None)
+        if line:
+            print(f"warning: {line}")
     return 0
