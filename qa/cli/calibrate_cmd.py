@@ -44,8 +44,9 @@ _OPTIONS: dict[str, tuple[str, dict[str, Any], str]] = {
     "floor_frame": ("--floor-frame", dict(type=number(lo=0, integer=True), metavar="I"),
                     "for --world floor: index of the frame (after --every) in which the board lies on the floor"),
     "distortion_model": ("--distortion", dict(choices=tuple(DISTORTION_MODELS)),
-                         "lens model of intrinsics from the views: OpenCV's 5 coefficients, 4 (k3 = 0), "
-                         "'rational' (8) or 'fisheye' (cv2.fisheye, 4)"),
+                         "lens model of intrinsics from the views: OpenCV's 5 coefficients (k3 held at 0 for a "
+                         "camera whose lens it folds back inside the image, when its corners fit as well), "
+                         "4 (k3 = 0), 'rational' (8) or 'fisheye' (cv2.fisheye, 4)"),
     "intrinsics": ("--intrinsics-mode", dict(choices=INTRINSICS),
                    "refine the intrinsics estimated from the views in the bundle adjustment, or keep Zhang's"),
     "loss": ("--loss", dict(choices=LOSSES), "robust loss of the bundle adjustment"),
