@@ -496,15 +496,16 @@ def _hold_folding_k3(cams: NDArray[np.float64], boards: NDArray[np.float64], opt
     cams, boards, opt, refined
         As given, or from the adjustment with k3 held.
     """
-    folding = [c for c in range(cams.shape[0]) if not keep[c] and refined[c] == 5
-               and lens_fold(_camera(names[c], sizes[c], cams[c], 5, bool(fisheye[c]))).fraction > FOLD_MIN_FRACTION]
+    cam_i = obs[1]
+    was = {c: lens_fold(_camera(names[c], sizes[c], cams[c], 5, bool(fisheye[c]))).fraction
+           for c in range(cams.shape[0]) if not keep[c] and refined[c] == 5 and np.any(cam_i == c)}
+    folding = [c for c, share in was.items() if share > FOLD_MIN_FRACTION]
     if not folding:
         return cams, boards, opt, refined
     trial, n_dist = cams.copy(), refined.copy()
     trial[folding, 14], n_dist[folding] = 0.0, 4
     new_c, new_b, new_opt = bundle_adjust(trial, boards, *obs, intrinsics="refine", n_dist=n_dist,
                                           fixed_intrinsics=keep, **kw)
-    cam_i = obs[1]
     before = np.linalg.norm(reprojection_residuals(cams, boards, *obs, fisheye), axis=1)
     after = np.linalg.norm(reprojection_residuals(new_c, new_b, *obs, fisheye), axis=1)
     rms = [(float(np.sqrt(np.mean(before[cam_i == c] ** 2))), float(np.sqrt(np.mean(after[cam_i == c] ** 2))))
@@ -512,9 +513,8 @@ def _hold_folding_k3(cams: NDArray[np.float64], boards: NDArray[np.float64], opt
     if not new_opt.success or any(b > 1.02 * a for a, b in rms):
         return cams, boards, opt, refined
     for c, (a, b) in zip(folding, rms):
-        was = lens_fold(_camera(names[c], sizes[c], cams[c], 5, bool(fisheye[c]))).fraction
         now = lens_fold(_camera(names[c], sizes[c], new_c[c], 5, bool(fisheye[c]))).fraction
-        warnings.append(f"camera {names[c]}: its fitted lens folded back on {was:.1%} of the image (k3 {cams[c, 14]:.3g}, "
+        warnings.append(f"camera {names[c]}: its fitted lens folded back on {was[c]:.1%} of the image (k3 {cams[c, 14]:.3g}, "
                         f"extrapolated past the corners the views reached); k3 is held at 0 for it, which fits the "
                         f"corners as well (RMS {a:.3f} -> {b:.3f} px) and folds on {now:.1%}")
     return new_c, new_b, new_opt, n_dist
