@@ -267,8 +267,7 @@ class Camera:
                 det = a * d - b * c
                 step = np.stack([d * r[:, 0] - b * r[:, 1], a * r[:, 1] - c * r[:, 0]], axis=-1) / det[:, None]
                 x = x - np.where(np.isfinite(step), step, 0.0)
-                e = np.linalg.norm(projection.to_pixels(projection.distort(x, self.distortion, fisheye=self.fisheye),
-                                                        self.focal, self.principal_point) - pixels[rows], axis=-1)
+                e = np.linalg.norm(self.distort(x) - pixels[rows], axis=-1)
                 better = e < best_err
                 best[better], best_err[better] = x[better], e[better]
         out = xy.copy()
