@@ -249,6 +249,22 @@ def test_a_lens_that_folds_is_found_where_it_folds():
     assert cam.undistortable(px).tolist() == [False, True]
 
 
+def test_lens_fold_grid_is_bounded_for_any_image_size():
+    """A calibration file may claim a 100000 x 60000 px image (the largest a Camera takes): the check stays a
+    grid of at most 512 a side, as for a 4096 px one, instead of 10^8 pixels."""
+    big = Camera(name="cam", size=(100_000.0, 60_000.0), matrix=np.array([[50_000.0, 0, 50_000], [0, 50_000, 30_000],
+                                                                           [0, 0, 1.0]]),
+                 distortion=np.array([-0.5, 0, 0, 0, 0.0]), rotation=np.zeros(3), translation=np.zeros(3))
+    fold = lens_fold(big)
+    assert max(fold.folded.shape) <= 512 and fold.step_px == pytest.approx(100_000 / 512)
+    # k1 -0.5 folds beyond f (2/3) / sqrt(1.5) from the principal point, whatever the grid's spacing.
+    gx, gy = np.meshgrid(np.arange(fold.step_px / 2, 100_000, fold.step_px), np.arange(fold.step_px / 2, 60_000,
+                                                                                     fold.step_px))
+    beyond = np.hypot(gx - 50_000, gy - 30_000) > 50_000 * (2 / 3) / np.sqrt(1.5)
+    assert fold.fraction == pytest.approx(beyond.mean(), abs=0.005)
+    assert lens_fold(_lens([-0.5, 0, 0, 0, 0])).folded.shape == (90, 160)  # an ordinary image: every 8 px
+
+
 @pytest.mark.parametrize("distortion, fisheye", [([-0.2, 0.05, 0.001, -0.001, 0.0], False),
                                                   ([0.1, -0.05, 0.0, 0.0, 0.01], False),
                                                   (RATIONAL, False), (FISHEYE, True)])

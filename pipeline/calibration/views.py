@@ -293,6 +293,8 @@ def k3_warning(name: str, coverage: Coverage, model: DistortionModel) -> str | N
 
 #: Spacing of the pixel grid on which a lens is checked for folds, px.
 FOLD_STEP_PX = 8.0
+#: Most grid points along either side (an image over 4096 px gets a coarser grid, not an unbounded one).
+FOLD_MAX_SAMPLES = 512
 #: Share of the image past a fold above which a camera is warned about.
 FOLD_MIN_FRACTION = 0.001
 
@@ -316,8 +318,9 @@ class LensFold:
 
 
 def lens_fold(camera: Camera, *, step_px: float = FOLD_STEP_PX) -> LensFold:
-    """Check a camera's lens on a pixel grid over its whole image."""
+    """Check a camera's lens on a pixel grid over its whole image (at most :data:`FOLD_MAX_SAMPLES` a side)."""
     w, h = (float(v) for v in camera.size)
+    step_px = max(step_px, max(w, h) / FOLD_MAX_SAMPLES)
     gx, gy = np.meshgrid(np.arange(step_px / 2, w, step_px), np.arange(step_px / 2, h, step_px))
     folded = ~camera.undistortable(np.stack([gx, gy], axis=-1))
     return LensFold(folded=folded, fraction=float(folded.mean()), step_px=float(step_px))
