@@ -102,7 +102,7 @@ def child(session, out, camera_check):
             setattr(module, name, timed(stage, getattr(module, name)))
 
     from sportspose.qa import cli
-    from sportspose.qa.validation import plots, report, tables, workbench
+    from sportspose.qa.validation import plots, report, tables, workbench  # noqa: F401 (report: its import time counts)
     totals["imports"] = time.perf_counter() - t_start
 
     wrap(workbench, "_markerless", "load")

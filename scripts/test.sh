@@ -4,4 +4,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh test
-exec .venv/bin/python -m pytest -W error::RuntimeWarning "$@"
+exec "${SPORTSPOSE_VENV:-.venv}/bin/python" -m pytest -W error::RuntimeWarning "$@"

@@ -10,5 +10,5 @@ trap 'rm -rf "$tree"' EXIT
 mkdir "$tree/sportspose"
 for pkg in protocols pipeline qa; do ln -s "$PWD/$pkg" "$tree/sportspose/$pkg"; done
 export MYPYPATH="$tree"
-.venv/bin/python -m mypy --strict -p sportspose.protocols
-.venv/bin/python -m mypy -p sportspose.pipeline -p sportspose.qa
+"${SPORTSPOSE_VENV:-.venv}/bin/python" -m mypy --strict -p sportspose.protocols
+"${SPORTSPOSE_VENV:-.venv}/bin/python" -m mypy -p sportspose.pipeline -p sportspose.qa

@@ -185,7 +185,6 @@ def test_typed_boards_print_and_are_found_where_they_are(tmp_path, text):
 @pytest.mark.parametrize("legacy", [False, True])
 def test_charuco_print_matches_opencvs_own_image(tmp_path, legacy):
     """The squares and markers drawn are OpenCV's CharucoBoard.generateImage (its pre-4.6 layout too)."""
-    import cv2
 
     from sportspose.pipeline.calibration.board_print import opencv_charuco_board
 

@@ -232,7 +232,7 @@ def test_jacobian_matches_finite_differences():
     obs = rng.normal(size=(60, 2))
     res, J = _residuals_and_jacobian(cams, boards, pts, oc, ov, op, obs)
     np.testing.assert_allclose(res, reprojection_residuals(cams, boards, pts, oc, ov, op, obs), atol=1e-9)
-    for block, arr, index in (("cam", cams, oc), ("view", boards, ov)):
+    for block, arr, _index in (("cam", cams, oc), ("view", boards, ov)):
         for k in range(arr.shape[1]):
             h = 1e-6 * max(1.0, np.abs(arr[:, k]).max())
             up, down = arr.copy(), arr.copy()

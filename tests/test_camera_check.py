@@ -145,7 +145,7 @@ def test_a_rig_from_the_shared_candidates_is_that_rig_reconstructed():
     # ablation must be exactly the pipeline run on those cameras alone (before refinement).
     t = _trials(DetectorErrors(), n=1, frames=90)[0]
     params = ReconstructionParams(path_cost="distance", refine=False)
-    for k, rigs, joints in rig_reconstructions(t.keypoints2d, RIG, fps=90.0, params=params):
+    for _k, rigs, joints in rig_reconstructions(t.keypoints2d, RIG, fps=90.0, params=params):
         for r in (0, len(rigs) - 1):
             cams = np.flatnonzero(rigs[r])
             ref = reconstruct_trial(t.keypoints2d[:, cams], RIG.subset([RIG.names[i] for i in cams]), fps=90.0,

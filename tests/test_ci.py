@@ -17,6 +17,7 @@ def sandbox(tmp_path):
     (tmp_path / "scripts").mkdir()
     (tmp_path / "scripts" / "test.sh").write_text('echo "tests ran with CI=$CI $*"\n')
     (tmp_path / "scripts" / "typecheck.sh").write_text('echo "types checked"\n')
+    (tmp_path / "scripts" / "lint.sh").write_text('echo "linted"\n')
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     for tool in ("bash", "dirname"):
@@ -64,6 +65,50 @@ def test_ci_runs_the_tests_with_ci_set_once_chromium_is_there(sandbox):
                               f"{shutil.which('chmod')} +x {bin_dir / 'chromium'}")
     proc = _run(root, bin_dir)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split("\n")[:2] == ["tests ran with CI=true -q", "types checked"]   # arguments pass through
+    assert proc.stdout.split("\n")[:3] == ["tests ran with CI=true -q", "types checked", "linted"]   # arguments pass through
     assert (root / "log").read_text().count("installed") == 2             # update, then install
     assert os.access(bin_dir / "chromium", os.X_OK)
+
+
+SETUP = Path(__file__).resolve().parents[1] / "scripts" / "setup.sh"
+
+
+def _fake_python(path, log):
+    """A stand-in interpreter: '-m venv DIR' makes DIR/bin/python (itself), anything else is logged."""
+    path.write_text(f"""#!{shutil.which('bash')}
+if [ "$1 $2" = "-m venv" ]; then mkdir -p "$3/bin"; cp "$0" "$3/bin/python"; exit 0; fi
+echo "$*" >> {log}
+""")
+    path.chmod(0o755)
+
+
+@pytest.mark.parametrize("extras", [[], ["test"]])
+def test_setup_installs_every_package_from_the_constraints_file(tmp_path, extras):
+    (tmp_path / "scripts").mkdir()
+    shutil.copy(SETUP, tmp_path / "scripts" / "setup.sh")
+    (tmp_path / "constraints.txt").write_text("numpy==2.4.6\n")
+    log = tmp_path / "pip.log"
+    _fake_python(tmp_path / "python", log)
+    env = {"PATH": os.environ["PATH"], "PYTHON": str(tmp_path / "python")}
+    proc = subprocess.run(["bash", str(tmp_path / "scripts" / "setup.sh"), *extras], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    installs = [line for line in log.read_text().splitlines() if line.startswith("-m pip install")]
+    pinned = [line for line in installs if "-c constraints.txt" in line]
+    unpinned = [line for line in installs if line not in pinned]
+    # the project and pip itself come from the constraints; only --no-deps file wheels name their own version
+    assert any("-e ." in line for line in pinned) and any("--upgrade pip" in line for line in pinned)
+    assert all("--no-deps" in line and "==" in line for line in unpinned)
+    assert bool(unpinned) == bool(extras)
+
+
+def test_the_constraints_file_pins_every_runtime_and_test_dependency():
+    import re
+    import tomllib
+    root = Path(__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    wanted = project["dependencies"] + project["optional-dependencies"]["test"]
+    pinned = {re.match(r"[A-Za-z0-9_.\-]+", line)[0].lower().replace("_", "-")
+              for line in (root / "constraints.txt").read_text().splitlines() if "==" in line}
+    names = {re.match(r"[A-Za-z0-9_.\-]+", spec)[0].lower().replace("_", "-") for spec in wanted}
+    assert names - pinned == set()

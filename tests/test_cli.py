@@ -25,6 +25,14 @@ def test_top_level_help_lists_commands(capsys):
         assert command in out
 
 
+def test_version_is_the_installed_distributions(capsys):
+    from importlib.metadata import version
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"sportspose {version('sportspose')}"
+
+
 def test_no_command_prints_help_and_fails(capsys):
     assert cli.main([]) == 2
     assert "usage: sportspose" in capsys.readouterr().out

@@ -1,5 +1,4 @@
 """The synthetic detector's defaults are measured on real detections: the measurement, checked on known truth."""
-import numpy as np
 import pytest
 from pose2sim_demo import FPS, calibration, keypoints
 

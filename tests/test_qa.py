@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from sportspose.pipeline.io.arrays import save_poses3d
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.markerset import default_markerset
-from sportspose.protocols.skeleton import JOINT_NAMES, mid_hip
+from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.cli import main
 from sportspose.qa.synth import make_rig
 from sportspose.qa.validation.metrics import procrustes_align

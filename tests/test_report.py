@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from test_qa import make_scene_session
 
-from sportspose.qa.validation.report import Thresholds, evaluate_thresholds
+from sportspose.qa.validation.report import evaluate_thresholds
+from sportspose.qa.validation.thresholds import Thresholds
 from sportspose.qa.validation.workbench import run_qa
 
 SECTIONS = ("Verdict", "Quality assessment (Table 2 layout)", "Error per joint", "Error over time",

@@ -109,7 +109,6 @@ def rom_with_errors():
 
 def test_detector_error_rates_as_configured(rom_with_errors):
     t = rom_with_errors
-    errors = t.errors
     codes = t.error_kind
     seen = codes != OUTSIDE
     n = seen.sum()

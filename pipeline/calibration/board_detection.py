@@ -141,7 +141,7 @@ class ArucoDetector:
         once = set(unique[counts == 1].tolist())  # an id found twice is not the board's
         for mid, c in zip(ids.tolist(), quads):
             if mid in self._index and mid in once:
-                k = self._index[mid]
+                k = self._index[int(mid)]
                 out[4 * k:4 * k + 4] = c
         return out
 
@@ -167,7 +167,7 @@ class CharucoDetector:
         corners, ids, _, _ = self._detector.detectBoard(grey)
         out = np.full((self.board.n_points, 2), np.nan)
         if ids is not None and len(ids):
-            out[np.asarray(ids).ravel()] = np.asarray(corners, float).reshape(-1, 2)
+            out[np.asarray(ids, dtype=np.intp).ravel()] = np.asarray(corners, float).reshape(-1, 2)
         return out
 
 

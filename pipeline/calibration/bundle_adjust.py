@@ -273,7 +273,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
     cost = cost_of(res)
     history = [cost]
     lam, message, success, it = 1e-3, "maximum number of iterations reached", False, 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
         w = _rho(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]
         Jc = np.where(fixed_obs[:, None, :], 0.0, J[:, :, :k]) * np.sqrt(w)[:, None, None]
         Jv = J[:, :, _N_CAM:] * np.sqrt(w)[:, None, None]

@@ -106,7 +106,7 @@ def calibrate_intrinsics(points: NDArray[np.float64], board: Board,
     -------
     Intrinsics
     """
-    n_dist = check_choice("distortion_model", model, DISTORTION_MODELS)
+    check_choice("distortion_model", model, DISTORTION_MODELS)
     ok = usable_views(points, board, min_points=min_points)
     frames = np.flatnonzero(ok)
     if frames.size < min_views:

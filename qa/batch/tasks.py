@@ -33,7 +33,7 @@ from sportspose.qa.batch.manifest import Record, input_states, output_states, up
 
 if TYPE_CHECKING:
     from sportspose.protocols.session import Session, Trial
-    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.thresholds import Thresholds
 
 Spec: TypeAlias = dict[str, Any]
 """A task's spec, JSON-able (keys in :func:`execute`)."""
@@ -196,7 +196,7 @@ def _reconstruct(spec: Spec) -> Work:
 
 
 def _qa(spec: Spec) -> Work:
-    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.thresholds import Thresholds
     from sportspose.qa.validation.workbench import run_qa
 
     session = _session(spec)
@@ -304,7 +304,7 @@ _STEPS: dict[str, Callable[[Spec], Work]] = {
 def qa_options(*, thresholds: "Thresholds | None" = None, resample_markers: bool = False, strip_prefix: bool = True,
                max_lag: int = 10, camera_check: bool = True) -> dict[str, Any]:
     """The ``qa`` options of a batch, as the spec carries them (``camera_check``: ``qa``'s own rig check)."""
-    from sportspose.qa.validation.report import Thresholds
+    from sportspose.qa.validation.thresholds import Thresholds
 
     return {"thresholds": asdict(thresholds or Thresholds()), "resample_markers": bool(resample_markers),
             "strip_prefix": bool(strip_prefix), "max_lag": int(max_lag), "camera_check": bool(camera_check)}

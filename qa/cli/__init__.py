@@ -23,6 +23,15 @@ COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "check-
             "calibration", "board", "stats", "batch")
 
 
+def _version() -> str:
+    """The installed distribution's version (importlib.metadata: no import of the package's modules)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("sportspose")
+    except PackageNotFoundError:        # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> OneLineParser:
     """The ``sportspose`` parser with every subcommand this installation has."""
     parser = OneLineParser(
@@ -32,6 +41,7 @@ def build_parser() -> OneLineParser:
     parser.add_argument("--verbose", action="store_true",
                         help="let video and image decoders (FFmpeg, libpng, libjpeg) print their own "
                              "messages on stderr (default: silenced; sportspose's error says what is wrong)")
+    parser.add_argument("--version", action="version", version=f"sportspose {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         modname = f"{__name__}.{name.replace('-', '_')}_cmd"

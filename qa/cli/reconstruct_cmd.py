@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
                                   progress=not args.no_progress,
                                   log=lambda line: print(f"sportspose reconstruct: {line}", file=sys.stderr))
     from sportspose.pipeline.io.arrays import load_poses3d
-    for name, path in written.items():
+    for path in written.values():
         for fmt in args.export:
             poses = load_poses3d(path)
             assert poses.fps is not None        # reconstruct_session writes the session's rate

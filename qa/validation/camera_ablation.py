@@ -165,7 +165,7 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
         if params.path_cost == "robust":
             costs = view_costs(cand.points, cand.valid, xy[sl], P, focal, noise, tau)   # (b, J, S, C)
         members = np.broadcast_to(cand.members, cand.valid.shape + (n_cams,))
-        for k, rk, idx, stream in groups:
+        for _k, rk, idx, stream in groups:
             act = active[sl][:, :, None] & rk[None, None]                               # (b, J, R, C)
             if idx is not None:
                 pts = cand.points[:, :, idx]                                            # (b, J, R, m, 3)

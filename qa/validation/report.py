@@ -16,7 +16,6 @@ from sportspose.protocols.files import write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.metrics import ALIGNMENTS, frame_means, nan_mean
 from sportspose.qa.validation.tables import METRICS, TOTAL
-from sportspose.qa.validation.thresholds import Thresholds
 
 BLAND_ALTMAN_JOINTS = ("left_shoulder", "right_wrist", "left_hip", "right_ankle")
 

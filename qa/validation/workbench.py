@@ -33,7 +33,8 @@ from sportspose.qa.validation import coverage, tables
 from sportspose.qa.validation.c3d import Markers
 from sportspose.qa.validation.metrics import all_joint_errors, present
 from sportspose.qa.validation.protocol_fit import CalibrationTrial, fit_protocol
-from sportspose.qa.validation.report import Thresholds, evaluate_thresholds, write_report
+from sportspose.qa.validation.report import evaluate_thresholds, write_report
+from sportspose.qa.validation.thresholds import Thresholds
 from sportspose.qa.validation.sync import apply_offset, check_offset, check_rates, resample_synchronised
 
 
