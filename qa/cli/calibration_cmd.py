@@ -1,4 +1,4 @@
-"""``sportspose calibration convert IN OUT``: other calibration files into calibration.toml."""
+"""``sportspose calibration convert IN OUT``: other calibration files into calibration.toml (``refine``: its own module)."""
 import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -40,6 +40,9 @@ def add_parser(subparsers: "Subparsers") -> None:
                    metavar=("W", "H"),
                    help="image size for calib.pkl files without one, px (default 1920 1200)")
     c.set_defaults(func=run)
+    from sportspose.qa.cli import calibration_refine_cmd
+
+    calibration_refine_cmd.add_parser(sub)
     p.set_defaults(func=_no_action, parser=p)
 
 
