@@ -229,7 +229,8 @@ def _project(v: _F, cam: Camera, X: _F, jacobian: bool) -> tuple[_F, _F, _F | No
     proj = projection.project_jacobian(Xc, v[6:8], v[8:10], dist, fisheye=cam.fisheye)
     A = proj.d_points                                                      # (n, 2, 3) d pixel / d Xc
     Jc = np.zeros((X.shape[0], 2, 12))
-    Jc[:, :, 0:3] = np.einsum("nab,kbc,nc->nak", A, dR, X)
+    dRX = (X @ dR.reshape(9, 3).T).reshape(-1, 3, 3)                       # (n, k, b): dR_k X
+    Jc[:, :, 0:3] = A @ dRX.transpose(0, 2, 1)
     Jc[:, :, 3:6] = A
     Jc[:, 0, 6], Jc[:, 1, 7] = proj.d_focal[:, 0], proj.d_focal[:, 1]
     Jc[:, 0, 8] = Jc[:, 1, 9] = 1.0
@@ -256,7 +257,7 @@ def _cost(res: _F, depth: _F, loss: RobustLoss, f_scale: float) -> float:
 
 def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free: NDArray[np.bool_],
            loss: RobustLoss = "cauchy", f_scale: float = F_SCALE, max_iterations: int = MAX_ITERATIONS,
-           ftol: float = 1e-7) -> tuple[list[Camera], _F, AdjustInfo, _F]:
+           ftol: float = 1e-6) -> tuple[list[Camera], _F, AdjustInfo, _F]:
     """Levenberg-Marquardt over cameras and points, points eliminated (Schur complement).
 
     Parameters
@@ -292,6 +293,7 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         raise InputError("a joint of the initial reconstruction lies behind a camera that sees it, or a residual "
                          "is not finite: the calibration does not fit the trials enough to refine it")
     lam, it, success, message = 1e-3, 0, False, "maximum number of iterations reached"
+    history = [cost]
     S = np.zeros((n_cams * k, n_cams * k))
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
         Jc, Jp = np.empty((n, 2, k)), np.empty((n, 2, 3))
@@ -304,9 +306,9 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         Jc *= root_w[:, None, None]
         Jp *= root_w[:, None, None]
         rw = res * (root_w / prob.whiten)[:, None]                         # whitened and re-weighted
-        Hpp = (by_point @ np.einsum("nai,naj->nij", Jp, Jp).reshape(n, 9)).reshape(P, 3, 3)
-        gp = by_point @ np.einsum("nai,na->ni", Jp, rw)
-        Hcp = (by_pair @ np.einsum("nai,naj->nij", Jc, Jp).reshape(n, 3 * k)).reshape(P, n_cams, k, 3)
+        Hpp = (by_point @ _outer(Jp, Jp).reshape(n, 9)).reshape(P, 3, 3)
+        gp = by_point @ (Jp[:, 0] * rw[:, :1] + Jp[:, 1] * rw[:, 1:])
+        Hcp = (by_pair @ _outer(Jc, Jp).reshape(n, 3 * k)).reshape(P, n_cams, k, 3)
         Hcc, gc = np.zeros((n_cams, k, k)), np.zeros((n_cams, k))
         for c in range(n_cams):  # cameras are few; each block sums that camera's observations
             rows = slice(prob.starts[c], prob.starts[c + 1])
@@ -317,18 +319,19 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         diag_p = np.einsum("pii->pi", Hpp).copy()
         while True:
             Bi = np.linalg.inv(Hpp + lam * diag_p[:, :, None] * np.eye(3) + 1e-12 * np.eye(3))   # (P, 3, 3)
-            HB = np.einsum("pcij,pjk->pcik", Hcp, Bi)                      # Hcp Hpp^-1
+            HB = Hcp @ Bi[:, None]                                         # Hcp Hpp^-1, (P, C, k, 3)
             A = np.zeros((n_cams, k, n_cams, k))
             A[np.arange(n_cams), :, np.arange(n_cams), :] = Hcc + (lam * diag_c + held)[:, :, None] * np.eye(k)
             S = A.reshape(n_cams * k, -1) - HB.transpose(1, 2, 0, 3).reshape(n_cams * k, -1) @ \
                 Hcp.transpose(1, 2, 0, 3).reshape(n_cams * k, -1).T
-            rhs = -gc.ravel() + np.einsum("pcij,pj->ci", HB, gp).ravel()
+            rhs = -gc.ravel() + (HB.transpose(1, 2, 0, 3).reshape(n_cams * k, -1) @ gp.ravel())
             try:
                 dc = np.linalg.solve(S, rhs).reshape(n_cams, k)
             except np.linalg.LinAlgError:
                 dc = np.full((n_cams, k), np.nan)
             dc[held] = 0.0
-            dp = -np.einsum("pij,pj->pi", Bi, gp + np.einsum("pcji,cj->pi", Hcp, dc))
+            hd = (Hcp.transpose(0, 3, 1, 2).reshape(P, 3, -1) @ dc.ravel())    # Hpc dc, (P, 3)
+            dp = -(Bi @ (gp + hd)[:, :, None])[:, :, 0]
             new_vec = vec.copy()
             new_vec[:, cols] += dc
             new_X = X + dp
@@ -346,11 +349,22 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         drop = (cost - new_cost) / max(cost, 1e-300)
         vec, X, res, depth, cost = new_vec, new_X, new_res, new_depth, new_cost
         lam = max(lam / 10, 1e-9)
+        history.append(cost)
         if drop < ftol:
             message, success = f"relative cost reduction {drop:.1e} below {ftol:g}", True
             break
+        # The re-weighting crawls (a few detections at a time crossing the loss's knee): by less than
+        # 10 ftol over 5 steps is converged too.
+        if len(history) > 5 and (history[-6] - cost) / max(cost, 1e-300) < 10 * ftol:
+            message, success = f"relative cost reduction below {10 * ftol:g} over 5 iterations", True
+            break
     covariance = _camera_covariance(S, n_cams, k, cols, held)
     return _cameras_of(vec, cameras), X, AdjustInfo(success, message, it, float(initial), float(cost)), covariance
+
+
+def _outer(a: _F, b: _F) -> _F:
+    """Sum over the two residual rows of a^T b: (n, 2, i), (n, 2, j) -> (n, i, j)."""
+    return a[:, 0, :, None] * b[:, 0, None, :] + a[:, 1, :, None] * b[:, 1, None, :]
 
 
 def _camera_covariance(S: _F, n_cams: int, k: int, cols: _I, held: NDArray[np.bool_]) -> _F:
@@ -511,10 +525,13 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     free[:, :_N_POSE] = True
     if intrinsics == "free":
         free[:, _N_POSE:_N_POSE + _N_FREE_INTRINSICS] = True
-    free[int(np.argmax(np.bincount(cam_of, minlength=len(active)))), :_N_POSE] = False   # gauge: one pose held
+    _hold_gauge(free, cams0, int(np.argmax(np.bincount(cam_of, minlength=len(active)))))
     before = _median_px(_cam_vectors(cams0), cams0, obs.points[use_pt], prob)
-    cams1, X1, info, cov = adjust(cams0, obs.points[use_pt], prob, free=free, loss=loss, f_scale=f_scale,
-                                  max_iterations=max_iterations)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):      # many small products: BLAS threads only contend
+        cams1, X1, info, cov = adjust(cams0, obs.points[use_pt], prob, free=free, loss=loss, f_scale=f_scale,
+                                      max_iterations=max_iterations)
     after = _median_px(_cam_vectors(cams1), cams1, X1, prob)
     if not (np.isfinite(info.cost) and info.cost <= info.initial_cost and np.isfinite(after)):
         raise InputError(f"the refine diverged (robust cost {info.initial_cost:.4g} -> {info.cost:.4g}, "
@@ -537,6 +554,20 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
                       trials=obs.trials, noise_px=obs.noise, n_observations=int(observed.shape[0]),
                       n_points=prob.n_points, median_before_px=before, median_after_px=after, info=info,
                       warnings=tuple(warnings), points=sim.apply(X1))
+
+
+def _hold_gauge(free: NDArray[np.bool_], cameras: Sequence[Camera], g: int) -> None:
+    """Hold the gauge but for nothing the footage fixes: camera ``g``'s pose (the frame) and the
+    translation coordinate of the camera farthest from it that most sets the baseline's length (the scale).
+
+    With g's pose held, scaling the world about g's centre by s maps camera d's translation to
+    s (t_d + R_d C_g) - R_d C_g: holding the component i of t_d where R_d (C_g - C_d) is largest holds s.
+    """
+    free[g, :_N_POSE] = False
+    centres = np.stack([c.center for c in cameras])
+    d = int(np.argmax(np.linalg.norm(centres - centres[g], axis=1)))
+    baseline = cameras[d].R @ (centres[g] - centres[d])
+    free[d, 3 + int(np.argmax(np.abs(baseline)))] = False
 
 
 def _median_px(vectors: _F, cameras: Sequence[Camera], points: _F, prob: _Problem) -> float:
