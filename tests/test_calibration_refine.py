@@ -1,4 +1,5 @@
 """``sportspose calibration refine`` on Pose2Sim's real 4-camera demo (tests/data/pose2sim_demo, BSD-3) and synthetic sessions."""
+import re
 import shutil
 
 import numpy as np
@@ -8,9 +9,11 @@ from pose2sim_demo import FPS, TRIALS, calibration, keypoints
 
 from sportspose.pipeline.calibration.refine_extrinsics import refine_extrinsics
 from sportspose.pipeline.camera.group import CameraGroup
+from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 from sportspose.pipeline.io.arrays import save_keypoints2d
 from sportspose.qa.cli import main
 from sportspose.qa.synth import write_session
+from sportspose.qa.synth.detector import DetectorErrors
 from sportspose.qa.validation.calibration_refine import REFINE_COLUMNS
 from sportspose.qa.validation.camera_check import heldout_residuals
 
@@ -101,7 +104,8 @@ def test_cli_stops_a_camera_that_would_move_too_far_unless_forced(real, tmp_path
     base = ["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(out)]
     assert main(base + ["--max-move", "0.02", "5"]) == 2
     err = capsys.readouterr().err
-    assert "cam_01 (0.85 deg, 57 mm)" in err and "would move more than --max-move (0.02 m or 5 deg)" in err
+    assert re.search(r"error: camera cam_01 \(0\.\d\d deg, 2\d mm\) would move more than --max-move "
+                     r"\(0\.02 m or 5 deg\): the refine stops", err)
     assert "\n" not in err.strip() and "Traceback" not in err
     assert not out.exists() and not (tmp_path / "out" / "refined_refine.csv").exists()
     assert main(base + ["--max-move", "0.02", "5", "--force"]) == 0
@@ -144,18 +148,30 @@ def test_cli_a_calibration_the_joints_lie_behind_exits_2_and_writes_nothing(real
 
 
 def test_qa_runs_on_a_session_whose_calibration_is_the_refined_file(tmp_path):
-    session = write_session(tmp_path / "s", seed=1, activities=("tennis",), n_frames=40)
+    # a detector without constant offsets per camera and joint: those (9 px in the synthetic lab's default,
+    # fitted to OpenPose) would hide a 1 deg bump from the markers as well as from the refine (docs/calibration_refine.md)
+    session = write_session(tmp_path / "s", seed=1, activities=("tennis",), n_frames=60,
+                            errors=DetectorErrors(bias_sigma=0.0))
+    truth = CameraGroup.from_toml(session / "calibration.toml")
+    # one camera bumped after its 2D were made: turned 1 deg about its own centre
+    D = rodrigues_to_matrix(np.radians(1.0) * np.array([0.0, 0.6, 0.8]))
+    bumped = truth.replace_cameras([c.replace(rotation=matrix_to_rodrigues(D @ c.R), translation=D @ c.translation)
+                                    if i == 2 else c for i, c in enumerate(truth)])
+    bad = tmp_path / "bad"
+    shutil.copytree(session, bad)
+    bumped.to_toml(bad / "calibration.toml")
     refined = tmp_path / "refined" / "calibration.toml"
-    assert main(["calibration", "refine", str(session), "--out", str(refined)]) == 0
+    assert main(["calibration", "refine", str(bad), "--out", str(refined)]) == 0
     # the session as a lab would keep it: its calibration.toml replaced by the refined file
-    moved = tmp_path / "s2"
-    shutil.copytree(session, moved)
-    shutil.copyfile(refined, moved / "calibration.toml")
-    for folder, name in ((session, "qa_before"), (moved, "qa_after")):
-        assert main(["qa", str(folder), "--out", str(tmp_path / name), "--no-camera-check"]) == 0
-    before = pd.read_csv(tmp_path / "qa_before" / "per_activity.csv").set_index("activity")
-    after = pd.read_csv(tmp_path / "qa_after" / "per_activity.csv").set_index("activity")
-    assert list(after.index) == list(before.index)
-    # the marker system's frame survives the refine: the errors against the markers stay as they were
-    assert after.loc["Total", "mean_error_mm"] == pytest.approx(before.loc["Total", "mean_error_mm"], abs=5.0)
-    assert after.loc["Total", "mean_error_mm"] < 60.0
+    fixed = tmp_path / "fixed"
+    shutil.copytree(bad, fixed)
+    shutil.copyfile(refined, fixed / "calibration.toml")
+    total = {}
+    for folder in (session, bad, fixed):
+        out = tmp_path / f"qa_{folder.name}"
+        assert main(["qa", str(folder), "--out", str(out), "--no-camera-check"]) == 0
+        table = pd.read_csv(out / "per_activity.csv").set_index("activity")
+        assert list(table.index) == ["tennis", "Total"]
+        total[folder.name] = table.loc["Total", "mean_error_mm"]
+    # the marker system's frame survives the refine, and the bumped camera's harm is undone
+    assert abs(total["fixed"] - total["s"]) < 0.5 * abs(total["bad"] - total["s"])

@@ -52,6 +52,9 @@ F_SCALE = 2.0               # whitened residual (in sigma) where the robust loss
 MIN_TRIAL_POINTS = 20       # joint-frames seen by two cameras a trial needs to take part
 MIN_CAMERA_POINTS = 12      # joint-frames a camera must see (with another camera) to be refined
 MAX_ITERATIONS = 100
+# The pose prior: SD of each camera's turn (deg) and centre move (mm) from the calibration refined.
+PRIOR_DEG = 0.25
+PRIOR_MM = 10.0
 # Free intrinsics: columns after the 6 of the pose (fx, fy, cx, cy, k1, k2).
 _N_POSE = 6
 _N_FREE_INTRINSICS = 6
@@ -255,9 +258,33 @@ def _cost(res: _F, depth: _F, loss: RobustLoss, f_scale: float) -> float:
     return float(0.5 * f_scale ** 2 * _rho(s, loss)[0].sum())
 
 
+def _prior(vec: _F, vec0: _F, prior: tuple[float, float] | None, jacobian: bool) -> tuple[float, _F | None, _F | None]:
+    """The pose prior: each camera's rotation (rad / sigma) and centre (mm / sigma) change against the original.
+
+    Returns its cost and, with ``jacobian``, its residuals (n_cams, 6) and their derivatives by the
+    pose columns (n_cams, 6, 6).
+    """
+    if prior is None:
+        return 0.0, None, None
+    s_rot, s_c = np.radians(prior[0]), prior[1]
+    R, dR = rodrigues_with_jacobian(vec[:, :3])
+    R0 = rodrigues_to_matrix(vec0[:, :3])
+    C = -np.einsum("nji,nj->ni", R, vec[:, 3:6])
+    C0 = -np.einsum("nji,nj->ni", R0, vec0[:, 3:6])
+    r = np.concatenate([(vec[:, :3] - vec0[:, :3]) / s_rot, (C - C0) / s_c], axis=1)
+    cost = 0.5 * float(np.sum(r * r))
+    if not jacobian:
+        return cost, None, None
+    J = np.zeros((vec.shape[0], 6, 6))
+    J[:, :3, :3] = np.eye(3) / s_rot
+    J[:, 3:, :3] = -np.einsum("nkji,nj->nik", dR, vec[:, 3:6]) / s_c      # d(-R^T t)/d rvec_k
+    J[:, 3:, 3:] = -np.transpose(R, (0, 2, 1)) / s_c
+    return cost, r, J
+
+
 def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free: NDArray[np.bool_],
            loss: RobustLoss = "cauchy", f_scale: float = F_SCALE, max_iterations: int = MAX_ITERATIONS,
-           ftol: float = 1e-6) -> tuple[list[Camera], _F, AdjustInfo, _F]:
+           ftol: float = 1e-6, prior: tuple[float, float] | None = None) -> tuple[list[Camera], _F, AdjustInfo, _F]:
     """Levenberg-Marquardt over cameras and points, points eliminated (Schur complement).
 
     Parameters
@@ -279,7 +306,7 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         whitened units (NaN-free; zero for held columns): the standard errors of
         its parameters.
     """
-    vec = _cam_vectors(cameras)
+    vec = vec0 = _cam_vectors(cameras)
     X = np.array(points, dtype=float)
     n_cams, P, n = len(cameras), prob.n_points, prob.observed.shape[0]
     cols = np.flatnonzero(free.any(axis=0))
@@ -288,7 +315,7 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
     by_point = csr_matrix((np.ones(n), (prob.obs_point, np.arange(n))), shape=(P, n))
     by_pair = csr_matrix((np.ones(n), (prob.obs_point * n_cams + prob.obs_cam, np.arange(n))), shape=(P * n_cams, n))
     res, depth = _residuals(vec, cameras, X, prob)
-    cost = initial = _cost(res, depth, loss, f_scale)
+    cost = initial = _cost(res, depth, loss, f_scale) + _prior(vec, vec0, prior, False)[0]
     if not np.isfinite(cost):
         raise InputError("a joint of the initial reconstruction lies behind a camera that sees it, or a residual "
                          "is not finite: the calibration does not fit the trials enough to refine it")
@@ -314,6 +341,11 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
             rows = slice(prob.starts[c], prob.starts[c + 1])
             Jm = Jc[rows].reshape(-1, k)
             Hcc[c], gc[c] = Jm.T @ Jm, Jm.T @ rw[rows].ravel()
+        _, r_prior, J_prior = _prior(vec, vec0, prior, True)
+        if r_prior is not None and J_prior is not None:
+            Jq = J_prior * ~held[:, None, :_N_POSE]
+            Hcc[:, :_N_POSE, :_N_POSE] += np.transpose(Jq, (0, 2, 1)) @ Jq
+            gc[:, :_N_POSE] += np.einsum("nri,nr->ni", Jq, r_prior)
         diag_c = np.einsum("cii->ci", Hcc).copy()
         diag_c[held] = 1.0
         diag_p = np.einsum("pii->pi", Hpp).copy()
@@ -337,7 +369,7 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
             new_X = X + dp
             new_res, new_depth = _residuals(new_vec, cameras, new_X, prob) if np.isfinite(dc).all() \
                 else (res, np.zeros_like(depth))
-            new_cost = _cost(new_res, new_depth, loss, f_scale)
+            new_cost = _cost(new_res, new_depth, loss, f_scale) + _prior(new_vec, vec0, prior, False)[0]
             if new_cost <= cost:
                 break
             lam *= 10
@@ -451,7 +483,8 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
 def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float,
                       intrinsics: Intrinsics = "held", loss: RobustLoss = "cauchy", f_scale: float = F_SCALE,
                       min_confidence: float = 0.0, max_iterations: int = MAX_ITERATIONS,
-                      params: object | None = None) -> Refinement:
+                      params: object | None = None,
+                      prior: tuple[float, float] | None = (PRIOR_DEG, PRIOR_MM)) -> Refinement:
     """Refine a rig's extrinsics (and optionally intrinsics) from trials' 2D keypoints (module docstring).
 
     Parameters
@@ -525,13 +558,14 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     free[:, :_N_POSE] = True
     if intrinsics == "free":
         free[:, _N_POSE:_N_POSE + _N_FREE_INTRINSICS] = True
-    _hold_gauge(free, cams0, int(np.argmax(np.bincount(cam_of, minlength=len(active)))))
+    if prior is None:
+        _hold_gauge(free, cams0, int(np.argmax(np.bincount(cam_of, minlength=len(active)))))
     before = _median_px(_cam_vectors(cams0), cams0, obs.points[use_pt], prob)
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):      # many small products: BLAS threads only contend
         cams1, X1, info, cov = adjust(cams0, obs.points[use_pt], prob, free=free, loss=loss, f_scale=f_scale,
-                                      max_iterations=max_iterations)
+                                      max_iterations=max_iterations, prior=prior)
     after = _median_px(_cam_vectors(cams1), cams1, X1, prob)
     if not (np.isfinite(info.cost) and info.cost <= info.initial_cost and np.isfinite(after)):
         raise InputError(f"the refine diverged (robust cost {info.initial_cost:.4g} -> {info.cost:.4g}, "

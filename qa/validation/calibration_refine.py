@@ -138,7 +138,7 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
     moved = [f"{n} ({d:.2f} deg, {m:.0f} mm)" for n, d, m in
              zip(group.names, ref.rotation_change_deg, ref.centre_change_mm) if d > max_move_deg or m > max_move_mm]
     if moved and not force:
-        raise InputError(f"cameras {', '.join(moved)} would move more than --max-move ({max_move_mm / 1000:g} m or "
+        raise InputError(f"camera{'s' if len(moved) > 1 else ''} {', '.join(moved)} would move more than --max-move ({max_move_mm / 1000:g} m or "
                          f"{max_move_deg:g} deg): the refine stops (--force writes it anyway); nothing written")
     notes: list[str] = []
     judge = others or chosen
