@@ -23,6 +23,9 @@ def add_parser(subparsers: "Subparsers") -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--trial", action="append", metavar="NAME",
                    help="check only this trial (repeatable; default: every trial with keypoints2d)")
+    p.add_argument("--keypoints", metavar="DIR",
+                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+                        "session's keypoints2d")
     p.add_argument("--min-confidence", type=number(lo=0, hi=1), default=0.5, metavar="C",
                    help="detections of the held-out camera scored: confidence at least C, 0..1 (default 0.5)")
     p.add_argument("--no-ablation", action="store_true", help="skip the camera ablation")
@@ -34,11 +37,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from sportspose.protocols.files import check_output_dir
-    from sportspose.protocols.session import load_session
+    from sportspose.qa.cli.keypoints_dir import session_from_args
     from sportspose.qa.validation.camera_check import ALL_TRIALS
     from sportspose.qa.validation.camera_report import check_session_cameras
 
-    session = load_session(args.session)
+    session = session_from_args(args, "check-cameras")
     out = check_output_dir(Path(args.out), session.inputs)
     check, ablation, files = check_session_cameras(session, out, trials=args.trial,
                                                    min_confidence=args.min_confidence,

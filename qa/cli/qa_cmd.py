@@ -36,6 +36,9 @@ def add_parser(subparsers):
                         "default: a rate mismatch is an error")
     p.add_argument("--keep-prefix", action="store_true",
                    help="keep subject prefixes of C3D labels ('Derrick:LASI'); default: strip them")
+    p.add_argument("--keypoints", metavar="DIR",
+                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+                        "session's keypoints2d")
     p.add_argument("--poses3d-dir", metavar="DIR",
                    help="where reconstructions of trials without poses3d go (default: OUT/poses3d)")
     p.add_argument("--max-lag", type=number(lo=1, hi=100_000, integer=True), default=10, metavar="FRAMES",
@@ -92,12 +95,13 @@ def print_result(result, *, stream=None):
 
 
 def run(args):
+    from sportspose.qa.cli.keypoints_dir import session_from_args
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
     thresholds = thresholds_from_args(args)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SyncWarning)  # printed below as notes
-        result = run_qa(args.session, args.out, thresholds=thresholds, progress=True, trials=args.trial,
+        result = run_qa(session_from_args(args, "qa"), args.out, thresholds=thresholds, progress=True, trials=args.trial,
                         resample_markers=args.resample, strip_prefix=not args.keep_prefix,
                         poses3d_dir=args.poses3d_dir, max_lag=args.max_lag,
                         camera_check=not args.no_camera_check)

@@ -7,6 +7,7 @@ from pathlib import Path
 from sportspose.pipeline.io.exports import EXPORTERS
 from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
 from sportspose.pipeline.reconstruction.triangulation import EXHAUSTIVE_MAX_CAMERAS, GENERATORS
+from sportspose.qa.cli.keypoints_dir import session_from_args
 from sportspose.qa.cli.options import number
 
 _D = ReconstructionParams()
@@ -26,6 +27,9 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
     p.add_argument("--out", required=True, metavar="DIR", help="output folder; DIR/<trial>/poses3d.npz is written")
     p.add_argument("--trial", action="append", metavar="NAME", default=None,
                    help="reconstruct only this trial (repeatable); default: every trial with keypoints2d")
+    p.add_argument("--keypoints", metavar="DIR",
+                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+                        "session's keypoints2d")
     p.add_argument("--method", choices=METHODS, default=_D.method,
                    help="'subsets' (paper), 'all' (weighted DLT of every camera that saw the joint), "
                         f"'best-subset' (per point the subset of least reprojection error); default {_D.method}")
@@ -100,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
     from sportspose.pipeline.reconstruction.reconstruct import reconstruct_session
 
     params = params_from_args(args)
-    written = reconstruct_session(args.session, args.out, trials=args.trial, params=params,
+    session = session_from_args(args, "reconstruct")
+    written = reconstruct_session(session, args.out, trials=args.trial, params=params,
                                   progress=not args.no_progress,
                                   log=lambda line: print(f"sportspose reconstruct: {line}", file=sys.stderr))
     from sportspose.pipeline.io.arrays import load_poses3d
