@@ -45,9 +45,14 @@ def test_trc_header_and_values(tmp_path, joints):
     data = rows[6:]
     assert len(data) == 12 and data[0][0] == "1" and float(data[1][1]) == pytest.approx(1 / 90, abs=1e-5)
     values = np.array([[float(v) if v else np.nan for v in r[2:]] for r in data]).reshape(12, 17, 3)
-    # OpenSim frame: Y up. World (x, y, z) -> (x, z, -y).
-    expected = np.stack([joints[..., 0], joints[..., 2], -joints[..., 1]], axis=-1)
+    # Pose2Sim's axes (its zup2yup), Y up: TRC (X, Y, Z) = world (y, z, x).
+    expected = np.stack([joints[..., 1], joints[..., 2], joints[..., 0]], axis=-1)
     np.testing.assert_allclose(values, expected, atol=1e-4, equal_nan=True)
+    assert rows[0][4] == "TRC (X, Y, Z) = world (y, z, x), Y up (Pose2Sim)"
+    export_trc(tmp_path / "r.trc", joints, fps=90.0, axes="rotate-x")       # the former default
+    r = np.array([[float(v) if v else np.nan for v in r[2:]] for r in _read_trc(tmp_path / "r.trc")[6:]])
+    expected = np.stack([joints[..., 0], joints[..., 2], -joints[..., 1]], axis=-1)
+    np.testing.assert_allclose(r.reshape(12, 17, 3), expected, atol=1e-4, equal_nan=True)
     export_trc(tmp_path / "w.trc", joints, fps=90.0, axes="world")
     w = np.array([[float(v) if v else np.nan for v in r[2:]] for r in _read_trc(tmp_path / "w.trc")[6:]])
     np.testing.assert_allclose(w.reshape(12, 17, 3), joints, atol=1e-4, equal_nan=True)

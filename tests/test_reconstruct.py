@@ -117,10 +117,17 @@ def test_joint_never_seen_by_two_cameras_is_nan_and_logged(small):
     kp[:, 1:, ankle, :2] = np.nan           # only camera 0 sees it
     kp[:, 1:, ankle, 2] = 0.0
     kp[10:22, :, JOINT_INDEX["nose"], :2] = np.nan    # a 12-frame gap for the nose
+    kp[40:43, 1:, JOINT_INDEX["right_wrist"], :2] = np.nan      # 3 frames by one camera, 2 by none
+    kp[43:45, :, JOINT_INDEX["right_wrist"], :2] = np.nan
     rec = reconstruct_trial(kp, small.rig, fps=small.fps)
     assert np.isnan(rec.joints[:, ankle]).all() and (rec.subsets[:, ankle] == 0).all()
-    assert f"left_ankle: {kp.shape[0]} frames seen by fewer than 2 cameras" in rec.log
-    assert "nose: 12 frames seen by fewer than 2 cameras" in rec.log
+    by_one = int((np.isfinite(kp[:, 0, ankle, :2]).all(-1) & (kp[:, 0, ankle, 2] > 0)).sum())   # the detector's own misses
+    assert 0 < kp.shape[0] - by_one < 5
+    assert f"left_ankle: {by_one} frames seen by only 1 camera, {kp.shape[0] - by_one} frames by no camera" in rec.log
+    assert "nose: 12 frames seen by no camera" in rec.log
+    assert "right_wrist: 3 frames seen by only 1 camera, 2 frames by no camera" in rec.log
+    three = reconstruct_trial(kp, small.rig, fps=small.fps, params=ReconstructionParams(min_cameras=3))
+    assert "right_wrist: 3 frames seen by only 1 to 2 cameras, 2 frames by no camera" in three.log
     assert any(line.startswith("nose: 1 gaps (12 frames) longer than max_gap_frames=10") for line in rec.log)
     assert np.isnan(rec.joints[10:22, JOINT_INDEX["nose"]]).all()
     # Missing frames at the ends are no interior gap, whatever their length.

@@ -1,8 +1,13 @@
 """Exports of 3D joints: C3D (ezc3d), TRC (OpenSim) and CSV. All writes are atomic.
 
 Joints are COCO-17 in mm, world frame Z up. C3D and CSV keep the world frame;
-TRC is for OpenSim, whose frame is Y up, so by default it is rotated about X
-(world (x, y, z) -> OpenSim (x, z, -y)); ``axes="world"`` keeps the world frame.
+TRC is for OpenSim, whose frame is Y up. By default it follows Pose2Sim
+(``zup2yup`` in its triangulation: TRC (X, Y, Z) = world (y, z, x), a cyclic
+permutation and so a proper rotation), so that a TRC of ours and one of
+Pose2Sim's from the same Z-up world agree; ``axes="rotate-x"`` is the former
+mapping, a rotation about X (TRC (X, Y, Z) = world (x, z, -y)), and
+``axes="world"`` keeps the world frame. The mapping is named in the header's
+first line.
 Missing samples: C3D marks them invalid (residual -1); TRC writes ``NaN``
 (OpenSim's TRCFileAdapter parses each field with ``std::stod``, which reads
 NaN, and its marker tracking skips NaN markers; empty fields are not safe
@@ -23,10 +28,18 @@ from sportspose.protocols.errors import check_shape
 from sportspose.protocols.files import StrPath, atomic_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
 
-# World Z-up -> OpenSim Y-up, a proper rotation (det +1): x' = x, y' = z, z' = -y.
-_TO_OPENSIM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-TRC_AXES = ("opensim", "world")
-TrcAxes = Literal["opensim", "world"]
+# World Z-up -> TRC axes, each a proper rotation (det +1): TRC (X, Y, Z) = world (...).
+_TRC_ROTATIONS = {
+    "pose2sim": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),     # (y, z, x), Y up
+    "rotate-x": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]),    # (x, z, -y), Y up
+    "world": np.eye(3),                                                            # (x, y, z), Z up
+}
+TRC_AXES = ("pose2sim", "rotate-x", "world")
+TrcAxes = Literal["pose2sim", "rotate-x", "world"]
+# Each mapping as the TRC header names it.
+TRC_AXES_LABELS = {"pose2sim": "TRC (X, Y, Z) = world (y, z, x), Y up (Pose2Sim)",
+                   "rotate-x": "TRC (X, Y, Z) = world (x, z, -y), Y up",
+                   "world": "TRC (X, Y, Z) = world (x, y, z), Z up"}
 
 
 def _check(joints: ArrayLike, fps: float) -> NDArray[np.float64]:
@@ -88,22 +101,24 @@ def _fmt(v: float, missing: str = "") -> str:
     return missing if not np.isfinite(v) else f"{v:.4f}"
 
 
-def export_trc(path: StrPath, joints: ArrayLike, *, fps: float, axes: TrcAxes = "opensim",
+def export_trc(path: StrPath, joints: ArrayLike, *, fps: float, axes: TrcAxes = "pose2sim",
                labels: Sequence[str] = JOINT_NAMES) -> None:
     """Write joints (n_frames, 17, 3) mm to an OpenSim TRC file (tab separated, Units mm).
 
-    Header: ``PathFileType 4 (X/Y/Z) <name>``; ``DataRate CameraRate NumFrames
+    Header: ``PathFileType 4 (X/Y/Z) <name> <axes label>``; ``DataRate CameraRate NumFrames
     NumMarkers Units OrigDataRate OrigDataStartFrame OrigNumFrames``; then
     ``Frame# Time <marker>...`` and ``X1 Y1 Z1 ...``; a blank line; then one
     row per frame, frames counting from 1. Missing values are written ``NaN``
-    (see the module docstring for why not empty fields).
+    (see the module docstring for why not empty fields). ``axes``: one of
+    :data:`TRC_AXES` (module docstring); the header's first line names it as
+    :data:`TRC_AXES_LABELS` does (OpenSim keeps that line as free text).
     """
     joints = _check(joints, fps)
     if axes not in TRC_AXES:
         raise ValueError(f"axes is {axes!r} but expected one of {', '.join(TRC_AXES)}")
-    data = joints @ _TO_OPENSIM.T if axes == "opensim" else joints
+    data = joints @ _TRC_ROTATIONS[axes].T
     n_frames = joints.shape[0]
-    lines = [f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}",
+    lines = [f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}\t{TRC_AXES_LABELS[axes]}",
              "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
              f"{fps:.2f}\t{fps:.2f}\t{n_frames}\t{N_JOINTS}\tmm\t{fps:.2f}\t1\t{n_frames}",
              "Frame#\tTime\t" + "\t".join(f"{name}\t\t" for name in labels).rstrip("\t"),
@@ -135,9 +150,13 @@ class _Exporter(Protocol):
 EXPORTERS: dict[str, _Exporter] = {"c3d": export_c3d, "trc": export_trc, "csv": export_csv}
 
 
-def export_poses(path: StrPath, joints: ArrayLike, *, fps: float, format: str | None = None) -> None:
-    """Write joints in the format given (or named by the suffix): c3d, trc or csv."""
+def export_poses(path: StrPath, joints: ArrayLike, *, fps: float, format: str | None = None,
+                 trc_axes: TrcAxes = "pose2sim") -> None:
+    """Write joints in the format given (or named by the suffix): c3d, trc (in ``trc_axes``) or csv."""
     fmt = (format or Path(path).suffix.lstrip(".")).lower()
     if fmt not in EXPORTERS:
         raise ValueError(f"export format {fmt!r} is not one of {', '.join(EXPORTERS)}")
-    EXPORTERS[fmt](path, joints, fps=fps)
+    if fmt == "trc":
+        export_trc(path, joints, fps=fps, axes=trc_axes)
+    else:
+        EXPORTERS[fmt](path, joints, fps=fps)

@@ -626,10 +626,16 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
         bar.update(sl.stop - sl.start)
 
     bar.set_postfix_str("smoothing")
+    # Frames no camera saw (out of view, occluded everywhere) are told apart from those too few saw.
+    unseen = (n_seen == 0).sum(axis=0)
+    too_few = ((n_seen > 0) & (n_seen < params.min_cameras)).sum(axis=0)
+    some = "only 1 camera" if params.min_cameras == 2 else f"only 1 to {params.min_cameras - 1} cameras"
     for j in range(N_JOINTS):  # findings only, 17 short messages
-        few = int((n_seen[:, j] < params.min_cameras).sum())
-        if few:
-            log.append(f"{JOINT_NAMES[j]}: {few} frames seen by fewer than {params.min_cameras} cameras")
+        parts = ([f"{too_few[j]} frames seen by {some}"] if too_few[j] else []) + \
+                ([f"{unseen[j]} frames by no camera" if too_few[j] else f"{unseen[j]} frames seen by no camera"]
+                 if unseen[j] else [])
+        if parts:
+            log.append(f"{JOINT_NAMES[j]}: {', '.join(parts)}")
     joints = smooth_points(unsmoothed, fps, params, log)
     return Reconstruction(joints=joints, subsets=bits, reprojection_error=err, n_views=n_views, n_seen=n_seen,
                           unsmoothed=unsmoothed, cameras=tuple(cameras.names), fps=float(fps),

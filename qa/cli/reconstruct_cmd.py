@@ -4,7 +4,7 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-from sportspose.pipeline.io.exports import EXPORTERS
+from sportspose.pipeline.io.exports import EXPORTERS, TRC_AXES
 from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
 from sportspose.pipeline.reconstruction.triangulation import EXHAUSTIVE_MAX_CAMERAS, GENERATORS
 from sportspose.qa.cli.keypoints_dir import session_from_args
@@ -85,7 +85,10 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
                    help=f"path cost in mm per kept camera a subset leaves out (distance+reprojection); default {_D.missing_view_cost}")
     p.add_argument("--export", action="append", choices=sorted(EXPORTERS), default=[],
                    help="also write DIR/<trial>/poses3d.<fmt> (C3D and CSV in the world frame, mm; TRC for "
-                        "OpenSim, Y up, mm); repeatable")
+                        "OpenSim, mm, axes as --trc-axes); repeatable")
+    p.add_argument("--trc-axes", choices=TRC_AXES, default="pose2sim",
+                   help="TRC axes: 'pose2sim' TRC (X, Y, Z) = world (y, z, x), Y up, as Pose2Sim writes; "
+                        "'rotate-x' (x, z, -y), Y up; 'world' (x, y, z), Z up; default pose2sim")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -109,10 +112,15 @@ def run(args: argparse.Namespace) -> int:
                                   progress=not args.no_progress,
                                   log=lambda line: print(f"sportspose reconstruct: {line}", file=sys.stderr))
     from sportspose.pipeline.io.arrays import load_poses3d
-    for path in written.values():
+    from sportspose.pipeline.reconstruction.summary import trial_summary
+    for trial, path in written.items():
+        poses = load_poses3d(path)
+        x = poses.extras
+        print(trial_summary(trial, poses.joints, x["reprojection_error"], x["subsets"],
+                            [str(c) for c in x["cameras"]]))
         for fmt in args.export:
-            poses = load_poses3d(path)
             assert poses.fps is not None        # reconstruct_session writes the session's rate
-            export_poses(Path(path).with_suffix(f".{fmt}"), poses.joints, fps=poses.fps, format=fmt)
+            export_poses(Path(path).with_suffix(f".{fmt}"), poses.joints, fps=poses.fps, format=fmt,
+                         trc_axes=args.trc_axes)
         print(path)
     return 0
