@@ -116,6 +116,8 @@ def test_cli_stops_a_camera_that_would_move_too_far_unless_forced(real, tmp_path
     (["--trial", "nope"], "no trial named 'nope'"),
     (["--max-move", "0", "5"], "--max-move"),
     (["--intrinsics", "loose"], "--intrinsics"),
+    (["--prior", "0", "5"], "--prior is 0 5 but expected both SDs positive, or 0 0 for no prior"),
+    (["--prior", "nan", "5"], "--prior"),
 ])
 def test_cli_bad_options_exit_2_in_one_line(real, tmp_path, capsys, extra, message):
     cams, kp = real
@@ -175,3 +177,17 @@ def test_qa_runs_on_a_session_whose_calibration_is_the_refined_file(tmp_path):
         total[folder.name] = table.loc["Total", "mean_error_mm"]
     # the marker system's frame survives the refine, and the bumped camera's harm is undone
     assert abs(total["fixed"] - total["s"]) < 0.5 * abs(total["bad"] - total["s"])
+
+
+def test_cli_without_a_prior_is_the_plain_adjustment(real, tmp_path):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp)
+    outs = {}
+    for prior in (("0", "0"), ("0.25", "10")):
+        out = tmp_path / f"r{prior[0]}.toml"
+        assert main(["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(out),
+                     "--prior", *prior]) == 0
+        outs[prior[0]] = pd.read_csv(tmp_path / f"r{prior[0]}_refine.csv")
+        assert CameraGroup.from_toml(out).metadata["refined"]["prior_deg_mm"] == ([] if prior[0] == "0" else [0.25, 10.0])
+    # the prior holds the cameras closer to the calibration: they move less
+    assert (outs["0.25"]["centre_change_mm"] < outs["0"]["centre_change_mm"]).all()

@@ -8,12 +8,23 @@ as the reconstruction estimates it), and a robust loss of those whitened
 residuals (Cauchy at :data:`F_SCALE` sigma by default) keeps the detector's
 strays (a swapped limb, the other person) from pulling the cameras.
 
+People fill a small part of each view, so a camera turned by an angle a
+and one moved sideways by a x its distance to them see nearly the same
+pixels: the keypoints pin the sum of the two well and their split poorly, and
+a detector's constant offsets per camera and joint (9 px in the synthetic
+lab, fitted to OpenPose) are absorbed there. A pose prior holds that split:
+each camera's turn and centre move from the calibration refined are costed
+as Gaussian, SD :data:`PRIOR_DEG` (0.25 deg) and :data:`PRIOR_MM` (10 mm)
+by default; the keypoints outweigh it wherever they do pin a change (a
+camera bumped by 1 deg is recovered to < 0.1 deg). ``prior=None`` is the
+plain adjustment, its gauge held by one camera's pose and one translation
+coordinate of another (the scale).
+
 The adjustment is Levenberg-Marquardt on the normal equations with the points
 eliminated (Schur complement: a 3 x 3 block per point, so a step costs one
 dense solve in the cameras' parameters), the robust loss by iterative
-re-weighting. Its gauge (where the world is, how it is turned and how large
-it is) is free but for one camera held, and nothing in the footage fixes the
-scale; so the result is mapped back into the original calibration's gauge by
+re-weighting. Nothing in the footage fixes the world frame or the scale
+(the prior holds them only softly); so the result is mapped back into the original calibration's gauge by
 the similarity (rotation, translation, scale; Umeyama 1991) that best aligns
 the refined camera centres to the original ones: the world frame and the
 scale stay the original's (the marker system's, for QA), and what the
@@ -27,7 +38,7 @@ or detections covering less than a quarter of the image).
 """
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, TypeAlias
+from typing import TYPE_CHECKING, Literal, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +49,9 @@ from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import Camera
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix, rodrigues_with_jacobian
 from sportspose.protocols.errors import InputError, check_choice
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.reconstruction.params import ReconstructionParams
 
 _F = NDArray[np.float64]
 _I = NDArray[np.intp]
@@ -427,7 +441,7 @@ class _Observations:
 
 
 def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min_confidence: float = 0.0,
-           params: object | None = None) -> _Observations:
+           params: "ReconstructionParams | None" = None) -> _Observations:
     """Each trial reconstructed (the default method: its noise and the initial joints), its detections gathered.
 
     A joint-frame takes part when the reconstruction placed it (before
@@ -442,7 +456,7 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
     used: list[str] = []
     warnings: list[str] = []
     n_points = 0
-    rparams = params if isinstance(params, ReconstructionParams) else ReconstructionParams()
+    rparams = params or ReconstructionParams()
     for name, keypoints, names in trials:
         kp = np.asarray(keypoints, dtype=float)
         sub = group.subset(names, source=name)
@@ -483,7 +497,7 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
 def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float,
                       intrinsics: Intrinsics = "held", loss: RobustLoss = "cauchy", f_scale: float = F_SCALE,
                       min_confidence: float = 0.0, max_iterations: int = MAX_ITERATIONS,
-                      params: object | None = None,
+                      params: "ReconstructionParams | None" = None,
                       prior: tuple[float, float] | None = (PRIOR_DEG, PRIOR_MM)) -> Refinement:
     """Refine a rig's extrinsics (and optionally intrinsics) from trials' 2D keypoints (module docstring).
 
@@ -504,6 +518,8 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     max_iterations : int
     params : ReconstructionParams, optional
         Of the initial reconstructions.
+    prior : (float, float) or None
+        SD of each camera's turn (deg) and centre move (mm) from ``group`` (module docstring).
 
     Returns
     -------

@@ -33,6 +33,10 @@ def add_parser(sub: "Subparsers") -> None:
                    metavar=("M", "DEG"),
                    help="a camera whose centre would move more than M metres or which would turn more than DEG "
                         "degrees stops the refine (default 0.3 5)")
+    r.add_argument("--prior", type=number(lo=0, hi=1e6), nargs=2, default=(0.25, 10.0), metavar=("DEG", "MM"),
+                   help="how far each camera is expected to be from the calibration: SD of its turn (deg) and of "
+                        "its centre's move (mm), a prior that holds what the keypoints cannot pin (turning "
+                        "against sideways travel); default 0.25 10; 0 0: none (a plain adjustment)")
     r.add_argument("--force", action="store_true", help="write the result even beyond --max-move")
     r.set_defaults(func=run)
 
@@ -50,8 +54,13 @@ def run(args: argparse.Namespace) -> int:
     session = load_session(args.session)
     for path in (args.out, refine_csv_path(args.out)):
         check_output_dir(path, session.inputs, what="--out")
+    if (args.prior[0] == 0) != (args.prior[1] == 0):
+        raise InputError(f"--prior is {args.prior[0]:g} {args.prior[1]:g} but expected both SDs positive, or 0 0 "
+                         "for no prior")
+    prior = None if args.prior[0] == 0 else (args.prior[0], args.prior[1])
     outcome = refine_session(session, args.out, trials=args.trial, intrinsics=args.intrinsics,
-                             max_move_mm=args.max_move[0] * 1000.0, max_move_deg=args.max_move[1], force=args.force)
+                             max_move_mm=args.max_move[0] * 1000.0, max_move_deg=args.max_move[1], force=args.force,
+                             prior=prior)
     ref = outcome.refinement
     for line in ref.warnings:
         print(f"warning: {line}")

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from sportspose.pipeline.calibration.refine_extrinsics import PRIOR_DEG, PRIOR_MM
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import write_text_atomic
 
@@ -98,7 +99,8 @@ def heldout_means(group: "CameraGroup", trials: Sequence[tuple[str, Any, Sequenc
 
 def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence[str] | None = None,
                    intrinsics: "Intrinsics" = "held", max_move_mm: float = MAX_MOVE_MM,
-                   max_move_deg: float = MAX_MOVE_DEG, force: bool = False) -> RefineOutcome:
+                   max_move_deg: float = MAX_MOVE_DEG, force: bool = False,
+                   prior: tuple[float, float] | None = (PRIOR_DEG, PRIOR_MM)) -> RefineOutcome:
     """Refine the session's calibration on its trials and write FILE and its ``_refine.csv``.
 
     Parameters
@@ -113,6 +115,8 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
         A camera whose centre would move farther, or which would turn more,
         stops the refine (InputError naming it) unless ``force``.
     force : bool
+    prior : (float, float) or None
+        SD of each camera's turn (deg) and centre move (mm) from the calibration; None: no prior.
 
     Returns
     -------
@@ -134,7 +138,7 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
                 raise InputError(f"{session.source}: trial {name} gives no keypoints2d to refine on")
     chosen = [t for t in every if not trials or t[0] in trials]
     others = [t for t in every if trials and t[0] not in trials]
-    ref = refine_extrinsics(group, chosen, fps=session.fps, intrinsics=intrinsics)
+    ref = refine_extrinsics(group, chosen, fps=session.fps, intrinsics=intrinsics, prior=prior)
     moved = [f"{n} ({d:.2f} deg, {m:.0f} mm)" for n, d, m in
              zip(group.names, ref.rotation_change_deg, ref.centre_change_mm) if d > max_move_deg or m > max_move_mm]
     if moved and not force:
@@ -144,6 +148,10 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
     judge = others or chosen
     before = heldout_means(group, judge, fps=session.fps, notes=notes)
     after = heldout_means(ref.cameras, judge, fps=session.fps)
+    b, a = np.nanmean(list(before.values())), np.nanmean(list(after.values()))
+    if others and np.isfinite(a) and a >= b:
+        notes.append(f"the refined calibration fits {', '.join(t[0] for t in others)} no better than the original "
+                     f"(held-out {b:.1f} -> {a:.1f} px, mean over the cameras): keep the original")
     table = pd.DataFrame({"camera": list(group.names), "rotation_change_deg": ref.rotation_change_deg,
                           "centre_change_mm": ref.centre_change_mm,
                           "heldout_before_px": [before[n] for n in group.names],
@@ -156,6 +164,7 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
         "cameras_fixed": list(ref.fixed), "median_before_px": round(ref.median_before_px, 4),
         "median_after_px": round(ref.median_after_px, 4),
         "noise_px": {k: round(v, 4) for k, v in ref.noise_px.items()},
+        "prior_deg_mm": list(prior) if prior is not None else [],
         "alignment_scale": round(sim.scale, 8), "alignment_rotation_deg": round(sim.angle_deg, 6),
         "alignment_translation_mm": [round(float(v), 4) for v in sim.translation]}
     refined = CameraGroup(refined.cameras, meta)
