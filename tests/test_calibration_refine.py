@@ -35,9 +35,9 @@ def _spread(group):
 
 
 @pytest.mark.parametrize(("train", "held", "ratio"), [
-    # P1 held out: the target (at most 0.55x the QTM calibration's held-out error); measured 0.27x
+    # P1 held out: the target (at most 0.55x the QTM calibration's held-out error); measured 0.27x (23.9 -> 6.4 px)
     (("static", "P2"), "P1", 0.55),
-    # P2 held out: 0.64x measured (P2's own in-sample floor with the intrinsics held is 0.56x): the target is not met
+    # P2 held out: 0.62x measured (27.3 -> 17.0 px; P2's own in-sample floor, intrinsics held, is 0.56x): not met
     (("static", "P1"), "P2", 0.66),
 ])
 def test_real_trial_held_out_from_the_refine(real, train, held, ratio):
