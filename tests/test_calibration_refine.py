@@ -191,3 +191,18 @@ def test_cli_without_a_prior_is_the_plain_adjustment(real, tmp_path):
         assert CameraGroup.from_toml(out).metadata["refined"]["prior_deg_mm"] == ([] if prior[0] == "0" else [0.25, 10.0])
     # the prior holds the cameras closer to the calibration: they move less
     assert (outs["0.25"]["centre_change_mm"] < outs["0"]["centre_change_mm"]).all()
+
+
+def test_cli_reads_detect_output_with_keypoints_dir(real, tmp_path):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp)
+    detected = tmp_path / "detected"
+    for t in ("static", "P1"):                                          # P2 read from the session, and named
+        (detected / t).mkdir(parents=True)
+        shutil.copyfile(session / t / "keypoints2d.npz", detected / t / "keypoints2d.npz")
+    out = tmp_path / "a.toml"
+    assert main(["calibration", "refine", str(session), "--keypoints", str(detected), "--trial", "static",
+                 "--trial", "P1", "--out", str(out)]) == 0
+    plain = tmp_path / "b.toml"
+    assert main(["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(plain)]) == 0
+    assert out.read_bytes() == plain.read_bytes()

@@ -26,6 +26,9 @@ def add_parser(sub: "Subparsers") -> None:
     r.add_argument("--trial", action="append", metavar="NAME",
                    help="refine on this trial (repeatable; default every trial with keypoints2d); the others "
                         "judge the result")
+    r.add_argument("--keypoints", metavar="DIR",
+                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+                        "session's keypoints2d")
     r.add_argument("--intrinsics", choices=("held", "free"), default="held",
                    help="held (default): only the extrinsics move; free: also each camera's focal lengths, "
                         "principal point, k1 and k2 (warned where the keypoints cannot pin them)")
@@ -46,12 +49,12 @@ def run(args: argparse.Namespace) -> int:
 
     from sportspose.protocols.errors import InputError
     from sportspose.protocols.files import check_output_dir
-    from sportspose.protocols.session import load_session
+    from sportspose.qa.cli.keypoints_dir import session_from_args
     from sportspose.qa.validation.calibration_refine import refine_csv_path, refine_session
 
     if not args.out.name.endswith(".toml"):
         raise InputError(f"--out is {args.out} but calibration files are written as .toml")
-    session = load_session(args.session)
+    session = session_from_args(args, "calibration refine")
     for path in (args.out, refine_csv_path(args.out)):
         check_output_dir(path, session.inputs, what="--out")
     if (args.prior[0] == 0) != (args.prior[1] == 0):
