@@ -309,6 +309,14 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
     prob : _Problem
     free : ndarray of bool, shape (n_cams, 12)
         Camera columns adjusted (rvec, t, fx, fy, cx, cy, k1, k2).
+    loss, f_scale : str, float
+        Robust loss of the whitened residual length and where it turns from quadratic.
+    max_iterations : int
+    ftol : float
+        Stop when the cost falls by less than this fraction in one iteration (or 10 ftol over 5).
+    prior : (float, float), optional
+        SD of each camera's turn (deg) and centre move (mm) from ``cameras`` as given: a Gaussian
+        prior added to the cost (:func:`_prior`).
 
     Returns
     -------
