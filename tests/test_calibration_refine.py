@@ -206,3 +206,12 @@ def test_cli_reads_detect_output_with_keypoints_dir(real, tmp_path):
     plain = tmp_path / "b.toml"
     assert main(["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(plain)]) == 0
     assert out.read_bytes() == plain.read_bytes()
+
+
+def test_cli_keypoints_of_a_camera_the_calibration_lacks_exit_2_naming_it(real, tmp_path, capsys):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp)
+    save_keypoints2d(session / "P1" / "keypoints2d.npz", kp["P1"], ("cam_01", "cam_02", "cam_03", "cam_09"), fps=FPS)
+    assert main(["calibration", "refine", str(session), "--out", str(tmp_path / "o.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "cameras cam_09 are not in the calibration" in err and "P1" in err and "Traceback" not in err

@@ -143,3 +143,16 @@ def test_a_calibration_that_puts_the_joints_behind_a_camera_is_refused(scene):
     flipped = _turned(rig, 2, 180.0, axis=(0.0, 1.0, 0.0))               # camera 3 faces away from the people
     with pytest.raises(InputError, match="behind a camera"):
         refine_extrinsics(flipped, [("t", kp, rig.names)], fps=FPS)
+
+
+def test_a_camera_that_sees_too_little_is_named_and_kept(scene):
+    rig5 = make_rig(seed=1, n_cams=5)
+    rng = np.random.default_rng(6)
+    kp = _keypoints(rig5, scene[1][0], rng)
+    kp[:, 4] = np.nan                                                    # cam_05 sees 2 frames x 5 joints
+    kp[:, 4, :, 2] = 0.0
+    kp[:2, 4, :5] = _keypoints(rig5, scene[1][0][:2], rng)[:, 4, :5]
+    ref = refine_extrinsics(rig5, [("t", kp, rig5.names)], fps=FPS)
+    assert ref.fixed == ("cam_05",)
+    assert any(w.startswith("camera cam_05 sees 10 joint-frames that another camera sees too") for w in ref.warnings)
+    assert np.array_equal(ref.cameras["cam_05"].rotation, rig5["cam_05"].rotation)
