@@ -30,8 +30,7 @@ def test_summary_of_a_known_trial():
 def test_summary_without_missing_joints_names_the_worst_only_when_any():
     joints = np.zeros((4, 17, 3))
     line = trial_summary("t", joints, np.ones((4, 17)), np.full((4, 17), 0b11), ["a", "b"])
-    assert line == "t: 4 frames, 0.0 % of joint-frames missing, median residual 1.00 px, " \
-                   "cameras used most a (100.0 %), least a (100.0 %)"
+    assert line == "t: 4 frames, 0.0 % of joint-frames missing, median residual 1.00 px, every camera used in 100.0 %"
     joints[0, 16] = np.nan
     line = trial_summary("t", joints, np.ones((4, 17)), np.full((4, 17), 0b11), ["a", "b"])
     assert "1.5 % of joint-frames missing (most: right_ankle 25.0 %)" in line

@@ -29,7 +29,8 @@ def trial_summary(name: str, joints: ArrayLike, reprojection_error: ArrayLike, s
     str
         E.g. ``tennis_01: 150 frames, 0.4 % of joint-frames missing (most: left_ear 2.7 %), median
         residual 2.31 px, cameras used most cam_03 (99.9 %), least cam_07 (70.1 %)``; shares of
-        cameras are of the joint-frames reconstructed.
+        cameras are of the joint-frames reconstructed (``every camera used in 100.0 %`` where
+        they do not differ).
     """
     joints = np.asarray(joints, dtype=float)
     missing = ~np.isfinite(joints).all(axis=-1)                      # (n_frames, 17)
@@ -50,6 +51,9 @@ def trial_summary(name: str, joints: ArrayLike, reprojection_error: ArrayLike, s
         used = (bits[:, None] >> np.arange(len(cameras))) & 1                  # (points, cameras)
         pct = used.mean(axis=0) * 100.0
         most, least = int(np.argmax(pct)), int(np.argmin(pct))
-        parts.append(f"cameras used most {cameras[most]} ({pct[most]:.1f} %), "
-                     f"least {cameras[least]} ({pct[least]:.1f} %)")
+        if f"{pct[most]:.1f}" == f"{pct[least]:.1f}":           # no camera to single out
+            parts.append(f"every camera used in {pct[most]:.1f} %")
+        else:
+            parts.append(f"cameras used most {cameras[most]} ({pct[most]:.1f} %), "
+                         f"least {cameras[least]} ({pct[least]:.1f} %)")
     return ", ".join(parts)
