@@ -18,6 +18,7 @@ def sandbox(tmp_path):
     (tmp_path / "scripts" / "test.sh").write_text('echo "tests ran with CI=$CI $*"\n')
     (tmp_path / "scripts" / "typecheck.sh").write_text('echo "types checked"\n')
     (tmp_path / "scripts" / "lint.sh").write_text('echo "linted"\n')
+    (tmp_path / "scripts" / "docs.sh").write_text('echo "docs built"\n')
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     for tool in ("bash", "dirname"):
@@ -65,7 +66,8 @@ def test_ci_runs_the_tests_with_ci_set_once_chromium_is_there(sandbox):
                               f"{shutil.which('chmod')} +x {bin_dir / 'chromium'}")
     proc = _run(root, bin_dir)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split("\n")[:3] == ["tests ran with CI=true -q", "types checked", "linted"]   # arguments pass through
+    assert proc.stdout.split("\n")[:4] == ["tests ran with CI=true -q", "types checked", "linted",   # arguments pass
+                                          "docs built"]                                               # through
     assert (root / "log").read_text().count("installed") == 2             # update, then install
     assert os.access(bin_dir / "chromium", os.X_OK)
 
@@ -102,12 +104,13 @@ def test_setup_installs_every_package_from_the_constraints_file(tmp_path, extras
     assert bool(unpinned) == bool(extras)
 
 
-def test_the_constraints_file_pins_every_runtime_and_test_dependency():
+def test_the_constraints_file_pins_every_runtime_test_and_docs_dependency():
     import re
     import tomllib
     root = Path(__file__).resolve().parents[1]
     project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
-    wanted = project["dependencies"] + project["optional-dependencies"]["test"]
+    extras = project["optional-dependencies"]
+    wanted = project["dependencies"] + extras["test"] + extras["docs"]
     pinned = {re.match(r"[A-Za-z0-9_.\-]+", line)[0].lower().replace("_", "-")
               for line in (root / "constraints.txt").read_text().splitlines() if "==" in line}
     names = {re.match(r"[A-Za-z0-9_.\-]+", spec)[0].lower().replace("_", "-") for spec in wanted}
