@@ -8,7 +8,7 @@ theme:
 strict: true
 validation:
   nav:
-    omitted_files: warn
+    omitted_files: info          # a page not in the nav below is still built (and linked from the pages)
     not_found: warn
   links:
     not_found: warn
