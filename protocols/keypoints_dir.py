@@ -30,7 +30,7 @@ def with_keypoints_dir(session: Session, directory: StrPath) -> tuple[Session, l
         from it; the other trials keep the session's own keypoints2d (if any).
     notes : list of str
         One line per trial not found in ``directory``, saying what it reads
-        instead (the session's keypoints2d, or none: not reconstructed).
+        instead (the session's keypoints2d, or none: left out).
 
     Raises
     ------
@@ -51,7 +51,7 @@ def with_keypoints_dir(session: Session, directory: StrPath) -> tuple[Session, l
         elif t.keypoints2d is not None:
             notes.append(f"{t.name}: no {path}; the session's keypoints2d ({t.keypoints2d}) is read")
         elif t.poses3d is None:
-            notes.append(f"{t.name}: no {path} and no keypoints2d in the session; not reconstructed")
+            notes.append(f"{t.name}: no {path} and no keypoints2d in the session; left out")
     if not found:
         names = ", ".join(t.name for t in session.trials)
         raise InputError(f"--keypoints {directory}: holds no <trial>/{KEYPOINTS_FILE} for any trial of "

@@ -53,8 +53,8 @@ def test_reconstruct_reads_detect_output(two_step, tmp_path, capsys):
     code, _, _ = run_cli(["reconstruct", original, "--trial", "tennis_01", "--out", tmp_path / "c",
                           "--no-progress"], capsys)
     assert code == 0
-    with np.load(tmp_path / "b" / "tennis_01" / "poses3d.npz") as b, \
-            np.load(tmp_path / "c" / "tennis_01" / "poses3d.npz") as c:
+    with np.load(tmp_path / "b" / "tennis_01" / "poses3d.npz", allow_pickle=False) as b, \
+            np.load(tmp_path / "c" / "tennis_01" / "poses3d.npz", allow_pickle=False) as c:
         assert np.isfinite(b["joints"]).mean() > 0.9
         np.testing.assert_array_equal(b["joints"], c["joints"])
 
@@ -67,7 +67,7 @@ def test_trials_not_in_the_folder_are_named(two_step, tmp_path):
     s, notes = with_keypoints_dir(load_session(session), partial)
     assert s.trial("tennis_01").keypoints2d == (partial / "tennis_01" / "keypoints2d.npz").resolve()
     assert s.trial("static_01").keypoints2d is None
-    assert len(notes) == 6 and all("not reconstructed" in n for n in notes)
+    assert len(notes) == 6 and all(n.endswith("; left out") for n in notes)
     assert any(n.startswith("static_01: ") for n in notes)
     s, notes = with_keypoints_dir(load_session(original), partial)        # the session's own keypoints2d stay
     assert s.trial("static_01").keypoints2d == load_session(original).trial("static_01").keypoints2d
