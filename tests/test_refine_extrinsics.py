@@ -31,10 +31,10 @@ def _keypoints(rig, joints, rng, *, sigma=1.0, outliers=0.0, confidence=0.9):
 
 @pytest.fixture(scope="module")
 def scene():
-    """A 4-camera rig and two 100-frame trials of true joints (tennis, jump)."""
+    """A 4-camera rig and three 100-frame trials of true joints (tennis, jump, soccer)."""
     rig = make_rig(seed=1, n_cams=4)
     joints = [synth_trial(act, seed=i, n_frames=100, rig=rig, fps=FPS).keypoints3d
-              for i, act in enumerate(("tennis", "jump"))]
+              for i, act in enumerate(("tennis", "jump", "soccer"))]
     return rig, joints
 
 
@@ -84,7 +84,9 @@ def test_a_turned_camera_is_recovered_and_the_others_stay(scene):
     spread = lambda g: np.linalg.norm(g.centers - g.centers.mean(axis=0), axis=1).mean()  # noqa: E731
     assert spread(ref.cameras) / spread(bad) == pytest.approx(1.0, abs=0.005)
     assert ref.median_after_px < ref.median_before_px
-    assert set(ref.noise_px) == {"t0", "t1"} and ref.refined == rig.names and ref.fixed == ()
+    assert set(ref.noise_px) == {"t0", "t1", "t2"} and ref.refined == rig.names and ref.fixed == ()
+    # each trial's noise re-estimated on the refined rig: the detections' 1 px per axis, not the bumped camera's
+    assert all(0.7 < v < 1.5 for v in ref.noise_px.values())
     assert not ref.warnings
 
 
@@ -156,3 +158,16 @@ def test_a_camera_that_sees_too_little_is_named_and_kept(scene):
     assert ref.fixed == ("cam_05",)
     assert any(w.startswith("camera cam_05 sees 10 joint-frames that another camera sees too") for w in ref.warnings)
     assert np.array_equal(ref.cameras["cam_05"].rotation, rig5["cam_05"].rotation)
+
+
+@pytest.mark.parametrize("degrees", [3.0, 8.0])
+def test_a_camera_knocked_by_several_degrees_comes_back(scene, degrees):
+    """The first noise estimate is inflated by the knocked camera (tens of px); re-estimated on the refined rig
+    the detections' own noise lets the keypoints outweigh the pose prior."""
+    rig, joints = scene
+    rng = np.random.default_rng(7)
+    trials = [(f"t{i}", _keypoints(rig, j, rng, sigma=2.0, outliers=0.02), rig.names) for i, j in enumerate(joints)]
+    ref = refine_extrinsics(_turned(rig, 1, degrees), trials, fps=FPS)
+    errors = [_angle(a.R, b.R) for a, b in zip(ref.cameras, rig)]
+    assert max(errors) < 0.15, errors
+    assert ref.rotation_change_deg[1] == pytest.approx(degrees, abs=0.15)

@@ -36,6 +36,7 @@ a warning names a camera whose detections cannot pin them (a standard error
 of the focal length above 1 %, of the principal point above 1 % of the image,
 or detections covering less than a quarter of the image).
 """
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, TypeAlias
@@ -66,6 +67,8 @@ F_SCALE = 2.0               # whitened residual (in sigma) where the robust loss
 MIN_TRIAL_POINTS = 20       # joint-frames seen by two cameras a trial needs to take part
 MIN_CAMERA_POINTS = 12      # joint-frames a camera must see (with another camera) to be refined
 MAX_ITERATIONS = 100
+NOISE_ROUNDS = 2            # re-estimations of each trial's noise from the refined rig's residuals
+_MAD_TO_SD = 1.482602218505602
 # The pose prior: SD of each camera's turn (deg) and centre move (mm) from the calibration refined.
 PRIOR_DEG = 0.25
 PRIOR_MM = 10.0
@@ -298,7 +301,8 @@ def _prior(vec: _F, vec0: _F, prior: tuple[float, float] | None, jacobian: bool)
 
 def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free: NDArray[np.bool_],
            loss: RobustLoss = "cauchy", f_scale: float = F_SCALE, max_iterations: int = MAX_ITERATIONS,
-           ftol: float = 1e-6, prior: tuple[float, float] | None = None) -> tuple[list[Camera], _F, AdjustInfo, _F]:
+           ftol: float = 1e-6, prior: tuple[float, float] | None = None,
+           anchor: Sequence[Camera] | None = None) -> tuple[list[Camera], _F, AdjustInfo, _F]:
     """Levenberg-Marquardt over cameras and points, points eliminated (Schur complement).
 
     Parameters
@@ -315,8 +319,10 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
     ftol : float
         Stop when the cost falls by less than this fraction in one iteration (or 10 ftol over 5).
     prior : (float, float), optional
-        SD of each camera's turn (deg) and centre move (mm) from ``cameras`` as given: a Gaussian
-        prior added to the cost (:func:`_prior`).
+        SD of each camera's turn (deg) and centre move (mm) from ``anchor``: a Gaussian prior added
+        to the cost (:func:`_prior`).
+    anchor : sequence of Camera, optional
+        The cameras the prior holds to (default ``cameras`` as given).
 
     Returns
     -------
@@ -328,7 +334,8 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
         whitened units (NaN-free; zero for held columns): the standard errors of
         its parameters.
     """
-    vec = vec0 = _cam_vectors(cameras)
+    vec = _cam_vectors(cameras)
+    vec0 = vec if anchor is None else _cam_vectors(anchor)
     X = np.array(points, dtype=float)
     n_cams, P, n = len(cameras), prob.n_points, prob.observed.shape[0]
     cols = np.flatnonzero(free.any(axis=0))
@@ -442,6 +449,7 @@ class _Observations:
     obs_cam: _I
     obs_point: _I
     whiten: _F
+    obs_trial: _I
     points: _F
     noise: dict[str, float]
     trials: tuple[str, ...]
@@ -459,7 +467,7 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
     """
     from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
 
-    observed, obs_cam, obs_point, whiten, pts = [], [], [], [], []
+    observed, obs_cam, obs_point, whiten, pts, obs_trial = [], [], [], [], [], []
     noise: dict[str, float] = {}
     used: list[str] = []
     warnings: list[str] = []
@@ -490,6 +498,7 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
         obs_cam.append(cam_index[c_o])
         obs_point.append(point_id[f_o, j_o])
         whiten.append(np.full(f_o.size, 1.0 / sigma))
+        obs_trial.append(np.full(f_o.size, len(used)))
         pts.append(rec.unsmoothed[f_idx, j_idx])
         noise[name] = float(sigma)
         used.append(name)
@@ -498,7 +507,8 @@ def gather(group: CameraGroup, trials: Sequence[RefineTrial], *, fps: float, min
         raise InputError("no trial has enough joints seen by two cameras to refine the calibration on"
                          + (f" ({'; '.join(warnings)})" if warnings else ""))
     return _Observations(np.concatenate(observed), np.concatenate(obs_cam).astype(np.intp),
-                         np.concatenate(obs_point).astype(np.intp), np.concatenate(whiten), np.concatenate(pts),
+                         np.concatenate(obs_point).astype(np.intp), np.concatenate(whiten),
+                         np.concatenate(obs_trial).astype(np.intp), np.concatenate(pts),
                          noise, tuple(used), tuple(warnings))
 
 
@@ -506,7 +516,8 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
                       intrinsics: Intrinsics = "held", loss: RobustLoss = "cauchy", f_scale: float = F_SCALE,
                       min_confidence: float = 0.0, max_iterations: int = MAX_ITERATIONS,
                       params: "ReconstructionParams | None" = None,
-                      prior: tuple[float, float] | None = (PRIOR_DEG, PRIOR_MM)) -> Refinement:
+                      prior: tuple[float, float] | None = (PRIOR_DEG, PRIOR_MM),
+                      noise_rounds: int = NOISE_ROUNDS) -> Refinement:
     """Refine a rig's extrinsics (and optionally intrinsics) from trials' 2D keypoints (module docstring).
 
     Parameters
@@ -575,6 +586,7 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     observed = obs.observed[keep_obs][sel][order]
     cam_of, pt_of = cam_of[sel][order], new_id[pt_of[sel]][order]
     whiten = obs.whiten[keep_obs][sel][order]
+    obs_trial = obs.obs_trial[keep_obs][sel][order]
     prob = _Problem(observed, cam_of.astype(np.intp), pt_of.astype(np.intp), whiten,
                     np.searchsorted(cam_of, np.arange(len(active) + 1)).astype(np.intp), int(use_pt.sum()))
     cams0 = [group[c] for c in active]
@@ -590,6 +602,22 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     with threadpool_limits(limits=1, user_api="blas"):      # many small products: BLAS threads only contend
         cams1, X1, info, cov = adjust(cams0, obs.points[use_pt], prob, free=free, loss=loss, f_scale=f_scale,
                                       max_iterations=max_iterations, prior=prior)
+        noise = dict(obs.noise)
+        for _ in range(noise_rounds):
+            # each trial's noise again, from its residuals to the refined rig (the first was inflated by
+            # the calibration's own error), and the adjustment again on that scale
+            res, _ = _residuals(_cam_vectors(cams1), cams1, X1, prob)
+            # each point's residuals scaled by sqrt(2n / (2n - 3)) for the 3 coordinates its n views fitted
+            n_views = np.bincount(prob.obs_point, minlength=prob.n_points)[prob.obs_point]
+            comps = np.abs(res / prob.whiten[:, None]) * np.sqrt(2 * n_views / (2 * n_views - 3))[:, None]
+            sigma = np.array([max(_MAD_TO_SD * float(np.median(comps[obs_trial == t])), 0.1)
+                              for t in range(len(obs.trials))])
+            noise = {name: float(v) for name, v in zip(obs.trials, sigma)}
+            prob = dataclasses.replace(prob, whiten=1.0 / sigma[obs_trial])
+            cams1, X1, again, cov = adjust(cams1, X1, prob, free=free, loss=loss, f_scale=f_scale,
+                                           max_iterations=max_iterations, prior=prior, anchor=cams0)
+            info = dataclasses.replace(again, initial_cost=info.initial_cost, cost=info.cost,
+                                       n_iterations=info.n_iterations + again.n_iterations)
     after = _median_px(_cam_vectors(cams1), cams1, X1, prob)
     if not (np.isfinite(info.cost) and info.cost <= info.initial_cost and np.isfinite(after)):
         raise InputError(f"the refine diverged (robust cost {info.initial_cost:.4g} -> {info.cost:.4g}, "
@@ -609,7 +637,7 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     return Refinement(cameras=group.replace_cameras(refined), original=group, alignment=sim,
                       rotation_change_deg=rot, centre_change_mm=move,
                       refined=tuple(group.names[c] for c in active), fixed=tuple(group.names[c] for c in fixed),
-                      trials=obs.trials, noise_px=obs.noise, n_observations=int(observed.shape[0]),
+                      trials=obs.trials, noise_px=noise, n_observations=int(observed.shape[0]),
                       n_points=prob.n_points, median_before_px=before, median_after_px=after, info=info,
                       warnings=tuple(warnings), points=sim.apply(X1))
 
