@@ -6,7 +6,10 @@ reconstruction of each trial. Each trial's residuals are divided by its own
 detector noise (:func:`~sportspose.pipeline.reconstruction.path_cost.estimate_noise`,
 as the reconstruction estimates it), and a robust loss of those whitened
 residuals (Cauchy at :data:`F_SCALE` sigma by default) keeps the detector's
-strays (a swapped limb, the other person) from pulling the cameras.
+strays (a swapped limb, the other person) from pulling the cameras. That
+first noise estimate is inflated by the calibration's own error, so each
+trial's noise is estimated again from its residuals to the refined rig and
+the adjustment rerun on it (:data:`NOISE_ROUNDS` times).
 
 People fill a small part of each view, so a camera turned by an angle a
 and one moved sideways by a x its distance to them see nearly the same
@@ -539,6 +542,8 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
         Of the initial reconstructions.
     prior : (float, float) or None
         SD of each camera's turn (deg) and centre move (mm) from ``group`` (module docstring).
+    noise_rounds : int
+        Re-estimations of the trials' noise on the refined rig, each followed by the adjustment again.
 
     Returns
     -------
