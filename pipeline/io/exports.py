@@ -11,7 +11,6 @@ missing comes up short and the file is refused, and older versions collapse
 every run of tabs); CSV leaves the fields empty (pandas and spreadsheets read
 them as missing).
 """
-import csv
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal, Protocol
@@ -19,6 +18,7 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sportspose.protocols.csvfile import write_csv
 from sportspose.protocols.errors import check_shape
 from sportspose.protocols.files import StrPath, atomic_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
@@ -120,12 +120,8 @@ def export_csv(path: StrPath, joints: ArrayLike, *, fps: float, labels: Sequence
     """Write joints (n_frames, 17, 3) mm to CSV: ``frame, time_s, <joint>_x_mm, <joint>_y_mm, <joint>_z_mm, ...``."""
     joints = _check(joints, fps)
     header = ["frame", "time_s"] + [f"{name}_{axis}_mm" for name in labels for axis in "xyz"]
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            for f in range(joints.shape[0]):
-                writer.writerow([f, f"{f / fps:.6f}"] + [_fmt(v) for v in joints[f].ravel()])
+    rows = ([f, f"{f / fps:.6f}", *joints[f].ravel().tolist()] for f in range(joints.shape[0]))
+    write_csv(path, header, rows)
 
 
 class _Exporter(Protocol):

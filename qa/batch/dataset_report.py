@@ -21,7 +21,6 @@ figure of the three errors per activity and subject, the worst subjects and
 joints (a subject x joint map of the mean error), the camera check per
 subject, and everything that failed or was not scored.
 """
-import html
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeAlias
@@ -35,8 +34,9 @@ from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.camera_check import ALL_TRIALS
-from sportspose.qa.validation.report import _img  # the QA report's embedded PNG, shared
-from sportspose.qa.validation.tables import METRICS, PER_ACTIVITY_COLUMNS, PER_JOINT_COLUMNS, TOTAL
+from sportspose.qa.validation.report_html import Html, escape, img, items, link, number, page
+from sportspose.qa.validation.report_html import table as html_table
+from sportspose.qa.validation.tables import METRICS, PER_ACTIVITY_COLUMNS, PER_JOINT_COLUMNS, TOTAL, write_csv
 
 DATASET_TABLE = "dataset_table.csv"
 DATASET_REPORT = "dataset_report.html"
@@ -164,39 +164,12 @@ def write_dataset_outputs(out: StrPath, files: ReportFiles) -> list[Path]:
             cameras[s["name"]] = _numeric(_read_table(path, CAMERA_CHECK_COLUMNS),
                                           ("points", "mean_px", "median_px", "p90_px"), path)
     table = dataset_table(per_activity)
-    write_text_atomic(root / DATASET_TABLE, table.to_csv(index=False, float_format="%.4f", lineterminator="\n"),
-                      within=root)
+    write_csv(table, root / DATASET_TABLE, within=root)
     write_text_atomic(root / DATASET_REPORT, build_dataset_html(files, table, per_joint, cameras), within=root)
     return [root / DATASET_TABLE, root / DATASET_REPORT]
 
 
 # ---------------------------------------------------------------- HTML
-
-
-def _f(v: float | None, digits: int = 1) -> str:
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
-
-
-def _cells(row: Sequence[str], classes: Sequence[str | None] | None = None, header: bool = False) -> str:
-    tag = "th" if header else "td"
-    return "<tr>" + "".join(_cell(tag, c, classes[i] if classes else None) for i, c in enumerate(row)) + "</tr>"
-
-
-def _cell(tag: str, content: str, cls: str | None) -> str:
-    return f"<{tag}{' class=' + chr(34) + cls + chr(34) if cls else ''}>{content}</{tag}>"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]], *,
-           cell_classes: Sequence[Sequence[str | None] | None] | None = None,
-           row_classes: Sequence[str] | None = None) -> str:
-    """An HTML table; cells are already escaped HTML."""
-    body: list[str] = []
-    for i, r in enumerate(rows):
-        tr = _cells(r, cell_classes[i] if cell_classes else None)
-        if row_classes and row_classes[i]:
-            tr = tr.replace("<tr>", f'<tr class="{row_classes[i]}">', 1)
-        body.append(tr)
-    return f"<table><thead>{_cells(header, header=True)}</thead><tbody>{''.join(body)}</tbody></table>"
 
 
 def _errors_figure(table: pd.DataFrame, subjects: Sequence[str]) -> bytes:
@@ -256,31 +229,20 @@ def _heatmap(values: _F, rows: Sequence[str], cols: Sequence[str], *, title: str
     return _png(fig)
 
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px auto;max-width:1180px;
-color:#222;background:#fff}h2{border-bottom:2px solid #ddd;padding-bottom:4px;margin-top:32px}
-table{border-collapse:collapse;margin:8px 0;font-size:14px}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}tr.total td{font-weight:bold;background:#fafafa}
-td.pass{background:#dff5df;color:#135d13}td.fail,td.bad{background:#fde2e2;color:#8a1010}
-td.incomplete,td.missing{background:#fff1cc;color:#7a4b00}img{max-width:100%;display:block;margin:8px 0}
-.note{color:#555;font-size:13px}ul.failures li{color:#8a1010}
-"""
-
-
 def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mapping[str, pd.DataFrame],
                        cameras: Mapping[str, pd.DataFrame]) -> str:
     """The dataset report as one HTML string (sections in the module docstring)."""
     sessions = files["sessions"]
     scored = [s for s in sessions if s["name"] in set(table["subject"])]
     names = [s["name"] for s in scored]
-    title = html.escape(files.get("title") or "dataset")
-    parts = [f"<h1>Dataset report: {title}</h1>",
+    title = files.get("title") or "dataset"
+    parts = [f"<h1>Dataset report: {escape(title)}</h1>",
              f'<p class="note">{len(sessions)} sessions; {len(scored)} scored by qa. All errors in mm; links open each '
              "subject's own QA report.</p>"]
 
     # Subjects side by side.
     parts.append("<h2>Subjects side by side (Table 2 layout)</h2>")
-    header = ["", *(_link(s) for s in scored), "mean", "sd"]
+    header: list[str] = ["", *(_link(s) for s in scored), "mean", "sd"]
     verdict_row = ["verdict", *(_verdict(s) for s in scored), "", ""]
     verdict_cls = [None, *(_verdict_class(s) for s in scored), None, None]
     body: list[list[str]] = [verdict_row]
@@ -291,22 +253,22 @@ def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mappi
     for activity in activities:
         for metric in METRICS:
             label = (TOTAL if activity == TOTAL else activity_label(activity)) + f" · {_LABELS[metric]}"
-            cells = [html.escape(label)]
+            cells = [label]
             for name in names:
                 v = subj[(subj["subject"] == name) & (subj["activity"] == activity)][metric]
-                cells.append(_f(float(v.iloc[0])) if len(v) else "—")
+                cells.append(number(float(v.iloc[0])) if len(v) else "—")
             for stat in ("mean", "sd"):
                 v = table[(table["row"] == stat) & (table["activity"] == activity)][metric]
-                cells.append(_f(float(v.iloc[0])) if len(v) else "—")
+                cells.append(number(float(v.iloc[0])) if len(v) else "—")
             body.append(cells)
             body_cls.append(None)
             row_cls.append("total" if activity == TOTAL else "")
     if scored:
-        parts.append(_table(header, body, cell_classes=body_cls, row_classes=row_cls))
+        parts.append(html_table(header, body, cell_classes=body_cls, row_classes=row_cls))
         parts.append('<p class="note">Each subject\'s Total is the unweighted mean of its activity rows; mean and '
                      "sd (sample, ddof = 1) are across the subjects that have the activity. Same numbers in "
                      f"{DATASET_TABLE}.</p>")
-        parts.append(_img(_errors_figure(table, names), "errors per activity and subject"))
+        parts.append(img(_errors_figure(table, names), "errors per activity and subject"))
     else:
         parts.append('<p class="note">No subject was scored by qa.</p>')
 
@@ -315,11 +277,11 @@ def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mappi
     totals = subj[subj["activity"] == TOTAL].set_index("subject")
     ranked = sorted(names, key=lambda n: -np.nan_to_num(totals.loc[n, "mean_error_mm"], nan=np.inf)
                     if n in totals.index else 0.0)
-    rows = [(_link(next(s for s in scored if s["name"] == n)), _f(totals.loc[n, "mean_error_mm"]),
-             _f(totals.loc[n, "mpjpe_mm"]), _f(totals.loc[n, "pa_mpjpe_mm"]),
+    rows = [(_link(next(s for s in scored if s["name"] == n)), number(totals.loc[n, "mean_error_mm"]),
+             number(totals.loc[n, "mpjpe_mm"]), number(totals.loc[n, "pa_mpjpe_mm"]),
              _worst_joint(per_joint.get(n))) for n in ranked[:WORST] if n in totals.index]
     if rows:
-        parts.append(_table(("subject (worst first)", "Total mean error", "MPJPE", "PA-MPJPE", "worst joint"), rows))
+        parts.append(html_table(("subject (worst first)", "Total mean error", "MPJPE", "PA-MPJPE", "worst joint"), rows))
     if per_joint:
         grid = np.array([joint_errors(per_joint[n]) for n in names if n in per_joint])
         labels = [n for n in names if n in per_joint]
@@ -329,11 +291,11 @@ def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mappi
         for j in order[:WORST]:
             col = grid[:, j]
             k = int(np.nanargmax(col))
-            jrows.append((html.escape(JOINT_NAMES[j].replace("_", " ")), _f(mean_joint[j]),
-                          _f(float(np.nanstd(col, ddof=1))) if np.isfinite(col).sum() > 1 else "n/a",
-                          f"{html.escape(labels[k])} ({_f(col[k])})"))
-        parts.append(_table(("joint (worst first)", "mean error across subjects", "sd", "worst subject"), jrows))
-        parts.append(_img(_heatmap(grid, labels, list(JOINT_NAMES), title="Mean error per subject and joint",
+            jrows.append((JOINT_NAMES[j].replace("_", " "), number(mean_joint[j]),
+                          number(float(np.nanstd(col, ddof=1))) if np.isfinite(col).sum() > 1 else "n/a",
+                          f"{labels[k]} ({number(col[k])})"))
+        parts.append(html_table(("joint (worst first)", "mean error across subjects", "sd", "worst subject"), jrows))
+        parts.append(img(_heatmap(grid, labels, list(JOINT_NAMES), title="Mean error per subject and joint",
                                    unit="mean error (mm)"), "mean error per subject and joint"))
 
     # Camera check.
@@ -342,38 +304,36 @@ def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mappi
 
     # Failures and what was not scored.
     parts.append("<h2>Failed or not scored</h2>")
-    items: list[str] = []
+    failed: list[str] = []
     for s in sessions:
         for step, trial, message in s.get("failures", []):
             where = f"{s['name']}" + (f" / {trial}" if trial else "")
-            items.append(f"<li>{html.escape(where)}: {html.escape(step)} failed: {html.escape(message)}</li>")
+            failed.append(f"{where}: {step} failed: {message}")
         if s.get("qa") == "none":
-            items.append(f"<li>{html.escape(s['name'])}: no trial with markers; not scored by qa</li>")
+            failed.append(f"{s['name']}: no trial with markers; not scored by qa")
         for w in (s.get("summary") or {}).get("not_scored", []):
-            items.append(f"<li>{html.escape(s['name'])}: not scored: {html.escape(w)}</li>")
-    parts.append('<ul class="failures">' + "".join(items) + "</ul>" if items else
+            failed.append(f"{s['name']}: not scored: {w}")
+    parts.append(items(failed, cls="failures") if failed else
                  '<p class="note">Every task succeeded and qa scored everything.</p>')
     if files.get("stats"):
-        parts.append(f'<p class="note">Dataset statistics (paper Sec. 4.2): '
-                     f'<a href="{html.escape(files["stats"])}/kinematics.csv">kinematics.csv</a>, '
-                     f'<a href="{html.escape(files["stats"])}/speed_cdf.png">speed CDF</a>, '
-                     f'<a href="{html.escape(files["stats"])}/local_movement.png">local movement</a>.</p>')
-    text = "\n".join(parts)
-    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>Dataset report {title}"
-            f"</title><style>{_CSS}</style></head><body>\n{text}\n</body></html>\n")
+        stats = files["stats"]
+        parts.append('<p class="note">Dataset statistics (paper Sec. 4.2): '
+                     f'{link(f"{stats}/kinematics.csv", "kinematics.csv")}, '
+                     f'{link(f"{stats}/speed_cdf.png", "speed CDF")}, '
+                     f'{link(f"{stats}/local_movement.png", "local movement")}.</p>')
+    return page(f"Dataset report {title}", "\n".join(parts))
 
 
-def _link(s: SessionFiles) -> str:
-    name = html.escape(s["name"])
+def _link(s: SessionFiles) -> Html | str:
+    """The session's name, linked to its own QA report where qa ran (raw text otherwise)."""
     if s.get("qa") != "done":
-        return name
-    href = html.escape(f"{s['qa_dir']}/report.html")
-    return f'<a href="{href}">{name}</a>'
+        return str(s["name"])
+    return link(f"{s['qa_dir']}/report.html", s["name"])
 
 
 def _verdict(s: SessionFiles) -> str:
     v = (s.get("summary") or {}).get("verdict")
-    return html.escape(v) if isinstance(v, str) and v else "—"
+    return v if isinstance(v, str) and v else "—"
 
 
 def _verdict_class(s: SessionFiles) -> str | None:
@@ -388,7 +348,7 @@ def _worst_joint(per_joint: pd.DataFrame | None) -> str:
     if not np.isfinite(errs).any():
         return "n/a"
     j = int(np.nanargmax(errs))
-    return f"{html.escape(JOINT_NAMES[j].replace('_', ' '))} ({_f(errs[j])})"
+    return f"{JOINT_NAMES[j].replace('_', ' ')} ({number(errs[j])})"
 
 
 def _camera_section(sessions: Sequence[SessionFiles], cameras: Mapping[str, pd.DataFrame]) -> str:
@@ -413,16 +373,16 @@ def _camera_section(sessions: Sequence[SessionFiles], cameras: Mapping[str, pd.D
             flagged[i, j] = bool((rows["flag"].astype(str) == "outlier").any())
     dirs = {s["name"]: s.get("camera_check_dir") for s in sessions}
 
-    def link(n: str) -> str:
+    def subject(n: str) -> Html | str:
         report = dirs.get(n) and f"{dirs[n]}/report.html"
-        return f'<a href="{html.escape(report)}">{html.escape(n)}</a>' if report else html.escape(n)
+        return link(report, n) if report else n
 
-    rows = [[link(n), *(_f(mean[i, j], 2) + (" outlier" if flagged[i, j] else "") for j in range(len(cams)))]
+    rows = [[subject(n), *(number(mean[i, j], 2) + (" outlier" if flagged[i, j] else "") for j in range(len(cams)))]
             for i, n in enumerate(names)]
     classes = [[None, *("bad" if flagged[i, j] else None for j in range(len(cams)))] for i in range(len(names))]
-    text = _table(["subject", *map(html.escape, cams)], rows, cell_classes=classes)
+    text: str = html_table(["subject", *cams], rows, cell_classes=classes)
     text += ('<p class="note">Mean held-out reprojection error (px) of each camera over every trial, each '
              "reconstructed without it (camera_check.csv); a camera that check-cameras flags is marked "
              "outlier.</p>")
-    return text + _img(_heatmap(mean, names, cams, title="Held-out reprojection error per subject and camera",
+    return text + img(_heatmap(mean, names, cams, title="Held-out reprojection error per subject and camera",
                                 unit="mean px", flagged=flagged), "camera check per subject")

@@ -19,9 +19,7 @@ recorded as failed. ``DIR/batch_errors.csv`` lists every failure of the run,
 one line each: ``session, trial, step, message``.
 """
 import contextlib
-import csv
 import importlib.util
-import io
 import logging
 import uuid
 import warnings
@@ -30,8 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sportspose.protocols.csvfile import write_csv
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath, check_output_dir, write_text_atomic
+from sportspose.protocols.files import StrPath, check_output_dir
 from sportspose.qa.batch import plan
 from sportspose.qa.batch.dataset import BatchDataset, load_batch_dataset
 from sportspose.qa.batch.manifest import MANIFEST, Record, load_manifest, write_manifest
@@ -324,11 +323,7 @@ class _Driver:
 
     def _save(self) -> None:
         write_manifest(self.out, self.ds.source, self.manifest)
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(ERROR_COLUMNS)
-        writer.writerows(self.failures)
-        write_text_atomic(self.out / ERRORS, buf.getvalue(), within=self.out)
+        write_csv(self.out / ERRORS, ERROR_COLUMNS, self.failures, within=self.out)
 
     # ------------------------------------------------------------ specs
     @staticmethod

@@ -1,14 +1,21 @@
 """``sportspose qa SESSION --out DIR``: validate markerless results against markers (paper Sec. 5)."""
+import argparse
 import sys
 import warnings
+from typing import TYPE_CHECKING, TextIO
 
 from sportspose.protocols.errors import InputError
 from sportspose.qa.cli.options import number
 
+if TYPE_CHECKING:  # the QA core loads only when the command runs
+    from sportspose.qa.cli.options import Subparsers
+    from sportspose.qa.validation.thresholds import Thresholds
+    from sportspose.qa.validation.workbench import QAResult
+
 _MM = number(lo=0, unit="mm")
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     from sportspose.qa.validation.thresholds import Thresholds
 
     d = Thresholds()
@@ -60,7 +67,7 @@ def add_parser(subparsers):
     return p
 
 
-def thresholds_from_args(args):
+def thresholds_from_args(args: argparse.Namespace) -> "Thresholds":
     from sportspose.qa.validation.thresholds import Thresholds
 
     try:
@@ -71,7 +78,7 @@ def thresholds_from_args(args):
         raise InputError(str(exc)) from None
 
 
-def print_result(result, *, stream=None):
+def print_result(result: "QAResult", *, stream: TextIO | None = None) -> None:
     """Table 2, the verdict, findings and where the files are."""
     stream = stream or sys.stdout
     print(result.table2, file=stream)
@@ -80,18 +87,18 @@ def print_result(result, *, stream=None):
         print(f"warning: not scored: {warning}", file=stream)
     for note in result.warnings:
         print(f"note: {note}", file=stream)
-    for part in getattr(result, "skipped", ()):
+    for part in result.skipped:
         print(f"note: skipped: {part}", file=stream)
-    check = getattr(result, "camera_check", None)
+    check = result.camera_check
     if check is not None:
         flagged = ", ".join(check.flagged) or "none"
         print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
-    elif getattr(result, "camera_check_skipped", None) and not getattr(result, "skipped", ()):
+    elif result.camera_check_skipped and not result.skipped:
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)
     print(f"report: {result.files['report']}", file=stream)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
     thresholds = thresholds_from_args(args)

@@ -28,8 +28,9 @@ import pandas as pd
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from sportspose.protocols.csvfile import write_csv
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath, write_text_atomic
+from sportspose.protocols.files import StrPath
 from sportspose.qa.stats.local_movement import (
     DEFAULT_N_SIDES,
     PARTS,
@@ -260,7 +261,7 @@ def write_stats(result: StatsResult, out_dir: StrPath) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     for name, table in (("kinematics.csv", result.kinematics), ("local_movement.csv", result.local_movement),
                         ("local_movement_curve.csv", result.local_movement_curve)):
-        write_text_atomic(out / name, table.to_csv(index=False, lineterminator="\n"))
+        write_csv(out / name, list(table.columns), table.itertuples(index=False, name=None), float_format=None)
     from sportspose.qa.stats.plots import plot_cdfs, plot_local_movement  # matplotlib: not at CLI start-up
 
     means: dict[str, dict[str, tuple[float, float]]] = {}

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
+from sportspose.qa.validation.tables import write_csv
 
 if TYPE_CHECKING:  # the calibration and matplotlib are imported where they are used
     from matplotlib.figure import Figure
@@ -203,7 +204,7 @@ def write_calibration_report(result: "CalibrationResult", prefix: StrPath, *,
     dict of str -> Path
     """
     paths = report_paths(prefix)
-    write_text_atomic(paths["csv"], calibration_table(result).to_csv(index=False, float_format="%.4f"))
+    write_csv(calibration_table(result), paths["csv"])
     write_text_atomic(paths["txt"], report_text(result))
     plot_rig(result, paths["png"], board=board)
     plot_coverage(result, paths["coverage"])

@@ -4,26 +4,40 @@
 section); ``sportspose qa`` adds the section to its report. Figures are built
 on a bare matplotlib ``Figure`` (no pyplot state), as the other report plots.
 """
-import html
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
-from sportspose.protocols.files import atomic_path, write_text_atomic
+from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
 from sportspose.qa.validation.camera_check import ALL_TRIALS, OFFSET_RATIO, SIGNIFICANCE
-from sportspose.qa.validation.report import _CSS, _f, _img, _table
+from sportspose.qa.validation.report_html import escape, img, items, number, page, table
 from sportspose.qa.validation.tables import write_csv
+
+if TYPE_CHECKING:  # matplotlib and the reconstruction are imported where they are used
+    from matplotlib.figure import Figure
+
+    from sportspose.pipeline.reconstruction.params import ReconstructionParams
+    from sportspose.protocols.session import Session
+    from sportspose.qa.validation.camera_ablation import Ablation
+    from sportspose.qa.validation.camera_check import CameraCheck, CheckedTrial
+
+References = Mapping[str, tuple[NDArray[np.float64], str]]
+"""Trial -> (reference joints (n_frames, 17, 3) mm, activity): what the ablation is judged against."""
 
 _FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728"}
 _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2 Total mean error (mm)"}
 
 
-def _png(fig):
+def _png(fig: "Figure") -> bytes:
     from sportspose.qa.validation.plots import _png as png   # matplotlib: imported when a figure is drawn
     return png(fig)
 
 
-def camera_bars(check):
+def camera_bars(check: "CameraCheck") -> bytes:
     """PNG: per camera, the held-out error (median, with the 90th percentile) and the offset, flagged in red."""
     from matplotlib.figure import Figure
 
@@ -50,7 +64,7 @@ def camera_bars(check):
     return _png(fig)
 
 
-def camera_joint_bars(check):
+def camera_joint_bars(check: "CameraCheck") -> bytes:
     """PNG: one bar chart per camera, the median held-out error per joint."""
     from matplotlib.figure import Figure
 
@@ -75,7 +89,7 @@ def camera_joint_bars(check):
     return _png(fig)
 
 
-def ablation_plot(ablation):
+def ablation_plot(ablation: "Ablation") -> bytes:
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
 
@@ -95,8 +109,9 @@ def ablation_plot(ablation):
     return _png(fig)
 
 
-def write_files(check, ablation, out_dir):
+def write_files(check: "CameraCheck", ablation: "Ablation | None", out_dir: StrPath) -> dict[str, Path]:
     """camera_check.csv, camera_check_joints.csv, camera_ablation.csv and camera_ablation.png in ``out_dir``."""
+    out_dir = Path(out_dir)
     files = {"camera_check": write_csv(check.cameras, out_dir / "camera_check.csv"),
              "camera_check_joints": write_csv(check.joints, out_dir / "camera_check_joints.csv")}
     if ablation is not None:
@@ -107,14 +122,14 @@ def write_files(check, ablation, out_dir):
     return files
 
 
-def section_html(check, ablation, *, not_run=None):
+def section_html(check: "CameraCheck | None", ablation: "Ablation | None", *, not_run: str | None = None) -> str:
     """The report section: the rule, the pooled table, the bar charts, the ablation."""
     parts = ["<h2>Cameras: held-out check and ablation</h2>"]
     if check is None:
-        parts.append(f'<p class="note">Not run: {html.escape(not_run or "no trial with keypoints2d")}.</p>')
+        parts.append(f'<p class="note">Not run: {escape(not_run or "no trial with keypoints2d")}.</p>')
         return "\n".join(parts)
     flagged = check.flagged
-    verdict = (f'<div class="verdict fail">flagged: {html.escape(", ".join(flagged))}</div>' if flagged
+    verdict = (f'<div class="verdict fail">flagged: {escape(", ".join(flagged))}</div>' if flagged
                else '<div class="verdict pass">no camera flagged</div>')
     parts.append(verdict)
     parts.append(
@@ -125,41 +140,37 @@ def section_html(check, ablation, *, not_run=None):
         f"offsets) and more than {OFFSET_RATIO:g} times the median offset of the other cameras; the others are "
         "then checked again without the flagged camera.</p>")
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
-    parts.append(_table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
+    parts.append(table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
                          "flag"),
-                        [(r.camera, r.points, _f(r.mean_px), _f(r.median_px), _f(r.p90_px), _f(r.offset_px),
-                          f"({_f(r.offset_u_px)}, {_f(r.offset_v_px)})", r.flag)
+                        [(r.camera, r.points, number(r.mean_px), number(r.median_px), number(r.p90_px), number(r.offset_px),
+                          f"({number(r.offset_u_px)}, {number(r.offset_v_px)})", r.flag)
                          for r in pooled.itertuples(index=False)],
-                        classes=["bad" if f == "outlier" else "" for f in pooled["flag"]]))
-    parts.append(_img(camera_bars(check), "held-out error per camera"))
-    parts.append(_img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
+                        row_classes=["bad" if f == "outlier" else "" for f in pooled["flag"]]))
+    parts.append(img(camera_bars(check), "held-out error per camera"))
+    parts.append(img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
     if check.notes:
-        parts.append("<ul class=\"notes\">" + "".join(f"<li>{html.escape(n)}</li>" for n in check.notes) + "</ul>")
+        parts.append(items(check.notes))
     if ablation is not None and not ablation.table.empty:
         parts.append("<h3>Camera ablation</h3>")
         parts.append(f'<p class="note">For each number of cameras, the best and worst rig by '
-                     f"{html.escape(_METRIC_LABEL[ablation.metric])}, from the candidates already triangulated "
+                     f"{escape(_METRIC_LABEL[ablation.metric])}, from the candidates already triangulated "
                      "(no refinement per rig).</p>")
-        parts.append(_table(("cameras", "which", "rig", _METRIC_LABEL[ablation.metric]),
-                            [(r.cameras, r.which, r.rig, _f(r.value, 2))
+        parts.append(table(("cameras", "which", "rig", _METRIC_LABEL[ablation.metric]),
+                            [(r.cameras, r.which, r.rig, number(r.value, 2))
                              for r in ablation.table.itertuples(index=False)]))
-        parts.append(_img(ablation_plot(ablation), "camera ablation"))
+        parts.append(img(ablation_plot(ablation), "camera ablation"))
         if ablation.notes:
-            parts.append("<ul class=\"notes\">" + "".join(f"<li>{html.escape(n)}</li>" for n in ablation.notes)
-                         + "</ul>")
+            parts.append(items(ablation.notes))
     return "\n".join(parts)
 
 
-def write_report(check, ablation, path, *, title):
+def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPath, *, title: str) -> Path:
     """A report.html of the camera section alone (``sportspose check-cameras``)."""
-    body = section_html(check, ablation)
-    text = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
-            f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
-    write_text_atomic(path, text)
-    return path
+    write_text_atomic(path, page(title, f"<h1>{escape(title)}</h1>\n{section_html(check, ablation)}"))
+    return Path(path)
 
 
-def session_trials(session, *, trials=None):
+def session_trials(session: "Session", *, trials: Sequence[str] | None = None) -> "list[CheckedTrial]":
     """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), and the fps."""
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.io.arrays import load_keypoints2d
@@ -174,26 +185,30 @@ def session_trials(session, *, trials=None):
     calibration = CameraGroup.from_toml(session.require_calibration("the rig check"))
     out = []
     for t in chosen:
+        assert t.keypoints2d is not None                    # lacking ones refused above
         kp = load_keypoints2d(t.keypoints2d)
         out.append((t.name, kp.keypoints, calibration.subset(kp.cameras, source=t.keypoints2d)))
     return out
 
 
-def run_camera_check(session, out_dir, *, trials=None, params=None, references=None, min_confidence=None,
-                     ablation=True, progress=True):
-    """The rig check and the ablation of a session, with their files (CSV, plot) in ``out_dir``.
+def camera_scores(session: "Session", *, trials: Sequence[str] | None = None,
+                  params: "ReconstructionParams | None" = None, references: References | None = None,
+                  min_confidence: float | None = None, ablation: bool = True,
+                  progress: bool = True) -> "tuple[CameraCheck, Ablation | None]":
+    """The rig check and the ablation of a session; reads its keypoints2d and calibration, writes nothing.
 
     Parameters
     ----------
     session : Session
-    out_dir : path
     trials : sequence of str, optional
         Only these trials (default: every trial with keypoints2d).
     params : ReconstructionParams, optional
-    references : dict, optional
-        Trial -> (reference joints, activity): the ablation is judged against
-        them (Table-2 Total mean error); default: held-out error.
+    references : mapping, optional
+        Trial -> (reference joints (n_frames, 17, 3) mm, activity): the
+        ablation is judged against them (Table-2 Total mean error), on those
+        trials only; default: held-out error on every trial.
     min_confidence : float, optional
+        Default :data:`~.camera_check.MIN_CONFIDENCE`.
     ablation : bool
         Run the ablation too.
     progress : bool
@@ -202,10 +217,8 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
     -------
     check : CameraCheck
     ablation : Ablation or None
-    files : dict of str to Path
+        None when not asked for, or when no trial has a reference.
     """
-    from pathlib import Path
-
     from sportspose.qa.validation.camera_ablation import ablation as run_ablation
     from sportspose.qa.validation.camera_check import MIN_CONFIDENCE, check_trials
 
@@ -218,16 +231,33 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
         if judged:
             result = run_ablation(judged, fps=session.fps, params=params, references=references,
                                   min_confidence=min_confidence, progress=progress)
-    return check, result, write_files(check, result, Path(out_dir))
+    return check, result
 
 
-def check_session_cameras(session, out_dir, *, trials=None, min_confidence=None, ablation=True, progress=True):
+def run_camera_check(session: "Session", out_dir: StrPath, *, trials: Sequence[str] | None = None,
+                     params: "ReconstructionParams | None" = None, references: References | None = None,
+                     min_confidence: float | None = None, ablation: bool = True,
+                     progress: bool = True) -> "tuple[CameraCheck, Ablation | None, dict[str, Path]]":
+    """:func:`camera_scores` and their files (CSV, plot) in ``out_dir`` (:func:`write_files`).
+
+    Returns
+    -------
+    check : CameraCheck
+    ablation : Ablation or None
+    files : dict of str to Path
+    """
+    check, result = camera_scores(session, trials=trials, params=params, references=references,
+                                  min_confidence=min_confidence, ablation=ablation, progress=progress)
+    return check, result, write_files(check, result, out_dir)
+
+
+def check_session_cameras(session: "Session", out_dir: StrPath, *, trials: Sequence[str] | None = None,
+                          min_confidence: float | None = None, ablation: bool = True,
+                          progress: bool = True) -> "tuple[CameraCheck, Ablation | None, dict[str, Path]]":
     """Everything ``sportspose check-cameras`` writes: :func:`run_camera_check`'s files and report.html.
 
     The command and ``sportspose batch`` both call this. Returns ``(check, ablation, files)``.
     """
-    from pathlib import Path
-
     check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
                                             ablation=ablation, progress=progress)
     files["report"] = write_report(check, result, Path(out_dir) / "report.html",

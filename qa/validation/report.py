@@ -5,17 +5,27 @@ error per joint, error over time, error distributions, Bland-Altman plots,
 marker gaps and synchronisation, the joint-protocol fit. Nothing refers to an
 external URL, so the file can be archived and opened anywhere.
 """
-import base64
-import html
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sportspose.protocols.activities import activity_label
-from sportspose.protocols.files import write_text_atomic
+from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.metrics import ALIGNMENTS, frame_means, nan_mean
+from sportspose.qa.validation.report_html import escape, img, items, number, page, table
 from sportspose.qa.validation.tables import METRICS, TOTAL
+
+if TYPE_CHECKING:  # the workbench imports this module
+    import pandas as pd
+
+    from sportspose.qa.validation.protocol_fit import ProtocolFit
+    from sportspose.qa.validation.sync import SyncCheck
+    from sportspose.qa.validation.thresholds import Thresholds
+    from sportspose.qa.validation.workbench import QAScores
 
 BLAND_ALTMAN_JOINTS = ("left_shoulder", "right_wrist", "left_hip", "right_ankle")
 
@@ -37,20 +47,22 @@ class Verdict:
     then describe less than the session), and PASS only when neither.
     """
 
-    checks: tuple
-    not_scored: tuple = ()
+    checks: tuple[Check, ...]
+    not_scored: tuple[str, ...] = ()
 
     @property
-    def status(self):
+    def status(self) -> str:
+        """PASS, FAIL or INCOMPLETE."""
         if not all(c.passed for c in self.checks):
             return "FAIL"
         return "INCOMPLETE" if self.not_scored else "PASS"
 
     @property
-    def passed(self):
+    def passed(self) -> bool:
         return self.status == "PASS"
 
-    def line(self):
+    def line(self) -> str:
+        """The verdict in one line: the status and what made it."""
         failed = [c.name for c in self.checks if not c.passed]
         missing = f"{len(self.not_scored)} finding(s) of what was not scored" if self.not_scored else ""
         if failed:
@@ -60,7 +72,8 @@ class Verdict:
         return "PASS: every check within its threshold"
 
 
-def evaluate_thresholds(per_activity, fit, syncs, thresholds, not_scored=()):
+def evaluate_thresholds(per_activity: "pd.DataFrame", fit: "ProtocolFit", syncs: "Sequence[SyncCheck | None]",
+                        thresholds: "Thresholds", not_scored: Sequence[str] = ()) -> Verdict:
     """Checks of a QA run against ``thresholds``; a NaN value fails its check.
 
     ``not_scored`` (warnings of :mod:`.coverage`) makes a passing verdict INCOMPLETE.
@@ -85,88 +98,56 @@ def evaluate_thresholds(per_activity, fit, syncs, thresholds, not_scored=()):
     return Verdict(tuple(checks), tuple(not_scored))
 
 
-def write_report(result, path):
-    """Write ``report.html`` for a :class:`~sportspose.qa.workbench.QAResult` atomically."""
+def write_report(result: "QAScores", path: StrPath) -> Path:
+    """Write ``report.html`` of :func:`~sportspose.qa.validation.workbench.score_session`'s results atomically."""
     write_text_atomic(path, build_html(result))
-    return path
+    return Path(path)
 
 
-def _img(png, alt):
-    data = base64.b64encode(png).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
-
-
-def _table(header, rows, *, classes=None):
-    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
-    body = []
-    for i, r in enumerate(rows):
-        cls = f' class="{classes[i]}"' if classes and classes[i] else ""
-        body.append(f"<tr{cls}>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>")
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
-
-
-def _f(v, digits=1):
-    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
-
-
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px auto;max-width:1180px;
-color:#222;background:#fff}h1{margin-bottom:4px}h2{border-bottom:2px solid #ddd;padding-bottom:4px;margin-top:32px}
-table{border-collapse:collapse;margin:8px 0;font-size:14px}th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}tr.total td{font-weight:bold;background:#fafafa}
-tr.bad td{background:#fde8e8}img{max-width:100%;display:block;margin:8px 0}
-.verdict{font-size:20px;font-weight:bold;padding:10px 14px;border-radius:6px;display:inline-block}
-.pass{background:#dff5df;color:#135d13}.fail{background:#fde2e2;color:#8a1010}
-.incomplete{background:#fff1cc;color:#7a4b00}ul.not-scored li{color:#7a4b00}.note{color:#555;font-size:13px}
-ul.notes li{margin:2px 0}
-"""
-
-
-def build_html(result):
+def build_html(result: "QAScores") -> str:
     """The report as one HTML string (see module docstring for its sections)."""
     from sportspose.qa.validation import plots  # matplotlib: imported when a report is built, not at CLI start-up
 
     s = result.session
     ev = result.evaluation
-    parts = [f"<h1>Markerless QA report: subject {html.escape(str(s.subject))}</h1>",
-             f'<p class="note">Session {html.escape(str(s.source))}; markerless rate {s.fps:g} Hz; '
+    parts = [f"<h1>Markerless QA report: subject {escape(s.subject)}</h1>",
+             f'<p class="note">Session {escape(s.source)}; markerless rate {s.fps:g} Hz; '
              f"{len(result.calibration)} calibration and {len(ev)} evaluation trials. All errors in mm.</p>"]
 
-    skipped = getattr(result, "skipped", ())
+    skipped = result.skipped
     if skipped:
-        parts.append('<ul class="notes skipped">' + "".join(f"<li>skipped: {html.escape(p)}</li>" for p in skipped)
-                     + "</ul>")
+        parts.append(items(skipped, cls="notes skipped", prefix="skipped: "))
     v = result.verdict
     cls = {"PASS": "pass", "FAIL": "fail", "INCOMPLETE": "incomplete"}[v.status]
-    parts.append(f'<h2>Verdict</h2><div class="verdict {cls}">{html.escape(v.line())}</div>')
-    parts.append(_table(("check", "value", "threshold", "result"),
-                        [(c.name, c.value, c.limit, "pass" if c.passed else "FAIL") for c in v.checks],
-                        classes=["" if c.passed else "bad" for c in v.checks]))
+    parts.append(f'<h2>Verdict</h2><div class="verdict {cls}">{escape(v.line())}</div>')
+    parts.append(table(("check", "value", "threshold", "result"),
+                       [(c.name, c.value, c.limit, "pass" if c.passed else "FAIL") for c in v.checks],
+                       row_classes=["" if c.passed else "bad" for c in v.checks]))
     if v.not_scored:
         parts.append('<h3 id="not-scored">Not scored</h3><p class="note">The numbers below leave these out; '
-                     "the verdict cannot be PASS while any remains.</p><ul class=\"notes not-scored\">" +
-                     "".join(f"<li>warning: {html.escape(w)}</li>" for w in v.not_scored) + "</ul>")
+                     "the verdict cannot be PASS while any remains.</p>" +
+                     items(v.not_scored, cls="notes not-scored", prefix="warning: "))
 
     rows, classes = [], []
     for rec in result.per_activity.itertuples(index=False):
         label = TOTAL if rec.activity == TOTAL else activity_label(rec.activity)
-        rows.append((label, rec.n_trials, rec.n_frames, *(_f(getattr(rec, c)) for c in METRICS)))
+        rows.append((label, rec.n_trials, rec.n_frames, *(number(getattr(rec, c)) for c in METRICS)))
         classes.append("total" if rec.activity == TOTAL else "")
     parts.append("<h2>Quality assessment (Table 2 layout)</h2>")
-    parts.append(_table(("Sequence", "trials", "frames", "Mean error", "MPJPE", "PA-MPJPE"), rows, classes=classes))
+    parts.append(table(("Sequence", "trials", "frames", "Mean error", "MPJPE", "PA-MPJPE"), rows, row_classes=classes))
     parts.append('<p class="note">Per frame over the joints present in both skeletons, then averaged over the '
                  "frames of the activity's trials; Total is the unweighted mean of the activity rows.</p>")
 
     per_joint = {a: nan_mean(np.concatenate([t.errors[a] for t in ev]), axis=0) for a in ALIGNMENTS}
-    parts.append("<h2>Error per joint</h2>" + _img(plots.joint_bars(per_joint), "error per joint"))
-    parts.append("<h2>Error over time</h2>" + _img(
+    parts.append("<h2>Error per joint</h2>" + img(plots.joint_bars(per_joint), "error per joint"))
+    parts.append("<h2>Error over time</h2>" + img(
         plots.error_over_time([(t.name, {a: frame_means(t.errors[a]) for a in ALIGNMENTS}) for t in ev],
                               fps=s.fps), "error over time per trial"))
     pooled = {a: np.concatenate([frame_means(t.errors[a]) for t in ev]) for a in ALIGNMENTS}
-    parts.append("<h2>Error distributions</h2>" + _img(plots.error_distributions(pooled), "error distributions"))
+    parts.append("<h2>Error distributions</h2>" + img(plots.error_distributions(pooled), "error distributions"))
     pred = np.concatenate([t.prediction for t in ev])
     ref = np.concatenate([t.reference for t in ev])
-    parts.append("<h2>Bland-Altman (vertical coordinate)</h2>" + _img(
+    parts.append("<h2>Bland-Altman (vertical coordinate)</h2>" + img(
         plots.bland_altman(pred, ref, BLAND_ALTMAN_JOINTS), "Bland-Altman plots"))
 
     parts.append("<h2>Marker gaps and synchronisation</h2>")
@@ -179,9 +160,9 @@ def build_html(result):
         scored = "" if t.reference is None else f"{t.scored} / {t.missing_reference} / {t.missing_prediction}"
         sync_rows.append((t.name, t.kind, t.n_frames, f"{t.marker_rate:g}" + (" (resampled)" if t.resampled else ""),
                           t.offset, lag, f"{100 * t.gap_fraction:.1f}%", worst_txt, scored))
-    parts.append(_table(("trial", "kind", "frames", "marker rate (Hz)", "offset", "xcorr lag (frames)",
-                         "marker gaps", "worst markers", "joint-frames scored / no reference / no markerless"),
-                        sync_rows, classes=["bad" if (t.sync is not None and not t.sync.ok) else "" for t in all_trials]))
+    parts.append(table(("trial", "kind", "frames", "marker rate (Hz)", "offset", "xcorr lag (frames)",
+                        "marker gaps", "worst markers", "joint-frames scored / no reference / no markerless"),
+                       sync_rows, row_classes=["bad" if (t.sync is not None and not t.sync.ok) else "" for t in all_trials]))
     parts.append('<p class="note">Gaps (NaN) are left out of every metric: a joint-frame is scored only where the '
                  "markers of its triplet and the markerless joint are both present. The lag is the shift (in frames) "
                  "that best aligns marker-derived and markerless joint velocities beyond marker_frame_offset; 0 confirms "
@@ -189,30 +170,25 @@ def build_html(result):
     labels = list(dict.fromkeys(lab for t in all_trials for lab in t.marker_gaps))
     gaps = np.array([[t.marker_gaps.get(lab, np.nan) for lab in labels] for t in all_trials])
     if labels:
-        parts.append(_img(plots.marker_gaps([t.name for t in all_trials], labels, gaps), "marker gaps"))
+        parts.append(img(plots.marker_gaps([t.name for t in all_trials], labels, gaps), "marker gaps"))
     if result.warnings:
-        parts.append("<h3>Findings</h3><ul class=\"notes\">" +
-                     "".join(f"<li>{html.escape(w)}</li>" for w in result.warnings) + "</ul>")
+        parts.append("<h3>Findings</h3>" + items(result.warnings))
 
     parts.append("<h2>Joint-protocol fit</h2>")
     parts.append(f'<p class="note">Weights w of Eq. (5) fitted over all frames of the calibration trials '
-                 f"{html.escape(', '.join(result.fit.trials))}; fit RMS and leave-one-trial-out RMS of the 3D "
+                 f"{escape(', '.join(result.fit.trials))}; fit RMS and leave-one-trial-out RMS of the 3D "
                  "residual.</p>")
     fit_rows = []
     for jf in result.fit.joints:
         tri = ", ".join(m or "?" for m in (jf.triplet or ()))
-        fit_rows.append((jf.joint, tri, jf.choice, *(_f(x, 1) for x in jf.w), _f(jf.fit_rms_mm),
-                         _f(jf.loto_rms_mm), jf.n_frames, jf.reason or "ok"))
-    parts.append(_table(("joint", "M1, M2, M3", "choice", "w1", "w2", "w3", "fit RMS", "LOTO RMS", "frames",
-                         "status"), fit_rows, classes=["" if j.ok else "bad" for j in result.fit.joints]))
-    parts.append(_img(plots.protocol_fit_bars(JOINT_NAMES, [j.fit_rms_mm for j in result.fit.joints],
-                                              [j.loto_rms_mm for j in result.fit.joints]), "protocol fit"))
+        fit_rows.append((jf.joint, tri, jf.choice, *(number(x, 1) for x in jf.w), number(jf.fit_rms_mm),
+                         number(jf.loto_rms_mm), jf.n_frames, jf.reason or "ok"))
+    parts.append(table(("joint", "M1, M2, M3", "choice", "w1", "w2", "w3", "fit RMS", "LOTO RMS", "frames",
+                        "status"), fit_rows, row_classes=["" if j.ok else "bad" for j in result.fit.joints]))
+    parts.append(img(plots.protocol_fit_bars(JOINT_NAMES, [j.fit_rms_mm for j in result.fit.joints],
+                                             [j.loto_rms_mm for j in result.fit.joints]), "protocol fit"))
 
     from sportspose.qa.validation.camera_report import section_html   # the rig check (imports this module)
-    parts.append(section_html(getattr(result, "camera_check", None), getattr(result, "camera_ablation", None),
-                              not_run=getattr(result, "camera_check_skipped", None)))
+    parts.append(section_html(result.camera_check, result.camera_ablation, not_run=result.camera_check_skipped))
 
-    body = "\n".join(parts)
-    title = f"QA report {html.escape(str(s.subject))}"
-    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{title}</title>"
-            f"<style>{_CSS}</style></head><body>\n{body}\n</body></html>\n")
+    return page(f"QA report {s.subject}", "\n".join(parts))

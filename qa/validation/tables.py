@@ -6,13 +6,15 @@ the activity rows, as in Table 2 of the paper.
 """
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
 from sportspose.protocols.activities import ACTIVITIES, activity_label
-from sportspose.protocols.files import StrPath, atomic_path
+from sportspose.protocols.csvfile import DEFAULT_FLOAT_FORMAT, write_csv as write_rows
+from sportspose.protocols.files import StrPath
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.metrics import ALIGNMENTS, METRIC_COLUMNS, Alignment, frame_means, nan_mean
 from sportspose.qa.validation.protocol_fit import ProtocolFit
@@ -109,11 +111,16 @@ def protocol_fit_table(fit: ProtocolFit) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(PROTOCOL_FIT_COLUMNS))
 
 
-def write_csv(table: pd.DataFrame, path: StrPath) -> StrPath:
-    """Write a table as CSV atomically; floats with 4 decimals (0.1 um in mm)."""
-    with atomic_path(path) as tmp:
-        table.to_csv(tmp, index=False, float_format="%.4f", na_rep="nan")
-    return path
+def write_csv(table: pd.DataFrame, path: StrPath, *, float_format: str | None = DEFAULT_FLOAT_FORMAT,
+              within: StrPath | None = None) -> Path:
+    """Write a DataFrame (its columns, no index) with the one CSV writer, atomically.
+
+    FORMATS.md "CSV conventions": a missing number (NaN) is an empty field;
+    floats with 4 decimals (0.1 um in mm) unless ``float_format`` says otherwise
+    (None: the shortest text that reads back the same float).
+    """
+    return write_rows(path, [str(c) for c in table.columns], table.itertuples(index=False, name=None),
+                      float_format=float_format, within=within)
 
 
 def format_table2(per_activity: pd.DataFrame) -> str:

@@ -18,7 +18,7 @@ class Thresholds:
     max_fit_rms_mm: float = 30.0
     max_sync_lag_frames: int = 1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("max_mean_error_mm", "max_mpjpe_mm", "max_pa_mpjpe_mm", "max_fit_rms_mm",
                      "max_sync_lag_frames"):
             value = getattr(self, name)
