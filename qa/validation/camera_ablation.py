@@ -45,11 +45,14 @@ Rigs are judged
   its trials' frames of the per-frame mean joint error, Total the unweighted
   mean of the activities.
 """
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import combinations
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.reconstruction.path_cost import outlier_threshold, view_costs
 from sportspose.pipeline.reconstruction.reconstruct import (
@@ -70,6 +73,17 @@ from sportspose.pipeline.reconstruction.triangulation import (
 from sportspose.protocols.errors import InputError
 from sportspose.qa.validation.metrics import frame_means, nan_mean
 from sportspose.qa.validation.tables import activity_order
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.qa.validation.camera_check import CheckedTrial
+
+_F: TypeAlias = NDArray[np.float64]
+_B: TypeAlias = NDArray[np.bool_]
+Rig: TypeAlias = tuple[bool, ...]
+"""A rig as one bool per camera of the session, in its order."""
+References: TypeAlias = Mapping[str, tuple[_F, str]]
+"""Trial -> (reference joints (n_frames, 17, 3) mm, activity)."""
 
 ABLATION_COLUMNS = ("cameras", "rig", "which", "metric", "value")
 HELDOUT, MARKERS = "heldout_px", "total_mean_error_mm"
@@ -95,16 +109,18 @@ class Ablation:
     table: pd.DataFrame
     rigs: pd.DataFrame
     metric: str
-    notes: tuple = field(default_factory=tuple)
+    notes: tuple[str, ...] = field(default_factory=tuple)
 
 
-def every_rig(n_cams, min_size=2):
+def every_rig(n_cams: int, min_size: int = 2) -> _B:
     """Every rig of ``min_size`` to ``n_cams`` cameras, ordered by size then lexicographically: (n_rigs, n_cams) bool."""
     rows = [np.isin(np.arange(n_cams), c) for k in range(min_size, n_cams + 1) for c in combinations(range(n_cams), k)]
     return np.array(rows, dtype=bool).reshape(-1, n_cams)
 
 
-def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
+def rig_reconstructions(keypoints: _F, cameras: "CameraGroup", *, fps: float,
+                        params: ReconstructionParams | None = None,
+                        rigs: ArrayLike | None = None) -> Iterator[tuple[int, _B, _F]]:
     """Rigs reconstructed from one trial's candidates (module docstring).
 
     Parameters
@@ -139,6 +155,7 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
     if params.path_cost == "robust" or gen.kind == "consensus":
         noise = path_noise(xy, conf, active, cameras, params)
     if gen.kind == "consensus":
+        assert noise is not None                            # estimated just above for consensus
         gen = gen.with_threshold(tau * noise.sigma_px, focal)
     if rigs is None:
         if n_cams > EXHAUSTIVE_MAX_CAMERAS:
@@ -163,6 +180,7 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
         cand = gen.solve(terms[sl], xy[sl], active[sl], P, focal)
         costs = None
         if params.path_cost == "robust":
+            assert noise is not None                        # estimated above for the robust cost
             costs = view_costs(cand.points, cand.valid, xy[sl], P, focal, noise, tau)   # (b, J, S, C)
         members = np.broadcast_to(cand.members, cand.valid.shape + (n_cams,))
         for _k, rk, idx, stream in groups:
@@ -207,7 +225,7 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
         yield k, rk, smoothed.reshape(n_frames, len(rk), n_joints, 3)
 
 
-def _active(conf_j, seen_j, params):
+def _active(conf_j: _F, seen_j: _B, params: ReconstructionParams) -> _B:
     """Cameras kept per point (the paper's Fig. 2 dropping when ``confidence_threshold`` > 0), (..., C)."""
     if params.confidence_threshold <= 0:
         return seen_j
@@ -215,20 +233,21 @@ def _active(conf_j, seen_j, params):
                           max_dropped=params.max_dropped_cameras, min_cameras=params.min_cameras)
 
 
-def _rig_major(a):
+def _rig_major(a: NDArray[Any]) -> NDArray[Any]:
     """(b, J, R, ...) -> (b, R * J, ...): rigs x joints as the path's joint axis."""
     a = np.swapaxes(a, 1, 2)
     return a.reshape(a.shape[0], a.shape[1] * a.shape[2], *a.shape[3:])
 
 
-def _solve(terms, used):
+def _solve(terms: _F, used: _B) -> _F:
     """The weighted DLT over the cameras of ``used`` (F, R, J, C), from the trial's terms (F, J, C, 10):
     (F, R, J, 3), NaN where it has none."""
     pts = triangulate_masked(terms[:, None], used)
-    return np.where(used.any(axis=-1)[..., None], pts, np.nan)
+    has = np.asarray(used.any(axis=-1))
+    return np.where(has[..., None], pts, np.nan)
 
 
-def _agreeing(points, xy, seen, extrinsics, limit2, *, fallback):
+def _agreeing(points: _F, xy: _F, seen: _B, extrinsics: ArrayLike, limit2: _F, *, fallback: _B) -> _B:
     """The cameras within tau sigma of each point, as :func:`path_cost.consensus` (float32, per camera).
 
     points (F, R, J, 3), xy (F, J, C, 2), seen (F, R, J, C), limit2 (C,): the squared threshold in
@@ -247,7 +266,9 @@ def _agreeing(points, xy, seen, extrinsics, limit2, *, fallback):
     return np.where(ok[..., None], agree, fallback)
 
 
-def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, progress=False):
+def ablation(trials: "Sequence[CheckedTrial]", *, fps: float, params: ReconstructionParams | None = None,
+             references: References | None = None, min_confidence: float = 0.5,
+             progress: bool = False) -> Ablation:
     """Best and worst rigs of every size over a session's trials (module docstring).
 
     Parameters
@@ -279,11 +300,13 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
     if references is not None and not any(name in references for name, _, _ in trials):
         raise InputError("none of the trials has reference joints to judge the rigs against")
     metric = MARKERS if references is not None else HELDOUT
-    if metric == MARKERS:
+    if references is not None:
         trials = [t for t in trials if t[0] in references]
     params = params or ReconstructionParams()
     judge = _Judge(trials, fps, params, references, min_confidence, progress)
     notes = []
+    best_of: dict[int, Rig] | None
+    worst_of: dict[int, Rig] | None
     if n_cams <= EXHAUSTIVE_MAX_CAMERAS:
         values = judge(every_rig(n_cams, params.min_cameras))
         best_of = worst_of = None
@@ -302,7 +325,7 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
         group = group[np.isfinite(group["value"])]
         if group.empty:
             continue
-        if best_of is None:
+        if best_of is None or worst_of is None:
             best, worst = group.loc[group["value"].idxmin()], group.loc[group["value"].idxmax()]
         else:
             best = group[group["rig"] == labels[best_of[k]]].iloc[0] if k in best_of else None
@@ -314,27 +337,28 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
     return Ablation(pd.DataFrame(rows, columns=list(ABLATION_COLUMNS)), rigs_df, metric, tuple(notes))
 
 
-def _backward_search(judge, n_cams, min_size):
+def _backward_search(judge: "_Judge", n_cams: int,
+                     min_size: int) -> tuple[dict[Rig, float], dict[int, Rig], dict[int, Rig]]:
     """Sequential backward search (module docstring): judged values of every rig tried, and the best
     and the worst rig found per size (dict size -> rig as a tuple of bools)."""
     full = (True,) * n_cams
     best, worst = {n_cams: full}, {n_cams: full}
-    values = {}
+    values: dict[Rig, float] = {}
     for k in range(n_cams - 1, min_size - 1, -1):
-        from_best = [_without(best[k + 1], c) for c in np.flatnonzero(best[k + 1])]
-        from_worst = [_without(worst[k + 1], c) for c in np.flatnonzero(worst[k + 1])]
+        from_best = [_without(best[k + 1], int(c)) for c in np.flatnonzero(best[k + 1])]
+        from_worst = [_without(worst[k + 1], int(c)) for c in np.flatnonzero(worst[k + 1])]
         todo = [r for r in dict.fromkeys(from_best + from_worst) if r not in values]
         values.update(judge(np.array(todo, dtype=bool)) if todo else {})
         score = {r: values[r] for r in from_best + from_worst if r in values and np.isfinite(values[r])}
         if not score:
             break
-        best[k] = min((r for r in from_best if r in score), key=score.get, default=from_best[0])
-        worst[k] = max((r for r in from_worst if r in score), key=score.get, default=from_worst[0])
+        best[k] = min((r for r in from_best if r in score), key=score.__getitem__, default=from_best[0])
+        worst[k] = max((r for r in from_worst if r in score), key=score.__getitem__, default=from_worst[0])
     del best[n_cams], worst[n_cams]
     return values, best, worst
 
 
-def _without(rig, camera):
+def _without(rig: Rig, camera: int) -> Rig:
     out = list(rig)
     out[camera] = False
     return tuple(out)
@@ -343,14 +367,17 @@ def _without(rig, camera):
 class _Judge:
     """The value of rigs over the trials: ``judge(rigs)`` -> dict rig (tuple of bools) -> value."""
 
-    def __init__(self, trials, fps, params, references, min_confidence, progress):
+    def __init__(self, trials: "Sequence[CheckedTrial]", fps: float, params: ReconstructionParams,
+                 references: References | None, min_confidence: float, progress: bool) -> None:
         self.trials, self.fps, self.params = trials, fps, params
         self.references, self.min_confidence, self.progress = references, min_confidence, progress
 
-    def __call__(self, rigs):
+    def __call__(self, rigs: _B) -> dict[Rig, float]:
         from tqdm import tqdm
 
-        sums, counts, errors = {}, {}, {}             # rig -> held-out sums / per-trial errors
+        sums: dict[Rig, float] = {}                   # rig -> held-out sums / per-trial errors
+        counts: dict[Rig, int] = {}
+        errors: dict[Rig, list[tuple[str, _F]]] = {}
         for name, kp, cams in tqdm(self.trials, desc=f"camera ablation ({len(rigs)} rigs)", unit="trial",
                                    disable=not self.progress or None, leave=False):
             for _, rk, joints in rig_reconstructions(kp, cams, fps=self.fps, params=self.params, rigs=rigs):
@@ -386,7 +413,7 @@ class _Judge:
         return {key: sums[key] / counts[key] for key in sums if counts[key]}
 
 
-def _total(per_trial):
+def _total(per_trial: Sequence[tuple[str, _F]]) -> float:
     """Table 2's Total mean error from (activity, per-frame means) of each trial."""
     activities = activity_order([a for a, _ in per_trial])
     rows = [nan_mean(np.concatenate([f for a, f in per_trial if a == act])) for act in activities]
