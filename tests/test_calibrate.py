@@ -385,6 +385,8 @@ def test_cli_calibrates_image_folders(capture, tmp_path, capsys):
     assert list(rows[0]) == ["camera", "n_views", "n_rejected", "n_points", "mean_px", "median_px", "rms_px", "p95_px",
                              "coverage", "radial_reach", "intrinsics", "frame_offset", "folded"]
     assert [r["camera"] for r in rows] == ["cam_01", "cam_02", "cam_03", "all"]
+    # The CSV convention: the "all" row has no coverage (NaN), written as empty fields.
+    assert rows[3]["coverage"] == rows[3]["radial_reach"] == rows[3]["folded"] == ""
     # The "all" row is every corner: the cameras' counts add up, its mean is the file's error.
     assert int(rows[3]["n_points"]) == sum(int(r["n_points"]) for r in rows[:3])
     assert float(rows[3]["mean_px"]) == pytest.approx(group.metadata["error"], abs=1e-4)
