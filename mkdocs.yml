@@ -24,6 +24,7 @@ nav:
   - Tutorial: tutorial.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - QA results and reports: qa-results.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md
