@@ -25,6 +25,7 @@ nav:
   - File formats: formats.md
   - Datasets and clusters: batch.md
   - Refining a calibration: calibration_refine.md
+  - QA results and reports: qa-results.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md
