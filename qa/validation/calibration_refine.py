@@ -18,7 +18,7 @@ import pandas as pd
 
 from sportspose.pipeline.calibration.refine_extrinsics import PRIOR_DEG, PRIOR_MM
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import write_text_atomic
+from sportspose.protocols.csvfile import write_csv
 
 if TYPE_CHECKING:
     from sportspose.pipeline.calibration.refine_extrinsics import Intrinsics, Refinement
@@ -170,5 +170,5 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
     refined = CameraGroup(refined.cameras, meta)
     out = Path(out_file)
     refined.to_toml(out)
-    write_text_atomic(refine_csv_path(out), table.to_csv(index=False, float_format="%.6g", na_rep=""))
+    write_csv(refine_csv_path(out), list(REFINE_COLUMNS), table.itertuples(index=False, name=None))
     return RefineOutcome(ref, table, tuple(name for name, _, _ in judge), not others, tuple(notes))
