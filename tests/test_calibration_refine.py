@@ -215,3 +215,14 @@ def test_cli_keypoints_of_a_camera_the_calibration_lacks_exit_2_naming_it(real, 
     assert main(["calibration", "refine", str(session), "--out", str(tmp_path / "o.toml")]) == 2
     err = capsys.readouterr().err
     assert "cameras cam_09 are not in the calibration" in err and "P1" in err and "Traceback" not in err
+
+
+def test_a_judging_trial_with_two_cameras_is_named_and_its_fields_left_empty(real, tmp_path, capsys):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp)
+    save_keypoints2d(session / "P2" / "keypoints2d.npz", kp["P2"][:, :2], ("cam_01", "cam_02"), fps=FPS)
+    out = tmp_path / "r.toml"
+    assert main(["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(out)]) == 0
+    assert "note: trial P2 has 2 cameras: too few to hold one out, not judged" in capsys.readouterr().out
+    lines = (tmp_path / "r_refine.csv").read_text().splitlines()
+    assert all(line.endswith(",,") for line in lines[1:]) and len(lines) == 5

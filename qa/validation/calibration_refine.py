@@ -97,6 +97,12 @@ def heldout_means(group: "CameraGroup", trials: Sequence[tuple[str, Any, Sequenc
     return out
 
 
+def _mean_of_finite(values: Any) -> float:
+    v = np.array(list(values), dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else np.nan
+
+
 def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence[str] | None = None,
                    intrinsics: "Intrinsics" = "held", max_move_mm: float = MAX_MOVE_MM,
                    max_move_deg: float = MAX_MOVE_DEG, force: bool = False,
@@ -148,8 +154,8 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
     judge = others or chosen
     before = heldout_means(group, judge, fps=session.fps, notes=notes)
     after = heldout_means(ref.cameras, judge, fps=session.fps)
-    b, a = np.nanmean(list(before.values())), np.nanmean(list(after.values()))
-    if others and np.isfinite(a) and a >= b:
+    b, a = _mean_of_finite(before.values()), _mean_of_finite(after.values())
+    if others and np.isfinite(a) and np.isfinite(b) and a >= b:
         notes.append(f"the refined calibration fits {', '.join(t[0] for t in others)} no better than the original "
                      f"(held-out {b:.1f} -> {a:.1f} px, mean over the cameras): keep the original")
     table = pd.DataFrame({"camera": list(group.names), "rotation_change_deg": ref.rotation_change_deg,
