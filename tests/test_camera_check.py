@@ -153,14 +153,42 @@ def test_a_rig_from_the_shared_candidates_is_that_rig_reconstructed():
             np.testing.assert_allclose(joints[:, r], ref.joints, atol=1e-6, equal_nan=True)
 
 
-def test_the_full_rig_of_the_ablation_is_the_default_reconstruction():
+@pytest.mark.parametrize("frames", [120, 300])
+def test_the_full_rig_of_the_ablation_is_the_default_reconstruction(frames):
     # The default cost: sigma and mm per px are the full rig's, so for the full rig the ablation is the
-    # pipeline (before refinement), the candidates shared, the batched paths and the consensus included.
-    t = _trials(DetectorErrors(), n=1, frames=120)[0]
+    # pipeline (before refinement) bit for bit: the candidates shared, the node cost, the batched paths
+    # (other blocks of frames than the pipeline's) and the consensus rounds (resolve_chosen) included.
+    t = _trials(DetectorErrors(), n=1, frames=frames)[0]
     *_, (k, rigs, joints) = rig_reconstructions(t.keypoints2d, RIG, fps=90.0)
     ref = reconstruct_trial(t.keypoints2d, RIG, fps=90.0, params=ReconstructionParams(refine=False))
     assert k == 7 and rigs.all()
-    np.testing.assert_allclose(joints[:, 0], ref.joints, atol=1e-6, equal_nan=True)
+    assert np.isfinite(ref.joints).any()
+    assert np.array_equal(joints[:, 0], ref.joints, equal_nan=True)
+
+
+def test_the_ablations_node_cost_of_a_rig_is_the_reconstructions():
+    # node_cost_of_views over a rig's cameras is msac_node_cost with only those cameras active, bit for bit.
+    from sportspose.pipeline.reconstruction.path_cost import msac_node_cost, node_cost_of_views, view_costs
+    from sportspose.pipeline.reconstruction.reconstruct import focal_lengths, observations, path_noise
+    from sportspose.pipeline.reconstruction.triangulation import candidate_generator, normal_terms
+
+    t = _trials(DetectorErrors(), n=1, frames=40)[0]
+    conf, seen, _, xy = observations(t.keypoints2d, RIG)
+    P, focal = RIG.extrinsics, focal_lengths(RIG)
+    gen = candidate_generator(len(RIG), min_size=2)
+    cand = gen.solve(normal_terms(xy, conf, P), xy, seen, P, focal)
+    params = ReconstructionParams()
+    noise = path_noise(xy, conf, seen, RIG, params)
+    views = view_costs(cand.points, cand.valid, xy, P, focal, noise, 3.7)
+    rig = np.array([True, False, True, True, False, True, True])
+    for active in (seen, seen & rig):
+        expected = msac_node_cost(cand.points, cand.valid, xy, active, P, focal, noise, 3.7)
+        got = np.where(cand.valid, node_cost_of_views(views, active, noise), 0.0)
+        assert expected.dtype == got.dtype == np.float64
+        assert np.array_equal(got, expected)
+    # and the rig's cost is not the full rig's: a camera left out changes it
+    assert not np.array_equal(msac_node_cost(cand.points, cand.valid, xy, seen & rig, P, focal, noise, 3.7),
+                              msac_node_cost(cand.points, cand.valid, xy, seen, P, focal, noise, 3.7))
 
 
 def test_ablation_table_held_out_and_more_cameras_help(real_profile_trials):

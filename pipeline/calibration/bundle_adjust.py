@@ -22,8 +22,8 @@ _CAM_PARAMS = ("rx", "ry", "rz", "tx", "ty", "tz", "fx", "fy", "cx", "cy",
                "d0", "d1", "d2", "d3", "d4", "d5", "d6", "d7")
 
 
-_N_CAM = len(_CAM_PARAMS)
-_N_DIST = _N_CAM - 10
+N_CAM_PARAMS = len(_CAM_PARAMS)         # parameters per camera, the columns of ``cam_params``
+N_DIST_PARAMS = N_CAM_PARAMS - 10       # distortion coefficients a camera may have
 
 _F = NDArray[np.float64]
 _I = NDArray[np.intp]
@@ -61,9 +61,9 @@ def _project_rows(Xc: _F, intr: _F, fisheye: NDArray[np.bool_], *,
     """
     n = Xc.shape[0]
     pixels = np.empty((n, 2))
-    d_points, d_focal, d_dist = (np.empty((n, 2, 3)), np.empty((n, 2)), np.zeros((n, 2, _N_DIST))) if jacobian \
+    d_points, d_focal, d_dist = (np.empty((n, 2, 3)), np.empty((n, 2)), np.zeros((n, 2, N_DIST_PARAMS))) if jacobian \
         else (None, None, None)
-    for fish, width in ((False, _N_DIST), (True, 4)):
+    for fish, width in ((False, N_DIST_PARAMS), (True, 4)):
         rows = np.flatnonzero(fisheye == fish)
         if rows.size == 0:
             continue
@@ -90,15 +90,15 @@ def _residuals_and_jacobian(cam_params: _F, board_params: _F, board_points: _F, 
     Rco = Rc[obs_cam]
     Xc = np.einsum("nij,nj->ni", Rco, W) + cam_params[obs_cam, 3:6]
     pixels, A, d_focal, d_dist = _project_rows(Xc, cam_params[obs_cam, 6:], fish, jacobian=True)
-    J = np.zeros((obs_cam.size, 2, _N_CAM + 6))                              # A: (n, 2, 3) d(u,v)/dXc
+    J = np.zeros((obs_cam.size, 2, N_CAM_PARAMS + 6))                              # A: (n, 2, 3) d(u,v)/dXc
     J[:, :, 0:3] = np.einsum("nab,nkbc,nc->nak", A, dRc[obs_cam], W)
     J[:, :, 3:6] = A
     J[:, 0, 6], J[:, 1, 7] = d_focal[:, 0], d_focal[:, 1]
     J[:, 0, 8] = J[:, 1, 9] = 1.0
-    J[:, :, 10:_N_CAM] = d_dist
+    J[:, :, 10:N_CAM_PARAMS] = d_dist
     AR = A @ Rco                                                            # d(u,v)/dW
-    J[:, :, _N_CAM:_N_CAM + 3] = np.einsum("nab,nkbc,nc->nak", AR, dRb[obs_view], P)
-    J[:, :, _N_CAM + 3:] = AR
+    J[:, :, N_CAM_PARAMS:N_CAM_PARAMS + 3] = np.einsum("nab,nkbc,nc->nak", AR, dRb[obs_view], P)
+    J[:, :, N_CAM_PARAMS + 3:] = AR
     return pixels - observed, J
 
 
@@ -213,17 +213,17 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
     check_choice("loss", loss, LOSSES)
     check_choice("solver", solver, ("schur", "scipy"))
     n_cams = cam_params.shape[0]
-    if cam_params.shape != (n_cams, _N_CAM):
-        raise ValueError(f"cam_params has shape {cam_params.shape} but expected (n_cams, {_N_CAM})")
+    if cam_params.shape != (n_cams, N_CAM_PARAMS):
+        raise ValueError(f"cam_params has shape {cam_params.shape} but expected (n_cams, {N_CAM_PARAMS})")
     n_dist = np.broadcast_to(np.asarray(n_dist, int), (n_cams,))
     if not np.isin(n_dist, (4, 5, 8)).all():
         raise ValueError(f"n_dist is {n_dist.tolist()} but each camera refines 4, 5 or 8 coefficients")
     keep = np.zeros(n_cams, bool) if fixed_intrinsics is None else np.asarray(fixed_intrinsics, bool)
-    free = np.zeros((n_cams, _N_CAM), bool)
+    free = np.zeros((n_cams, N_CAM_PARAMS), bool)
     free[:, :6] = True
     if intrinsics == "refine":
         free[:, 6:10] = ~keep[:, None]
-        free[:, 10:] = (np.arange(_N_DIST) < n_dist[:, None]) & ~keep[:, None]
+        free[:, 10:] = (np.arange(N_DIST_PARAMS) < n_dist[:, None]) & ~keep[:, None]
     free[fixed_camera, :6] = False
     args = (board_points, obs_cam, obs_view, obs_point, observed, _fisheye_rows(fisheye, n_cams))
     if solver == "scipy":
@@ -276,7 +276,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
         w = _rho(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]
         Jc = np.where(fixed_obs[:, None, :], 0.0, J[:, :, :k]) * np.sqrt(w)[:, None, None]
-        Jv = J[:, :, _N_CAM:] * np.sqrt(w)[:, None, None]
+        Jv = J[:, :, N_CAM_PARAMS:] * np.sqrt(w)[:, None, None]
         rw = res * np.sqrt(w)[:, None]
         Hcc = np.zeros((n_cams, k, k))
         gc = np.zeros((n_cams, k))
@@ -356,7 +356,7 @@ def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
     n_cam_free = int(free.sum())
     # Jacobian layout: each residual pair depends on its camera's free parameters and its view's 6.
     cols = np.concatenate([col[obs_cam], n_cam_free + 6 * obs_view[:, None] + np.arange(6)], axis=1)
-    cols = np.broadcast_to(cols[:, None, :], (n_obs, 2, _N_CAM + 6))
+    cols = np.broadcast_to(cols[:, None, :], (n_obs, 2, N_CAM_PARAMS + 6))
     rows = np.broadcast_to(2 * np.arange(n_obs)[:, None, None] + np.arange(2)[None, :, None], cols.shape)
     keep = cols >= 0
     rows, cols = rows[keep], cols[keep]

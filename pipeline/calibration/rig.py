@@ -48,8 +48,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sportspose.pipeline.calibration.bundle_adjust import (
-    _N_CAM,
-    _N_DIST,
+    N_CAM_PARAMS,
+    N_DIST_PARAMS,
     AdjustmentInfo,
     bundle_adjust,
     reprojection_residuals,
@@ -319,7 +319,7 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
     obs_view = frame_i                                                     # row of the board parameters
     observed = P[:, used][cam_i, frame_i, point_i]
 
-    cam0 = np.zeros((n_cams, _N_CAM))
+    cam0 = np.zeros((n_cams, N_CAM_PARAMS))
     cam0[:, :3] = matrix_to_rodrigues(E_R)
     cam0[:, 3:6] = E_t
     cam0[:, 6:10] = [[k.matrix[0, 0], k.matrix[1, 1], k.matrix[0, 2], k.matrix[1, 2]] for k in cams_k]
@@ -565,9 +565,9 @@ def _fixed_intrinsics(group: CameraGroup | None, names: Sequence[str], sizes: Se
         if tuple(float(v) for v in cam.size) != tuple(float(v) for v in s):
             raise InputError(f"{source or 'intrinsics'}: camera {n} has size {cam.size[0]:g} x {cam.size[1]:g} px but "
                              f"its images are {s[0]:g} x {s[1]:g} px")
-        if not cam.fisheye and cam.distortion.size > _N_DIST:
+        if not cam.fisheye and cam.distortion.size > N_DIST_PARAMS:
             raise InputError(f"{source or 'intrinsics'}: camera {n} has {cam.distortion.size} distortion coefficients; "
-                             f"at most {_N_DIST} are supported")
+                             f"at most {N_DIST_PARAMS} are supported")
         out.append(cam)
     return out
 

@@ -303,6 +303,36 @@ def view_costs(points: NDArray[np.float64], valid: NDArray[np.bool_], xy: NDArra
     return out
 
 
+def node_cost_of_views(views: NDArray[np.float32], cameras: NDArray[np.bool_],
+                       noise: NoiseEstimate) -> NDArray[np.float64]:
+    """:func:`msac_node_cost` from :func:`view_costs`, over any cameras per candidate: bit for bit the
+    cost that :func:`msac_node_cost` gives with ``active`` = ``cameras`` (the same float32 sum in
+    camera order, then the same float64 scale), so that the camera ablation's paths of a rig are
+    the reconstruction's on that rig.
+
+    Parameters
+    ----------
+    views : ndarray of float32, shape (..., n_candidates, n_cams)
+        :func:`view_costs` (gathered per rig, as the ablation does).
+    cameras : ndarray of bool, shape (..., n_cams)
+        The cameras summed over per point (the active cameras of a rig); they broadcast over the
+        candidates.
+    noise : NoiseEstimate
+
+    Returns
+    -------
+    ndarray, shape (..., n_candidates)
+        mm; 0 where ``views`` is 0 on every camera (invalid candidates: :func:`view_costs` zeroes them).
+    """
+    views = np.asarray(views)
+    cams = np.asarray(cameras, dtype=bool)[..., None, :]
+    total = np.zeros(np.broadcast_shapes(views.shape[:-1], cams.shape[:-1]), dtype=np.float32)
+    zero = np.float32(0.0)
+    for c in range(views.shape[-1]):       # in camera order, as msac_node_cost (its inactive cameras add 0)
+        np.add(total, np.where(cams[..., c], views[..., c], zero), out=total)
+    return total * np.float64(0.5 * noise.mm_per_px * noise.sigma_px)
+
+
 def _in_chunks(score: Callable[[slice, Iterator[tuple[int, NDArray[np.float32]]]], None], active: NDArray[np.bool_] | None,
                points: NDArray[np.float64], xy: NDArray[np.float64], extrinsics: ArrayLike, focal: NDArray[np.float64], noise: NoiseEstimate,
                tau: float) -> None:

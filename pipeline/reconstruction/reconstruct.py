@@ -76,8 +76,9 @@ from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
 if TYPE_CHECKING:
     from sportspose.protocols.session import Session
 
-__all__ = ["METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams", "memory_estimate",
-           "observations", "path_noise", "path_vertices", "reconstruct_session", "reconstruct_trial", "smooth_points"]
+__all__ = ["CONSENSUS_ROUNDS", "METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams",
+           "active_cameras", "focal_lengths", "memory_estimate", "observations", "path_noise", "path_vertices",
+           "reconstruct_session", "reconstruct_trial", "resolve_chosen", "smooth_points"]
 
 @dataclass(frozen=True, eq=False)
 class Reconstruction:
@@ -151,7 +152,8 @@ def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params
     return keypoints
 
 
-def _focal(cameras: CameraGroup) -> NDArray[np.float64]:
+def focal_lengths(cameras: CameraGroup) -> NDArray[np.float64]:
+    """Each camera's focal length, px, the mean of fx and fy: (n_cams,) (ideal-image px of the residuals)."""
     return np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])
 
 
@@ -162,7 +164,9 @@ BLOCK_BYTES = 96 * 2**20
 # trial): its median of >= 2048 x 17 x 2 x (cameras) residual components has a relative standard
 # error below 0.5 %, and time and memory stop growing with the trial.
 NOISE_FRAMES = 2048
-_CONSENSUS_ROUNDS = 5
+# The chosen points' consensus (:func:`resolve_chosen`) is re-solved until its cameras stop changing,
+# at most this many times.
+CONSENSUS_ROUNDS = 5
 
 
 def block_frames(n_joints: int, n_cams: int, n_candidates: int, kind: str, params: ReconstructionParams) -> int:
@@ -272,7 +276,7 @@ def path_noise(xy: NDArray[np.float64], conf: NDArray[np.float64], active: NDArr
     if idx.size < xy.shape[0]:
         xy, conf, active = xy[idx], conf[idx], active[idx]
         terms = None if terms is None else terms[idx]
-    noise = estimate_noise(xy, conf, active, cameras.extrinsics, _focal(cameras),
+    noise = estimate_noise(xy, conf, active, cameras.extrinsics, focal_lengths(cameras),
                            significance=params.outlier_significance, terms=terms)
     if params.noise_px is not None:
         noise = NoiseEstimate(float(params.noise_px), noise.mm_per_px, noise.n_residuals)
@@ -322,7 +326,7 @@ class _Trial:
 
     def __init__(self, keypoints: NDArray[np.float64], cameras: CameraGroup, params: ReconstructionParams) -> None:
         self.keypoints, self.cameras, self.params = keypoints, cameras, params
-        self.P, self.focal = cameras.extrinsics, _focal(cameras)
+        self.P, self.focal = cameras.extrinsics, focal_lengths(cameras)
         self.n_frames, self.n_cams = keypoints.shape[:2]
         # A trial no longer than the noise sample is observed once, for the noise and both passes:
         # that is the noise sample's memory (memory_estimate counts it), and two undistortions and
@@ -351,10 +355,7 @@ class _Trial:
 
     def _observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         conf, seen, pixels, xy = observations(self.keypoints[frames], self.cameras)
-        p = self.params
-        active = seen if p.method != "subsets" else select_cameras(
-            conf, seen, threshold=p.confidence_threshold, max_dropped=p.max_dropped_cameras,
-            min_cameras=p.min_cameras)
+        active = active_cameras(conf, seen, self.params)
         out = (conf, seen, pixels, xy, active)
         for a in out:
             a.flags.writeable = False
@@ -422,21 +423,85 @@ def _chosen(trial: _Trial, gen: CandidateGenerator | None, choice: NDArray[np.in
     if terms is None:
         terms = normal_terms(xy, np.where(active, conf, 0.0), P)
     used = gen.cameras_of(choice, terms, xy, active, P)
+    seen_terms = terms if active is seen or not _agreeing_cameras(params) else \
+        normal_terms(xy, np.where(seen, conf, 0.0), P)
+    return resolve_chosen(terms, used, xy, seen, P, trial.focal, params, noise, seen_terms=seen_terms)
+
+
+def active_cameras(conf: NDArray[np.float64], seen: NDArray[np.bool_],
+                   params: ReconstructionParams) -> NDArray[np.bool_]:
+    """Step 2: the cameras kept per point, (..., n_cams) bool.
+
+    For ``method="subsets"``, the seen cameras less up to ``max_dropped_cameras`` whose confidence is
+    lowest and below ``confidence_threshold`` (:func:`~.triangulation.select_cameras`; none with the
+    default threshold 0); every seen camera for the baselines. ``conf`` and ``seen`` (..., n_cams)
+    as :func:`observations` gives them.
+    """
+    if params.method != "subsets":
+        return seen
+    return select_cameras(conf, seen, threshold=params.confidence_threshold, max_dropped=params.max_dropped_cameras,
+                          min_cameras=params.min_cameras)
+
+
+def _agreeing_cameras(params: ReconstructionParams) -> bool:
+    """Whether the chosen points are re-solved over the cameras that agree with them (step 5)."""
+    return params.method == "subsets" and params.path_cost == "robust"
+
+
+def resolve_chosen(terms: NDArray[np.float64], used: NDArray[np.bool_], xy: NDArray[np.float64],
+                   seen: NDArray[np.bool_], extrinsics: NDArray[np.float64], focal: NDArray[np.float64],
+                   params: ReconstructionParams, noise: NoiseEstimate | None, *,
+                   seen_terms: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Step 5 before the refinement: the chosen candidates' points, re-solved.
+
+    Each point is the weighted DLT over the cameras of its chosen candidate; for the ``robust``
+    path cost it is then re-solved over the cameras that agree with it
+    (:func:`~.path_cost.consensus`: seen and within tau sigma; dropped ones taken back) until those
+    no longer change, at most :data:`CONSENSUS_ROUNDS` times. The reconstruction calls it on each
+    block of frames, the camera ablation on a block's rigs x joints with ``seen`` limited to each
+    rig's cameras: one choice step for both.
+
+    Parameters
+    ----------
+    terms : ndarray, shape (..., n_cams, 10)
+        :func:`~.triangulation.normal_terms` with the active cameras' confidences; the leading
+        axes broadcast against those of ``used`` (``(n, 1, J, C, 10)`` for rigs ``(n, R, J, C)``).
+    used : ndarray of bool, shape (..., n_cams)
+        The chosen candidates' cameras (none where no candidate was chosen).
+    xy : ndarray, shape (..., n_cams, 2)
+        Normalised coordinates (broadcast as ``terms``).
+    seen : ndarray of bool, shape (..., n_cams)
+        The cameras that may agree: those with a detection (of a rig: its cameras only).
+    extrinsics : ndarray, shape (n_cams, 3, 4)
+    focal : ndarray, shape (n_cams,)
+    params : ReconstructionParams
+    noise : NoiseEstimate or None
+        The trial's (:func:`path_noise`); needed for the ``robust`` path cost.
+    seen_terms : ndarray, shape (..., n_cams, 10), optional
+        ``normal_terms`` with every seen camera's confidence (default ``terms``: the same where no
+        camera was dropped).
+
+    Returns
+    -------
+    points : ndarray, shape (..., 3)
+        mm; NaN where no candidate was chosen or its cameras give no point.
+    used : ndarray of bool, shape (..., n_cams)
+        The cameras each point was solved over (for the robust cost: none where it is NaN).
+    """
     pts = _solve(terms, used)
-    if params.method == "subsets" and params.path_cost == "robust":
-        # Each point is re-solved over the cameras within tau sigma of it (dropped ones taken back),
-        # until those cameras no longer change (at most _CONSENSUS_ROUNDS times).
-        assert noise is not None                        # estimated for the robust cost
-        tau = outlier_threshold(params.outlier_significance)
-        seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
-        for _ in range(_CONSENSUS_ROUNDS):
-            agree = consensus(pts, xy, seen, P, trial.focal, noise, tau, fallback=used)
-            if np.array_equal(agree, used):
-                break
-            used = agree
-            pts = _solve(seen_terms, used)
-        used = used & np.isfinite(pts).all(axis=-1, keepdims=True)
-    return pts, used
+    if not _agreeing_cameras(params):
+        return pts, used
+    if noise is None:
+        raise ValueError("path_cost='robust' needs the trial's NoiseEstimate (path_noise)")
+    tau = outlier_threshold(params.outlier_significance)
+    seen_terms = terms if seen_terms is None else seen_terms
+    for _ in range(CONSENSUS_ROUNDS):
+        agree = consensus(pts, xy, seen, extrinsics, focal, noise, tau, fallback=used)
+        if np.array_equal(agree, used):
+            break
+        used = agree
+        pts = _solve(seen_terms, used)
+    return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
 
 
 def _solve(terms: NDArray[np.float64], used: NDArray[np.bool_]) -> NDArray[np.float64]:

@@ -35,7 +35,7 @@ from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.skeleton import JOINT_NAMES
 from sportspose.qa.validation.camera_check import ALL_TRIALS
-from sportspose.qa.validation.report import _img  # the QA report's embedded PNG, shared
+from sportspose.qa.validation.report import image_tag as _img  # the QA report's embedded PNG, shared
 from sportspose.qa.validation.tables import METRICS, PER_ACTIVITY_COLUMNS, PER_JOINT_COLUMNS, TOTAL
 
 DATASET_TABLE = "dataset_table.csv"
@@ -203,7 +203,7 @@ def _errors_figure(table: pd.DataFrame, subjects: Sequence[str]) -> bytes:
     """Grouped bars: per activity (and Total) one bar per subject, a panel per metric."""
     from matplotlib.figure import Figure
 
-    from sportspose.qa.validation.plots import _png
+    from sportspose.qa.validation.plots import png_bytes as _png
 
     rows = table[table["row"] == "subject"]
     activities = list(dict.fromkeys(rows["activity"]))
@@ -234,7 +234,7 @@ def _heatmap(values: _F, rows: Sequence[str], cols: Sequence[str], *, title: str
     """A subject x column map of ``values`` (rows x cols), numbers written in the cells."""
     from matplotlib.figure import Figure
 
-    from sportspose.qa.validation.plots import _png
+    from sportspose.qa.validation.plots import png_bytes as _png
 
     fig = Figure(figsize=(max(6.0, 0.55 * len(cols) + 2.5), 0.45 * len(rows) + 2.2))
     ax = fig.add_subplot()

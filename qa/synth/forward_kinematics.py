@@ -37,7 +37,7 @@ NEUTRAL = {"l_shoulder_abd": 8.0, "r_shoulder_abd": 8.0, "l_elbow_flex": 12.0, "
            "l_hip_abd": 3.0, "r_hip_abd": 3.0, "l_ankle_flex": 1.0, "r_ankle_flex": 1.0}
 
 
-def _rot(axis: Literal["x", "y", "z"], angle: _F) -> _F:
+def rotation(axis: Literal["x", "y", "z"], angle: _F) -> _F:
     """Elemental rotation matrices, angle (n,) rad -> (n, 3, 3)."""
     c, s = np.cos(angle), np.sin(angle)
     one, zero = np.ones_like(angle), np.zeros_like(angle)
@@ -76,22 +76,22 @@ def relative_rotations(angles: Mapping[str, _F]) -> _F:
         return np.deg2rad(np.broadcast_to(np.asarray(angles.get(name, NEUTRAL.get(name, 0.0)), float), (n,)))
 
     R = np.empty((n, len(SEGMENTS), 3, 3))
-    R[:, SEGMENT_INDEX["pelvis"]] = _chain(_rot("z", a("heading")), _rot("y", a("pelvis_tilt")),
-                                           _rot("x", -a("pelvis_list")))
-    R[:, SEGMENT_INDEX["thorax"]] = _chain(_rot("z", a("trunk_rot")), _rot("y", a("trunk_flex")),
-                                           _rot("x", -a("trunk_bend")))
-    R[:, SEGMENT_INDEX["head"]] = _chain(_rot("z", a("neck_rot")), _rot("y", a("neck_flex")))
+    R[:, SEGMENT_INDEX["pelvis"]] = _chain(rotation("z", a("heading")), rotation("y", a("pelvis_tilt")),
+                                           rotation("x", -a("pelvis_list")))
+    R[:, SEGMENT_INDEX["thorax"]] = _chain(rotation("z", a("trunk_rot")), rotation("y", a("trunk_flex")),
+                                           rotation("x", -a("trunk_bend")))
+    R[:, SEGMENT_INDEX["head"]] = _chain(rotation("z", a("neck_rot")), rotation("y", a("neck_flex")))
     for side, m in (("l", 1.0), ("r", -1.0)):
         # Mirroring y -> -y negates rotations about x and z and keeps those about y.
         R[:, SEGMENT_INDEX[f"{side}_upper_arm"]] = _chain(
-            _rot("y", -a(f"{side}_shoulder_flex")), _rot("x", m * a(f"{side}_shoulder_abd")),
-            _rot("z", m * a(f"{side}_shoulder_rot")))
-        R[:, SEGMENT_INDEX[f"{side}_forearm"]] = _rot("y", -a(f"{side}_elbow_flex"))
+            rotation("y", -a(f"{side}_shoulder_flex")), rotation("x", m * a(f"{side}_shoulder_abd")),
+            rotation("z", m * a(f"{side}_shoulder_rot")))
+        R[:, SEGMENT_INDEX[f"{side}_forearm"]] = rotation("y", -a(f"{side}_elbow_flex"))
         R[:, SEGMENT_INDEX[f"{side}_thigh"]] = _chain(
-            _rot("y", -a(f"{side}_hip_flex")), _rot("x", m * a(f"{side}_hip_abd")),
-            _rot("z", m * a(f"{side}_hip_rot")))
-        R[:, SEGMENT_INDEX[f"{side}_shank"]] = _rot("y", a(f"{side}_knee_flex"))
-        R[:, SEGMENT_INDEX[f"{side}_foot"]] = _rot("y", -a(f"{side}_ankle_flex"))
+            rotation("y", -a(f"{side}_hip_flex")), rotation("x", m * a(f"{side}_hip_abd")),
+            rotation("z", m * a(f"{side}_hip_rot")))
+        R[:, SEGMENT_INDEX[f"{side}_shank"]] = rotation("y", a(f"{side}_knee_flex"))
+        R[:, SEGMENT_INDEX[f"{side}_foot"]] = rotation("y", -a(f"{side}_ankle_flex"))
     return R
 
 

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.reconstruction.filtering import butterworth_filter
 from sportspose.qa.synth.activities import SCRIPTS, Keys
 from sportspose.qa.synth.body import Subject
-from sportspose.qa.synth.forward_kinematics import DOFS, NEUTRAL, _rot, forward_kinematics, to_world
+from sportspose.qa.synth.forward_kinematics import DOFS, NEUTRAL, rotation, forward_kinematics, to_world
 
 _F = NDArray[np.float64]  # shapes are in the docstrings
 
@@ -157,7 +157,7 @@ def _pinned_xy(contact: _F, *, lift: _F) -> _F:
     return np.vstack([np.zeros((1, 2)), np.cumsum(root_step, axis=0)])
 
 
-def _smooth_noise(rng: np.random.Generator, shape: tuple[int, ...], *, fps: float, cutoff_hz: float) -> _F:
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, ...], *, fps: float, cutoff_hz: float) -> _F:
     """Low-passed Gaussian noise with unit RMS along axis 0."""
     x = butterworth_filter(rng.normal(size=shape), cutoff_hz, fs=fps)
     rms = np.sqrt(np.mean(x * x, axis=0, keepdims=True))
@@ -212,9 +212,9 @@ def build_motion(subject: Subject, activity: str, times: ArrayLike, *, fps: floa
         # body tilts (the ankles, set from the foot pitch, absorb it forward /
         # back; both hips abduct alike sideways), so the feet stay put.
         tilt = np.rad2deg(script.sway_mm / np.sqrt(2) / subject.lengths["thigh"]
-                          * _smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.5))
+                          * smooth_noise(rng, (n, 2), fps=fps, cutoff_hz=0.5))
         for dof in ("trunk_flex", "trunk_bend", "neck_rot"):
-            angles[dof] = angles[dof] + 0.15 * _smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
+            angles[dof] = angles[dof] + 0.15 * smooth_noise(rng, (n,), fps=fps, cutoff_hz=0.6)
         angles["pelvis_tilt"] = angles["pelvis_tilt"] + tilt[:, 0]
         angles["l_hip_abd"] = angles["l_hip_abd"] + tilt[:, 1]
         angles["r_hip_abd"] = angles["r_hip_abd"] - tilt[:, 1]
@@ -235,7 +235,7 @@ def build_motion(subject: Subject, activity: str, times: ArrayLike, *, fps: floa
     heading = rng.uniform(0.0, 360.0) if heading is None else float(heading)
     if centre is None:
         centre = np.clip(rng.normal(0.0, 80.0, 2), -150.0, 150.0)
-    Rg = _rot("z", np.array([np.deg2rad(heading)]))[0]
+    Rg = rotation("z", np.array([np.deg2rad(heading)]))[0]
     O = (O + root[:, None, :]) @ Rg.T
     R = Rg @ R
     pelvis = O[:, 0, :2]

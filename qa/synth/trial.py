@@ -19,7 +19,7 @@ from sportspose.qa.synth.activities import SCRIPTS
 from sportspose.qa.synth.body import KEYPOINT_OWN_SEGMENTS, SEGMENT_INDEX, Subject, make_subject
 from sportspose.qa.synth.detector import DetectorErrors, simulate_detections
 from sportspose.qa.synth.forward_kinematics import to_world
-from sportspose.qa.synth.motion import _smooth_noise, build_motion
+from sportspose.qa.synth.motion import smooth_noise, build_motion
 from sportspose.qa.synth.rig import make_rig
 
 if TYPE_CHECKING:
@@ -185,7 +185,7 @@ def synth_trial(activity: str, *, seed: int = 0, n_frames: int | None = None, fp
     markers = clean.copy()
     if soft_tissue:
         markers += (subject.soft_tissue_mm[:, None] / np.sqrt(3.0)
-                    * _smooth_noise(rng, clean.shape, fps=fps, cutoff_hz=SOFT_TISSUE_CUTOFF_HZ))
+                    * smooth_noise(rng, clean.shape, fps=fps, cutoff_hz=SOFT_TISSUE_CUTOFF_HZ))
     if gaps:
         markers[_gaps(rng, *markers.shape[:2])] = np.nan
 

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError, check_shape
 from sportspose.protocols.files import StrPath
-from sportspose.qa.validation.c3d_guard import _probe_in_subprocess, check_c3d_header
+from sportspose.qa.validation.c3d_guard import probe_in_subprocess, check_c3d_header
 
 # Sanity bounds on what a C3D gives: marker systems record up to about 10 kHz, inside a lab.
 MAX_RATE_HZ = 100_000.0
@@ -142,7 +142,7 @@ class Markers:
                 raise InputError(f"{path}: not a readable C3D file: {problem}")
             # The header looks unusual to us; ezc3d may still read it, but only
             # a child process may find out (a crash there cannot take us down).
-            probe_error = _probe_in_subprocess(path)
+            probe_error = probe_in_subprocess(path)
             if probe_error is not None:
                 raise InputError(f"{path}: not a C3D file that ezc3d can read ({problem}; ezc3d: {probe_error})")
         return _read_c3d(path, strip_prefix=strip_prefix)

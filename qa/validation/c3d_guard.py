@@ -154,7 +154,7 @@ def check_parameter_section(section: bytes, byteorder: str = "<") -> str | None:
     return None
 
 
-def _probe_in_subprocess(path: StrPath) -> str | None:
+def probe_in_subprocess(path: StrPath) -> str | None:
     """Let ezc3d read ``path`` in a child process; None if it could, else why not."""
     code = "import sys, ezc3d; ezc3d.c3d(sys.argv[1])"
     try:

@@ -7,18 +7,21 @@ triangulated again per rig: a trial streams once through its candidates
 (:mod:`sportspose.pipeline.reconstruction.triangulation`, a block of frames at
 a time), and rig R uses those of them whose cameras lie inside it. The rigs of
 one size go through the temporal path together (rigs x joints as one batch),
-with the node cost of the default
-(:mod:`sportspose.pipeline.reconstruction.path_cost`) taken over R's cameras
-(from each candidate's truncated residual in each camera, computed once), and
-the chosen points re-solved over the cameras of R that agree with them, then
-gap-filled and smoothed as the pipeline does. So each rig's points are those
-of the pipeline run on that rig's cameras alone (exactly so for the paper's
-distance-only path: a test), but for two things: the detector noise sigma
-and the mm per px of the node cost are the trial's, estimated once from all
-cameras (not from the rig's), and the non-linear refinement is not done per
-rig (its few tenths of a millimetre change neither the ranking of
-rigs nor the shape of the curve; the N-camera value is the pipeline's before
-refinement).
+with the node cost of the default taken over R's cameras
+(:func:`~sportspose.pipeline.reconstruction.path_cost.node_cost_of_views`:
+from each candidate's truncated residual in each camera, computed once, the
+same bits as the pipeline's cost with only R's cameras active), and the
+chosen points re-solved by the pipeline's own step
+(:func:`~sportspose.pipeline.reconstruction.reconstruct.resolve_chosen`, with
+only R's cameras allowed to agree), then gap-filled and smoothed as the
+pipeline does. So each rig's points are those of the pipeline run on that
+rig's cameras alone (exactly so for the paper's distance-only path, and for
+the full rig bit for bit with the default cost: tests), but for two things:
+the detector noise sigma and the mm per px of the node cost are the trial's,
+estimated once from all cameras (not from the rig's), and the non-linear
+refinement is not done per rig (its few tenths of a millimetre change neither
+the ranking of rigs nor the shape of the curve; the N-camera value is the
+pipeline's before refinement).
 
 Which rigs:
 
@@ -51,12 +54,14 @@ from itertools import combinations
 import numpy as np
 import pandas as pd
 
-from sportspose.pipeline.reconstruction.path_cost import outlier_threshold, view_costs
+from sportspose.pipeline.reconstruction.path_cost import node_cost_of_views, outlier_threshold, view_costs
 from sportspose.pipeline.reconstruction.reconstruct import (
     ReconstructionParams,
-    _focal,
+    active_cameras,
+    focal_lengths,
     observations,
     path_noise,
+    resolve_chosen,
     smooth_points,
 )
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
@@ -64,8 +69,6 @@ from sportspose.pipeline.reconstruction.triangulation import (
     EXHAUSTIVE_MAX_CAMERAS,
     candidate_generator,
     normal_terms,
-    select_cameras,
-    triangulate_masked,
 )
 from sportspose.protocols.errors import InputError
 from sportspose.qa.validation.metrics import frame_means, nan_mean
@@ -74,7 +77,6 @@ from sportspose.qa.validation.tables import activity_order
 ABLATION_COLUMNS = ("cameras", "rig", "which", "metric", "value")
 HELDOUT, MARKERS = "heldout_px", "total_mean_error_mm"
 _BLOCK = 128              # frames per block through the batched paths (bounds memory)
-_CONSENSUS_ROUNDS = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,8 +132,8 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
         raise InputError(f"the camera ablation takes path_cost 'robust' or 'distance', not {params.path_cost!r}")
     n_frames, n_cams, n_joints, _ = keypoints.shape
     conf, seen, _, xy = observations(keypoints, cameras)
-    P, focal = cameras.extrinsics, _focal(cameras)
-    active = _active(conf, seen, params)                                              # (F, J, C)
+    P, focal = cameras.extrinsics, focal_lengths(cameras)
+    active = active_cameras(conf, seen, params)                                       # (F, J, C)
     gen = candidate_generator(n_cams, min_size=params.min_cameras, kind=params.candidates,
                               max_candidates=params.max_candidates)
     tau = outlier_threshold(params.outlier_significance)
@@ -157,7 +159,6 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
         width = gen.n_candidates if idx is None else idx.shape[1]
         groups.append((k, rk, idx, PathStream(n_frames, len(rk) * n_joints, width, beam=params.path_beam)))
     terms = normal_terms(xy, np.where(active, conf, 0.0), P)                           # (F, J, C, 10)
-    scale = None if noise is None else 0.5 * noise.mm_per_px * noise.sigma_px
     for b0 in range(0, n_frames, _BLOCK):
         sl = slice(b0, min(b0 + _BLOCK, n_frames))
         cand = gen.solve(terms[sl], xy[sl], active[sl], P, focal)
@@ -177,9 +178,8 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
                 ok = cand.valid[:, :, None] & ~(members[:, :, None] & ~act[:, :, :, None]).any(axis=-1)
                 cost = None if costs is None else np.broadcast_to(costs[:, :, None], shape + (n_cams,))
             node = None
-            if cost is not None:        # the sum over the rig's active cameras, as a (m, C) @ (C, 1) product
-                node = (cost @ act[..., None].astype(np.float32))[..., 0]
-                node = np.where(ok, scale * node, 0.0)
+            if cost is not None:        # the reconstruction's node cost over the rig's active cameras
+                node = np.where(ok, node_cost_of_views(cost, act, noise), 0.0)
             stream.advance(_rig_major(pts), _rig_major(ok), node_cost=None if node is None else _rig_major(node))
     seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
     for k, rk, idx, stream in groups:
@@ -192,59 +192,21 @@ def rig_reconstructions(keypoints, cameras, *, fps, params=None, rigs=None):
             used = gen.subsets[sub] & has[..., None]                                        # (F, R, J, C)
         else:
             used = np.stack([gen.cameras_of(choice[:, r], terms, xy, active, P) for r in range(len(rk))], axis=1)
-        joints = _solve(terms, used)
-        if noise is not None and params.path_cost == "robust":
-            seen_r = seen[:, None] & rk[None, :, None]                                  # (F, R, J, C)
-            limit2 = ((tau * noise.sigma_px) / focal) ** 2                              # (C,) normalised units
-            for _ in range(_CONSENSUS_ROUNDS):
-                agree = _agreeing(joints, xy, seen_r, P, limit2, fallback=used)
-                if np.array_equal(agree, used):
-                    break
-                used = agree
-                joints = _solve(seen_terms, used)
+        joints = np.full((n_frames, len(rk), n_joints, 3), np.nan)
+        for b0 in range(0, n_frames, _BLOCK):   # the pipeline's step 5, each rig's cameras the ones that may agree
+            sl = slice(b0, min(b0 + _BLOCK, n_frames))
+            seen_r = seen[sl, None] & rk[None, :, None]                                 # (b, R, J, C)
+            joints[sl] = resolve_chosen(terms[sl, None], used[sl], xy[sl, None], seen_r, P, focal, params, noise,
+                                        seen_terms=seen_terms[sl, None])[0]
         joints = np.where(has[..., None], joints, np.nan)
         smoothed = smooth_points(joints.reshape(n_frames, -1, 3), fps, params)
         yield k, rk, smoothed.reshape(n_frames, len(rk), n_joints, 3)
-
-
-def _active(conf_j, seen_j, params):
-    """Cameras kept per point (the paper's Fig. 2 dropping when ``confidence_threshold`` > 0), (..., C)."""
-    if params.confidence_threshold <= 0:
-        return seen_j
-    return select_cameras(np.broadcast_to(conf_j, seen_j.shape), seen_j, threshold=params.confidence_threshold,
-                          max_dropped=params.max_dropped_cameras, min_cameras=params.min_cameras)
 
 
 def _rig_major(a):
     """(b, J, R, ...) -> (b, R * J, ...): rigs x joints as the path's joint axis."""
     a = np.swapaxes(a, 1, 2)
     return a.reshape(a.shape[0], a.shape[1] * a.shape[2], *a.shape[3:])
-
-
-def _solve(terms, used):
-    """The weighted DLT over the cameras of ``used`` (F, R, J, C), from the trial's terms (F, J, C, 10):
-    (F, R, J, 3), NaN where it has none."""
-    pts = triangulate_masked(terms[:, None], used)
-    return np.where(used.any(axis=-1)[..., None], pts, np.nan)
-
-
-def _agreeing(points, xy, seen, extrinsics, limit2, *, fallback):
-    """The cameras within tau sigma of each point, as :func:`path_cost.consensus` (float32, per camera).
-
-    points (F, R, J, 3), xy (F, J, C, 2), seen (F, R, J, C), limit2 (C,): the squared threshold in
-    normalised coordinates; fallback (F, R, J, C) where fewer than two agree.
-    """
-    P = np.asarray(extrinsics, dtype=np.float32)
-    X = np.where(np.isfinite(points), points, 0.0).astype(np.float32)
-    agree = np.zeros(seen.shape, dtype=bool)
-    for c in range(P.shape[0]):             # cameras, few: contiguous (F, R, J) arrays
-        cam = X @ P[c, :, :3].T + P[c, :, 3]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dx = cam[..., 0] / cam[..., 2] - xy[:, None, :, c, 0]
-            dy = cam[..., 1] / cam[..., 2] - xy[:, None, :, c, 1]
-            agree[..., c] = seen[..., c] & (dx * dx + dy * dy <= limit2[c]) & (cam[..., 2] > 0)
-    ok = np.isfinite(points).all(axis=-1) & (agree.sum(axis=-1) >= 2)
-    return np.where(ok[..., None], agree, fallback)
 
 
 def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, progress=False):

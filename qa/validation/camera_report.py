@@ -11,7 +11,10 @@ import numpy as np
 from sportspose.protocols.files import atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
 from sportspose.qa.validation.camera_check import ALL_TRIALS, OFFSET_RATIO, SIGNIFICANCE
-from sportspose.qa.validation.report import _CSS, _f, _img, _table
+from sportspose.qa.validation.report import CSS as _CSS
+from sportspose.qa.validation.report import html_table as _table
+from sportspose.qa.validation.report import image_tag as _img
+from sportspose.qa.validation.report import number as _f
 from sportspose.qa.validation.tables import write_csv
 
 _FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728"}
@@ -19,7 +22,7 @@ _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2
 
 
 def _png(fig):
-    from sportspose.qa.validation.plots import _png as png   # matplotlib: imported when a figure is drawn
+    from sportspose.qa.validation.plots import png_bytes as png   # matplotlib: imported when a figure is drawn
     return png(fig)
 
 

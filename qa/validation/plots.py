@@ -54,7 +54,8 @@ def _encode(rgb: NDArray[np.uint8]) -> bytes:
     return buf.getvalue()
 
 
-def _png(fig: Figure) -> bytes:
+def png_bytes(fig: Figure) -> bytes:
+    """The figure as the bytes of a PNG file (the reports embed it; shared by every page's plots)."""
     return _encode(_rgb(FigureCanvasAgg(fig)))
 
 
@@ -82,7 +83,7 @@ def joint_bars(per_joint: Mapping[Alignment, ArrayLike]) -> bytes:
     ax.set_title("Error per joint, all evaluation trials")
     ax.legend(ncols=3, fontsize="small")
     ax.grid(axis="y", alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _pin_ylabel(ax: Axes) -> None:
@@ -168,7 +169,7 @@ def error_distributions(pooled: Mapping[Alignment, ArrayLike]) -> bytes:
             ax.set_title(f"{_LABELS[a]}: no frames", fontsize="small")
         ax.set_xlabel("per-frame error (mm)")
     axes[0].set_ylabel("frames")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def bland_altman(prediction: ArrayLike, reference: ArrayLike, joints: Sequence[str], *, axis: int = 2) -> bytes:
@@ -205,7 +206,7 @@ def bland_altman(prediction: ArrayLike, reference: ArrayLike, joints: Sequence[s
             ax.set_title(f"{joint.replace('_', ' ')}: too few frames", fontsize="small")
         ax.set_xlabel(f"mean of the two {name} (mm)")
     axes[0].set_ylabel(f"markerless - marker {name} (mm)")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def marker_gaps(trial_names: Sequence[str], labels: Sequence[str], gaps: ArrayLike) -> bytes:
@@ -230,7 +231,7 @@ def marker_gaps(trial_names: Sequence[str], labels: Sequence[str], gaps: ArrayLi
     ax.set_xticks(np.arange(len(labels)), list(labels), rotation=90, fontsize="x-small")
     ax.set_title("Marker gaps (blank: marker absent from the trial)", fontsize="small")
     fig.colorbar(img, ax=ax, fraction=0.02).set_label("fraction of frames missing", fontsize="small")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def gap_colour_limit(gaps: ArrayLike) -> float:
@@ -257,4 +258,4 @@ def protocol_fit_bars(joints: Sequence[str], fit_rms: ArrayLike, loto_rms: Array
     ax.set_title(f"Joint-protocol fit residuals (mean fit RMS {nan_mean(fit_rms):.1f} mm)")
     ax.legend(fontsize="small")
     ax.grid(axis="y", alpha=0.3)
-    return _png(fig)
+    return png_bytes(fig)

@@ -121,6 +121,10 @@ tr.bad td{background:#fde8e8}img{max-width:100%;display:block;margin:8px 0}
 ul.notes li{margin:2px 0}
 """
 
+# The page pieces the other pages share (camera_report, batch.dataset_report): an <img> of PNG bytes,
+# a table of escaped cells, a number to ``digits`` decimals ("n/a" where not finite), the style sheet.
+image_tag, html_table, number, CSS = _img, _table, _f, _CSS
+
 
 def build_html(result):
     """The report as one HTML string (see module docstring for its sections)."""
