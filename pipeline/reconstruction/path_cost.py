@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sportspose.pipeline.reconstruction.residuals import reprojection_residuals, residual_in_place
 from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
 
 _MAD_TO_SD = 1.482602218505602      # 1 / Phi^-1(3/4): MAD -> SD of a Gaussian
@@ -83,19 +84,15 @@ def _residuals(points: NDArray[np.float64], xy_j: NDArray[np.float64], extrinsic
                focal: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Residual vectors (px, ideal image) of points in every camera and their depths.
 
-    points (..., 3) against observations xy_j (..., C, 2) -> residuals (..., C, 2), depth (..., C).
+    points (..., 3) against observations xy_j (..., C, 2) -> residuals (..., C, 2), depth (..., C):
+    :func:`.residuals.reprojection_residuals` times the focal lengths (not finite on or behind a camera).
     """
-    P = np.asarray(extrinsics, dtype=float)
-    cam = (points.reshape(-1, 3) @ P[:, :, :3].reshape(-1, 3).T + P[:, :, 3].reshape(-1)).reshape(
-        points.shape[:-1] + P.shape[:1] + (3,))                                          # (..., C, 3)
+    norm, depth = reprojection_residuals(points, xy_j, extrinsics)
     f = np.asarray(focal, dtype=float)
-    res = np.empty(cam.shape[:-1] + (2,))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for a in range(2):          # (x / z - x_obs) * focal, one image axis at a time: no (..., 2) broadcasts
-            np.divide(cam[..., a], cam[..., 2], out=res[..., a])
-            res[..., a] -= xy_j[..., a]
-            res[..., a] *= f
-    return res, cam[..., 2]
+    res = np.empty(norm.shape)
+    for a in range(2):              # * focal, one image axis at a time: no (..., 2) broadcasts
+        np.multiply(norm[..., a], f, out=res[..., a])
+    return res, depth
 
 
 def estimate_noise(xy: NDArray[np.float64], confidence: NDArray[np.float64], active: NDArray[np.bool_], extrinsics: ArrayLike, focal: NDArray[np.float64], *,
@@ -372,16 +369,11 @@ def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], R: NDArray[
     flat = proj.reshape(len(proj), -1)
     np.matmul(R, X, out=flat)                   # camera coordinates, one contiguous row per axis and camera
     flat += t
+    zero = zeros.reshape(proj.shape[1:])
     for c in range(len(scale)):
-        dx, dy, z = proj[3 * c], proj[3 * c + 1], flat[3 * c + 2]
-        # Behind the camera (z <= 0): 1 / max(z, 0) is infinite, r^2 inf or NaN, so the cap below.
-        np.maximum(z, zeros, out=z)
-        np.divide(1.0, z, out=z)
-        iz = z.reshape(dx.shape)
-        np.multiply(dx, iz, out=dx)
-        np.subtract(dx, obs[c, 0], out=dx)
-        np.multiply(dy, iz, out=dy)
-        np.subtract(dy, obs[c, 1], out=dy)
+        dx, dy, z = proj[3 * c], proj[3 * c + 1], proj[3 * c + 2]
+        # Behind the camera (z <= 0) the residual is not finite (the rule of .residuals), so the cap below.
+        residual_in_place(dx, dy, z, obs[c, 0], obs[c, 1], zeros=zero)
         np.multiply(dx, dx, out=dx)
         np.multiply(dy, dy, out=dy)
         np.add(dx, dy, out=dx)
@@ -413,9 +405,9 @@ def consensus(points: NDArray[np.float64], xy: NDArray[np.float64], seen: NDArra
     xy_j = np.asarray(xy, dtype=float)
     det = np.asarray(seen, dtype=bool)
     finite = np.isfinite(points)
-    res, depth = _residuals(np.where(finite, points, 0.0), xy_j, extrinsics, focal)
-    with np.errstate(invalid="ignore"):
-        agree = det & (_norm(res) <= tau * noise.sigma_px) & (depth > 0)
+    res, _ = _residuals(np.where(finite, points, 0.0), xy_j, extrinsics, focal)
+    with np.errstate(invalid="ignore"):     # behind a camera: not finite, so never within tau sigma
+        agree = det & (_norm(res) <= tau * noise.sigma_px)
     n_agree = _camera_count(agree.reshape(-1, agree.shape[-1])).reshape(agree.shape[:-1])
     ok = finite[..., 0] & finite[..., 1] & finite[..., 2] & (n_agree >= 2)
     return np.where(ok[..., None], agree, fallback)

@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.linalg import solve_symmetric3
+from sportspose.pipeline.reconstruction.residuals import residual_in_place
 from sportspose.protocols.errors import InputError
 
 # Per-camera normal-equation terms, flattened: the 6 unique entries of the
@@ -559,16 +560,18 @@ def _inliers(X: NDArray[np.float64], xy: NDArray[np.float64], inactive: NDArray[
     lim = limit2.astype(np.float32)
     out = np.empty((rows, n_sub, n_cams), dtype=bool)
     step = max(1, _INLIER_CHUNK_BYTES // (12 * n_cams * n_sub))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    zeros = np.zeros(n_sub * step, dtype=np.float32)
+    with np.errstate(invalid="ignore"):
         for r0 in range(0, rows, step):
             r = slice(r0, min(r0 + step, rows))
             Xc = np.ascontiguousarray(pts[r].transpose(2, 1, 0), dtype=np.float32).reshape(3, -1)   # (3, S m)
             cam = (R @ Xc + t).reshape(3 * n_cams, n_sub, r.stop - r.start)
+            zero = zeros[:cam[0].size].reshape(cam.shape[1:])
             for c in range(n_cams):               # cameras: contiguous (S, m) rows
-                x, y, z = cam[3 * c], cam[3 * c + 1], cam[3 * c + 2]
-                dx = x / z - obs[c, 0, r]
-                dy = y / z - obs[c, 1, r]
-                out[r, :, c] = ((dx * dx + dy * dy <= lim[c]) & (z > 0)).T
+                dx, dy = cam[3 * c], cam[3 * c + 1]
+                # On or behind the camera the residual is not finite (.residuals), never within the limit.
+                residual_in_place(dx, dy, cam[3 * c + 2], obs[c, 0, r], obs[c, 1, r], zeros=zero)
+                out[r, :, c] = (dx * dx + dy * dy <= lim[c]).T
     out &= ~np.broadcast_to(inactive, X.shape[:-2] + (1, n_cams)).reshape(rows, 1, n_cams)
     out &= finite.all(axis=-1).reshape(rows, n_sub, 1)
     return out.reshape(X.shape[:-1] + (n_cams,))
@@ -612,13 +615,17 @@ def _mean_reprojection(points: NDArray[np.float64], xy: NDArray[np.float64], mem
     obs = np.where(np.isfinite(xy), xy, 0.0).astype(np.float32)
     members = np.broadcast_to(members, points.shape[:-1] + (P.shape[0],))
     total = np.zeros(points.shape[:-1], dtype=np.float32)
+    count = np.zeros(points.shape[:-1], dtype=np.int64)
     for c in range(P.shape[0]):                      # cameras, few: contiguous (n, J, S) arrays
         R, t = P[c, :, :3].astype(np.float32), P[c, :, 3].astype(np.float32)
-        cam = X @ R.T + t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ex = cam[..., 0] / cam[..., 2] - obs[:, :, None, c, 0]
-            ey = cam[..., 1] / cam[..., 2] - obs[:, :, None, c, 1]
+        cam = np.moveaxis(X @ R.T + t, -1, 0)                                         # (3, n, J, S)
+        ex, ey = cam[0], cam[1]
+        residual_in_place(ex, ey, cam[2], obs[:, :, None, c, 0], obs[:, :, None, c, 1])
+        with np.errstate(invalid="ignore"):
             e = np.sqrt(ex * ex + ey * ey) * f[c]
-        total += np.where(members[..., c] & np.isfinite(e), e, np.float32(0.0))
+        # A member camera the point is behind (not finite, .residuals) is left out of the mean.
+        counted = members[..., c] & np.isfinite(e)
+        total += np.where(counted, e, np.float32(0.0))
+        count += counted
     with np.errstate(divide="ignore", invalid="ignore"):
-        return total / members.sum(axis=-1)
+        return total / count
