@@ -222,6 +222,37 @@ def test_bundle_adjust_solvers_agree():
     np.testing.assert_allclose(out["schur"][0][:, 6:8], out["scipy"][0][:, 6:8], rtol=1e-4)
 
 
+@pytest.mark.parametrize("solver", ["schur", "scipy"])
+def test_weights_zero_drop_corners_and_equal_weights_change_nothing(solver):
+    # Observations of one camera shifted 30 px (a wrong detection): with weight 0 they are as if dropped
+    # (Observations.where), with every weight 1 the fit is the unweighted one bit for bit.
+    from sportspose.pipeline.calibration.rig import Observations
+
+    rig, board, R, T, px, seen, noise = _corner_problem(n_views=12)
+    ci, vi, pi = np.nonzero(seen)
+    pix = px[ci, vi, pi] + noise[ci, vi, pi]
+    bad = np.zeros(ci.size, bool)
+    bad[np.flatnonzero(ci == 2)[:40]] = True
+    pix[bad] += 30.0
+    cams = np.array([np.r_[c.rotation, c.translation, c.matrix[0, 0], c.matrix[1, 1], c.matrix[0, 2], c.matrix[1, 2],
+                           c.distortion, np.zeros(8 - c.distortion.size)] for c in rig])
+    boards = np.c_[R, T]
+    obs = Observations(points=pix, frames=vi, cameras=ci, corners=pi)
+    kw = dict(solver=solver, loss="linear", intrinsics="fixed", max_iterations=20)
+    plain = obs.adjust(cams, boards, board.points_3d, **kw)
+    ones = Observations(pix, vi, ci, pi, weights=np.ones(len(obs))).adjust(cams, boards, board.points_3d, **kw)
+    np.testing.assert_array_equal(plain[0], ones[0])
+    zeroed = Observations(pix, vi, ci, pi, weights=np.where(bad, 0.0, 1.0)).adjust(cams, boards, board.points_3d, **kw)
+    kept = obs.where(~bad)
+    assert len(kept) == len(obs) - bad.sum() and np.array_equal(kept.points, pix[~bad])
+    dropped = kept.adjust(cams, boards, board.points_3d, **kw)
+    np.testing.assert_allclose(zeroed[0], dropped[0], rtol=1e-6, atol=1e-6)
+    # and the shifted corners pull the unweighted fit away from the truth
+    assert np.abs(plain[0][2, 3:6] - cams[2, 3:6]).max() > 5 * np.abs(zeroed[0][2, 3:6] - cams[2, 3:6]).max()
+    with pytest.raises(ValueError, match=r"weights has shape \(3,\)"):
+        Observations(pix, vi, ci, pi, weights=np.ones(3)).adjust(cams, boards, board.points_3d, **kw)
+
+
 def test_jacobian_matches_finite_differences():
     rng = np.random.default_rng(0)
     cams = np.array([[0.1, 0.2, -0.1, 10, 20, 3000, 1200, 1210, 960, 600, -0.1, 0.08, 0.001, -0.002, -0.02, 0, 0, 0],

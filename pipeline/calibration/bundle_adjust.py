@@ -32,6 +32,20 @@ _I = NDArray[np.intp]
 _Observations = tuple[_F, _I, _I, _I, _F, NDArray[np.bool_]]
 
 
+def _fit_residuals(cams: _F, boards: _F, args: _Observations, scale: _F | None) -> _F:
+    """The residuals the solvers fit (n_obs, 2): px, times sqrt(weight) per observation where weighted."""
+    res = reprojection_residuals(cams, boards, *args)
+    return res if scale is None else res * scale[:, None]
+
+
+def _fit_residuals_and_jacobian(cams: _F, boards: _F, args: _Observations, scale: _F | None) -> tuple[_F, _F]:
+    """:func:`_residuals_and_jacobian`, rows times sqrt(weight) where weighted."""
+    res, J = _residuals_and_jacobian(cams, boards, *args)
+    if scale is None:
+        return res, J
+    return res * scale[:, None], J * scale[:, None, None]
+
+
 # ---------------------------------------------------------------------------
 # 3. bundle adjustment
 @overload
@@ -163,7 +177,7 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
                   fixed_camera: int = 0, intrinsics: IntrinsicsMode = "refine", n_dist: ArrayLike = 5,
                   fisheye: ArrayLike | None = None, fixed_intrinsics: ArrayLike | None = None,
                   loss: Loss = "huber", f_scale_px: float = 1.0, solver: Solver = "schur",
-                  max_iterations: int = 100, ftol: float = 1e-9,
+                  max_iterations: int = 100, ftol: float = 1e-9, weights: ArrayLike | None = None,
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], "AdjustmentInfo"]:
     """Refine all cameras and board poses together (robust least squares on reprojection).
 
@@ -202,6 +216,10 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
     ftol : float
         Stop when the robust cost falls by less than this fraction in one
         iteration ("schur" also stops when it falls by less than 1e-6 over ten).
+    weights : ndarray, shape (n_obs,), optional
+        Relative weight of each observation (an inverse variance, >= 0): its
+        residual is multiplied by sqrt(weight) before the loss (so
+        ``f_scale_px`` applies to the weighted residual). Default: all alike.
 
     Returns
     -------
@@ -226,11 +244,17 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
         free[:, 10:] = (np.arange(N_DIST_PARAMS) < n_dist[:, None]) & ~keep[:, None]
     free[fixed_camera, :6] = False
     args = (board_points, obs_cam, obs_view, obs_point, observed, _fisheye_rows(fisheye, n_cams))
+    scale = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (obs_cam.size,) or not (np.isfinite(w).all() and (w >= 0).all()):
+            raise ValueError(f"weights has shape {w.shape} but expected ({obs_cam.size},) finite values >= 0")
+        scale = np.sqrt(w)
     if solver == "scipy":
         return _adjust_scipy(cam_params, board_params, free, args, loss=loss, f_scale=f_scale_px,
-                             max_nfev=2 * max_iterations, ftol=ftol)
+                             max_nfev=2 * max_iterations, ftol=ftol, scale=scale)
     return _adjust_schur(cam_params, board_params, free, args, loss=loss, f_scale=f_scale_px,
-                         max_iterations=max_iterations, ftol=ftol)
+                         max_iterations=max_iterations, ftol=ftol, scale=scale)
 
 
 def _rho(s: _F, loss: Loss) -> tuple[_F, _F]:
@@ -250,7 +274,8 @@ def _rho(s: _F, loss: Loss) -> tuple[_F, _F]:
 
 
 def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observations, *, loss: Loss,
-                  f_scale: float, max_iterations: int, ftol: float) -> tuple[_F, _F, AdjustmentInfo]:
+                  f_scale: float, max_iterations: int, ftol: float, scale: _F | None = None,
+                  ) -> tuple[_F, _F, AdjustmentInfo]:
     obs_cam, obs_view = args[1], args[2]
     n_cams, n_views, n_obs = cams0.shape[0], boards0.shape[0], obs_cam.size
     # Camera columns up to the last one any camera frees (15 for the 5-coefficient model): the
@@ -269,7 +294,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
         return 0.5 * f_scale ** 2 * _rho(s, loss)[0].sum()
 
     cams, boards = cams0.copy(), boards0.copy()
-    res, J = _residuals_and_jacobian(cams, boards, *args)
+    res, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
     cost = cost_of(res)
     history = [cost]
     lam, message, success, it = 1e-3, "maximum number of iterations reached", False, 0
@@ -307,7 +332,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
             dc[fixed_cols] = 0.0
             new_c, new_b = cams.copy(), boards + dv
             new_c[:, :k] += dc
-            new_res = reprojection_residuals(new_c, new_b, *args)
+            new_res = _fit_residuals(new_c, new_b, args, scale)
             new_cost = cost_of(new_res)
             if np.isfinite(new_cost) and new_cost <= cost:
                 break
@@ -330,7 +355,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
             stalled = (history[-11] - cost) / max(cost, 1e-300)
             message, success = f"relative cost reduction {stalled:.1e} over the last 10 iterations", True
             break
-        res, J = _residuals_and_jacobian(cams, boards, *args)
+        res, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
     return cams, boards, AdjustmentInfo(success=success, message=message, n_iterations=it, cost=float(cost))
 
 
@@ -348,7 +373,8 @@ def _block_diag(blocks: _F) -> _F:
 
 
 def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observations, *, loss: Loss,
-                  f_scale: float, max_nfev: int, ftol: float) -> tuple[_F, _F, AdjustmentInfo]:
+                  f_scale: float, max_nfev: int, ftol: float, scale: _F | None = None,
+                  ) -> tuple[_F, _F, AdjustmentInfo]:
     obs_cam, obs_view = args[1], args[2]
     n_views, n_obs = boards0.shape[0], obs_cam.size
     col = np.full(free.shape, -1)
@@ -369,11 +395,11 @@ def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
 
     def fun(x: _F) -> _F:
         cams, boards = unpack(x)
-        return reprojection_residuals(cams, boards, *args).ravel()
+        return _fit_residuals(cams, boards, args, scale).ravel()
 
     def jac(x: _F) -> csr_matrix:
         cams, boards = unpack(x)
-        _, J = _residuals_and_jacobian(cams, boards, *args)
+        _, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
         return csr_matrix((J[keep], (rows, cols)), shape=shape)
 
     x0 = np.concatenate([cams0[free], boards0.ravel()])

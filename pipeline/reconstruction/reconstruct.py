@@ -495,12 +495,27 @@ def resolve_chosen(terms: NDArray[np.float64], used: NDArray[np.bool_], xy: NDAr
         raise ValueError("path_cost='robust' needs the trial's NoiseEstimate (path_noise)")
     tau = outlier_threshold(params.outlier_significance)
     seen_terms = terms if seen_terms is None else seen_terms
+    lead = pts.shape[:-1]
+    n_cams = used.shape[-1]
+    pts, used = pts.reshape(-1, 3), np.broadcast_to(used, lead + (n_cams,)).reshape(-1, n_cams).copy()
+    seen_terms = np.broadcast_to(seen_terms, lead + seen_terms.shape[-2:]).reshape(-1, n_cams, seen_terms.shape[-1])
+    xy = np.broadcast_to(xy, lead + xy.shape[-2:]).reshape(-1, n_cams, 2)
+    seen = np.broadcast_to(seen, lead + (n_cams,)).reshape(-1, n_cams)
+    # Each round takes up only the points whose cameras changed in the one before: the others are at
+    # their fixed point already (the same result as re-checking every point each round).
+    todo = np.arange(pts.shape[0])
     for _ in range(CONSENSUS_ROUNDS):
-        agree = consensus(pts, xy, seen, extrinsics, focal, noise, tau, fallback=used)
-        if np.array_equal(agree, used):
+        # A single point of several is checked as two: numpy's matmul of one row takes BLAS's gemv, other bits.
+        rows = np.repeat(todo, 2) if todo.size == 1 < pts.shape[0] else todo
+        agree = consensus(pts[rows], xy[rows], seen[rows], extrinsics, focal, noise, tau,
+                          fallback=used[rows])[:todo.size]
+        moved = (agree != used[todo]).any(axis=-1)
+        if not moved.any():
             break
-        used = agree
-        pts = _solve(seen_terms, used)
+        todo = todo[moved]
+        used[todo] = agree[moved]
+        pts[todo] = _solve(seen_terms[todo], used[todo])
+    pts, used = pts.reshape(lead + (3,)), used.reshape(lead + (n_cams,))
     return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
 
 

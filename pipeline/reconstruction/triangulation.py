@@ -608,8 +608,9 @@ def _repeats(bits: NDArray[np.int64], ok: NDArray[np.bool_]) -> NDArray[np.bool_
     return dup
 
 
-def _mean_reprojection(points: NDArray[np.float64], xy: NDArray[np.float64], members: NDArray[np.bool_], P: NDArray[np.float64], focal: ArrayLike) -> NDArray[np.float32]:
-    """Mean over each candidate's cameras of its reprojection error, ideal-image px: (n, J, S)."""
+def _mean_reprojection(points: NDArray[np.float64], xy: NDArray[np.float64], members: NDArray[np.bool_], P: NDArray[np.float64], focal: ArrayLike) -> NDArray[np.float64]:
+    """Mean over each candidate's cameras of its reprojection error, ideal-image px: (n, J, S)
+    (summed in float32, divided in float64)."""
     X = np.where(np.isfinite(points), points, 0.0).astype(np.float32)
     f = np.asarray(focal, dtype=np.float32)
     obs = np.where(np.isfinite(xy), xy, 0.0).astype(np.float32)
