@@ -40,7 +40,7 @@ import numpy as np
 from sportspose.pipeline.linalg import solve_symmetric3
 from sportspose.pipeline.reconstruction.params import ReconstructionParams
 from sportspose.pipeline.reconstruction.path_cost import _camera_scores
-from sportspose.pipeline.reconstruction.reconstruct import _focal, observations
+from sportspose.pipeline.reconstruction.reconstruct import focal_lengths, observations
 from sportspose.pipeline.reconstruction.triangulation import camera_subsets, normal_terms
 from sportspose.qa.synth import synth_trial
 
@@ -55,7 +55,7 @@ def floor_input(trial):
     conf, seen, _, xy = observations(trial.keypoints2d, trial.rig)
     terms = normal_terms(xy, conf, trial.rig.extrinsics)
     subsets = camera_subsets(xy.shape[2]).astype(float)
-    return terms, subsets, xy, trial.rig.extrinsics, _focal(trial.rig)
+    return terms, subsets, xy, trial.rig.extrinsics, focal_lengths(trial.rig)
 
 
 def _subset_sums(terms, subsets):

@@ -29,6 +29,13 @@
    X, board y -> world -Y, board z (into the board, i.e. into the floor) ->
    world -Z, so that world Z points up and the floor is z = 0.
 
+Each stage is one function (``_select_views``, ``_intrinsics_and_board_poses``,
+``_initial_rig``, ``_adjust_held`` / ``_frame_offsets`` / ``_adjust``,
+``_world_frame``), and the corners every adjustment fits are one
+:class:`Observations` (``.where(mask)`` keeps some). Under ``sync="auto"`` a
+camera found out of step after the held adjustment is shifted and the stages
+run again (:func:`_calibrate`).
+
 One camera is calibrated too (intrinsics only; the world is its frame), so a
 chessboard recording per camera can give the intrinsics that ``--intrinsics``
 then fixes in a rig calibration.
