@@ -485,3 +485,52 @@ def test_streamed_path_equals_whole_trial_path(kw):
     rec = reconstruct_trial(kp, tr.rig, fps=tr.fps, params=params)
     np.testing.assert_array_equal(rec.subsets > 0, has)
     assert np.isnan(rec.joints[150:170, JOINT_INDEX["left_wrist"]]).all()
+
+
+def test_resolve_chosen_is_the_rounds_over_every_point_and_takes_rigs():
+    # resolve_chosen re-checks only the points whose cameras changed; that must be the plain loop (every
+    # point re-checked each round, at most CONSENSUS_ROUNDS times) bit for bit, with a (n, J, C) block and
+    # with rigs x joints (n, R, J, C) against the same (n, 1, J, C) terms.
+    from sportspose.pipeline.reconstruction.path_cost import consensus, outlier_threshold
+    from sportspose.pipeline.reconstruction.reconstruct import (
+        CONSENSUS_ROUNDS,
+        focal_lengths,
+        observations,
+        path_noise,
+        resolve_chosen,
+    )
+    from sportspose.pipeline.reconstruction.triangulation import normal_terms, triangulate_masked
+
+    rig = make_rig()
+    t = synth_trial("jump", seed=5, rig=rig, n_frames=60, errors=DetectorErrors.harsh())
+    conf, seen, _, xy = observations(t.keypoints2d, rig)
+    P, focal = rig.extrinsics, focal_lengths(rig)
+    params = ReconstructionParams()
+    noise = path_noise(xy, conf, seen, rig, params)
+    terms = normal_terms(xy, conf, P)
+    rng = np.random.default_rng(0)
+    start = seen & (rng.random(seen.shape) < 0.6)            # some chosen subsets, some cameras left out
+
+    def plain(terms, used, xy, seen):
+        solve = lambda u: np.where(u.any(axis=-1)[..., None], triangulate_masked(terms, u), np.nan)  # noqa: E731
+        pts = solve(used)
+        tau = outlier_threshold(params.outlier_significance)
+        rounds = 0
+        for _ in range(CONSENSUS_ROUNDS):
+            agree = consensus(pts, xy, seen, P, focal, noise, tau, fallback=used)
+            if np.array_equal(agree, used):
+                break
+            used, pts, rounds = agree, solve(agree), rounds + 1
+        return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True), rounds
+
+    ref_pts, ref_used, rounds = plain(terms, start, xy, seen)
+    assert rounds >= 2                                       # the cameras changed more than once
+    pts, used = resolve_chosen(terms, start, xy, seen, P, focal, params, noise)
+    assert np.array_equal(pts, ref_pts, equal_nan=True) and np.array_equal(used, ref_used)
+    rigs = np.array([[True] * 7, [True, False, True, True, False, True, True]])
+    start_r = start[:, None] & rigs[None, :, None]
+    seen_r = seen[:, None] & rigs[None, :, None]
+    pts_r, used_r = resolve_chosen(terms[:, None], start_r, xy[:, None], seen_r, P, focal, params, noise)
+    assert np.array_equal(pts_r[:, 0], ref_pts, equal_nan=True) and np.array_equal(used_r[:, 0], ref_used)
+    ref_r = plain(terms, start_r[:, 1], xy, seen_r[:, 1])
+    assert np.array_equal(pts_r[:, 1], ref_r[0], equal_nan=True) and not used_r[:, 1, :, [1, 4]].any()
