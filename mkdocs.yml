@@ -26,6 +26,7 @@ nav:
   - Datasets and clusters: batch.md
   - QA results and reports: qa-results.md
   - Architecture: architecture.md
+  - Shared steps: shared-steps.md
   - API reference:
       - api/index.md
       - Protocols: api/protocols.md
