@@ -65,10 +65,9 @@ def _old_camera_scores(X, obs, extrinsics, scale, cap, n_sub):
     for c in range(len(P)):
         cam = (X @ P[c, :, :3].T + P[c, :, 3]).reshape(-1, n_sub, 3)
         with np.errstate(divide="ignore", invalid="ignore"):
-            # x / z (the one residual of pipeline.reconstruction.residuals; formerly x * (1 / z), which
-            # differs in the last bit of float32 and changed no reconstruction of the tests' sessions)
-            dx = cam[..., 0] / cam[..., 2] - obs[:, :, c, 0]
-            dy = cam[..., 1] / cam[..., 2] - obs[:, :, c, 1]
+            inv_z = 1.0 / cam[..., 2]
+            dx = cam[..., 0] * inv_z - obs[:, :, c, 0]
+            dy = cam[..., 1] * inv_z - obs[:, :, c, 1]
         r2 = np.fmin((dx * dx + dy * dy) * scale[c], cap)
         r2[cam[..., 2] <= 0] = cap
         yield c, r2

@@ -373,7 +373,7 @@ def _camera_scores(X: NDArray[np.float32], obs: NDArray[np.float32], R: NDArray[
     for c in range(len(scale)):
         dx, dy, z = proj[3 * c], proj[3 * c + 1], proj[3 * c + 2]
         # Behind the camera (z <= 0) the residual is not finite (the rule of .residuals), so the cap below.
-        residual_in_place(dx, dy, z, obs[c, 0], obs[c, 1], zeros=zero)
+        residual_in_place(dx, dy, z, obs[c, 0], obs[c, 1], zeros=zero, reciprocal=True)
         np.multiply(dx, dx, out=dx)
         np.multiply(dy, dy, out=dy)
         np.add(dx, dy, out=dx)

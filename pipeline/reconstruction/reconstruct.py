@@ -502,10 +502,14 @@ def resolve_chosen(terms: NDArray[np.float64], used: NDArray[np.bool_], xy: NDAr
     xy = np.broadcast_to(xy, lead + xy.shape[-2:]).reshape(-1, n_cams, 2)
     seen = np.broadcast_to(seen, lead + (n_cams,)).reshape(-1, n_cams)
     # Each round takes up only the points whose cameras changed in the one before: the others are at
-    # their fixed point already (the same result as re-checking every point each round).
-    todo = np.arange(pts.shape[0])
+    # their fixed point already (the same result as re-checking every point each round). Nor can the
+    # consensus change a point without a position, or one only two cameras saw that uses both.
+    n_seen = seen.sum(axis=-1)
+    todo = np.flatnonzero(np.isfinite(pts).all(axis=-1) & ((n_seen > 2) | ((n_seen == 2) & (used != seen).any(axis=-1))))
     for _ in range(CONSENSUS_ROUNDS):
         # A single point of several is checked as two: numpy's matmul of one row takes BLAS's gemv, other bits.
+        if todo.size == 0:
+            break
         rows = np.repeat(todo, 2) if todo.size == 1 < pts.shape[0] else todo
         agree = consensus(pts[rows], xy[rows], seen[rows], extrinsics, focal, noise, tau,
                           fallback=used[rows])[:todo.size]

@@ -17,8 +17,8 @@ gives NaN likewise. So such a camera is never within any threshold (a
 comparison with NaN or inf is False: never an inlier, never in a consensus),
 costs the cap of the robust node cost (``fmin`` keeps the cap), and is left
 out wherever residuals are pooled (callers keep the finite ones). A point in
-front of the camera gets ``x / z - x_obs``, the same bits whatever the
-caller.
+front of the camera gets ``x / z - x_obs`` (the float32 node cost
+``x * (1 / z) - x_obs``, one division fewer in its hot loop).
 
 The full lens model's pixel error of a refined point
 (:func:`.refine.reprojection_error`, :meth:`Camera.project`) is not this
@@ -31,10 +31,13 @@ __all__ = ["reprojection_residuals", "residual_in_place"]
 
 
 def residual_in_place(x: NDArray[np.floating], y: NDArray[np.floating], z: NDArray[np.floating],
-                      obs_x: ArrayLike, obs_y: ArrayLike, *, zeros: NDArray[np.floating] | None = None) -> None:
+                      obs_x: ArrayLike, obs_y: ArrayLike, *, zeros: NDArray[np.floating] | None = None,
+                      reciprocal: bool = False) -> None:
     """The residual from camera coordinates, in place (module docstring, with its behind-camera rule).
 
-    ``x <- x / max(z, 0) - obs_x``, ``y <- y / max(z, 0) - obs_y``, ``z <- max(z, 0)``.
+    ``x <- x / max(z, 0) - obs_x``, ``y <- y / max(z, 0) - obs_y``, ``z <- max(z, 0)``; with
+    ``reciprocal``, ``z <- 1 / max(z, 0)`` and x, y multiplied by it instead of divided (one division
+    instead of two: the float32 node cost's hot loop; the same rule, results within one rounding).
 
     Parameters
     ----------
@@ -49,9 +52,14 @@ def residual_in_place(x: NDArray[np.floating], y: NDArray[np.floating], z: NDArr
     """
     np.maximum(z, np.zeros_like(z) if zeros is None else zeros, out=z)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        np.divide(x, z, out=x)
+        if reciprocal:
+            np.divide(1.0, z, out=z)
+            np.multiply(x, z, out=x)
+            np.multiply(y, z, out=y)
+        else:
+            np.divide(x, z, out=x)
+            np.divide(y, z, out=y)
         np.subtract(x, obs_x, out=x)
-        np.divide(y, z, out=y)
         np.subtract(y, obs_y, out=y)
 
 
