@@ -12,6 +12,7 @@ from typing import Any, overload
 from sportspose.protocols.activities import TRIAL_KINDS
 from sportspose.protocols.errors import InputError, check_plain_name, check_text
 from sportspose.protocols.files import StrPath
+from sportspose.protocols.frame_offsets import frame_offset_table
 from sportspose.protocols.tomlfile import get_key, get_number, read_toml
 
 
@@ -22,6 +23,10 @@ class Trial:
     Paths are absolute; None where the trial does not give that input.
     ``marker_frame_offset`` is the marker frame index that matches markerless
     frame 0 (marker frame ``i + offset`` belongs to markerless frame ``i``).
+    ``camera_frame_offsets`` is None where the trial gives none (the
+    calibration's ``frame_offsets`` then hold), else (camera, k) pairs in file
+    order: camera frame ``i + k`` shows the others' frame ``i`` (k may be
+    fractional; cameras not listed: 0).
     """
 
     name: str
@@ -32,6 +37,7 @@ class Trial:
     markers: Path | None = None
     videos: Path | None = None
     marker_frame_offset: int = 0
+    camera_frame_offsets: tuple[tuple[str, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -120,7 +126,8 @@ def load_session(path: StrPath) -> Session:
 
     Raises InputError naming the file and key for a missing file, a missing or
     mistyped key, an fps that is not a finite rate in (0, 100 kHz], an unknown
-    trial kind, a duplicate trial name, a trial name that is not a plain name
+    trial kind, a duplicate trial name, a ``camera_frame_offsets`` that is not a
+    table of plain camera names to finite frames within ±10,000, a trial name that is not a plain name
     (it names the output folder ``--out/<trial>``), a trial without any input,
     or no ``calibration`` while a trial gives no poses3d (FORMATS.md: it is
     optional only when every trial gives poses3d).
@@ -162,7 +169,12 @@ def load_session(path: StrPath) -> Session:
             raise InputError(f"{source}: {where} gives none of {', '.join(_PATH_KEYS)}")
         offset = get_number(t, "marker_frame_offset", source=source, where=where, default=0, integer=True,
                             lo=-MAX_FRAME_OFFSET, hi=MAX_FRAME_OFFSET)
-        trials.append(Trial(name=name, kind=kind, activity=activity, marker_frame_offset=offset, **paths))
+        camera_offsets = None
+        if "camera_frame_offsets" in t:
+            camera_offsets = tuple(frame_offset_table(t["camera_frame_offsets"], f"{where}.camera_frame_offsets",
+                                                      source=source).items())
+        trials.append(Trial(name=name, kind=kind, activity=activity, marker_frame_offset=offset,
+                            camera_frame_offsets=camera_offsets, **paths))
     if calibration is None:
         lacking = [t.name for t in trials if t.poses3d is None]
         if lacking:

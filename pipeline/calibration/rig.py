@@ -448,10 +448,13 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
     if observations.mirrored is not None:
         mirrored = tuple(int(v) for v in (np.asarray(observations.mirrored)[:, frames] & usable).sum(axis=1))
     mean = float(norms.mean())
-    group = CameraGroup(tuple(cameras), {"adjusted": True, "error": mean, "world": where,
-                                         "source": f"sportspose calibrate ({board.type} board, "
-                                                   f"{'Zhang' if fixed.count(None) else 'fixed intrinsics'} "
-                                                   "+ bundle adjustment)"})
+    meta: dict[str, Any] = {"adjusted": True, "error": mean, "world": where,
+                             "source": f"sportspose calibrate ({board.type} board, "
+                                       f"{'Zhang' if fixed.count(None) else 'fixed intrinsics'} + bundle adjustment)"}
+    if any(offsets):
+        # The offsets the views were matched with (FORMATS.md): readers of 2D apply them.
+        meta["frame_offsets"] = {names[c]: int(o) for c, o in enumerate(offsets) if o}
+    group = CameraGroup(tuple(cameras), meta)
     board_R = np.full((n_frames, 3), np.nan)
     board_t = np.full((n_frames, 3), np.nan)
     board_R[frames[used]] = matrix_to_rodrigues(Rb)

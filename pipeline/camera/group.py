@@ -14,6 +14,7 @@ from sportspose.pipeline.camera import projection
 from sportspose.pipeline.camera.model import MAX_TRANSLATION_MM, Camera
 from sportspose.protocols.errors import InputError, check_finite
 from sportspose.protocols.files import StrPath, write_text_atomic
+from sportspose.protocols.frame_offsets import frame_offset_table
 from sportspose.protocols.tomlfile import read_toml, toml_key, toml_string
 
 
@@ -240,7 +241,23 @@ class CameraGroup:
         meta = data.get("metadata", {})
         if not isinstance(meta, dict):
             raise InputError(f"{path}: key 'metadata' is {meta!r} but expected a table")
+        if "frame_offsets" in meta:
+            offsets = frame_offset_table(meta["frame_offsets"], "metadata.frame_offsets", source=path)
+            names = [c.name for c in cameras]
+            unknown = [n for n in offsets if n not in names]
+            if unknown:
+                raise InputError(f"{path}: key 'metadata.frame_offsets' names cameras {', '.join(unknown)}, which "
+                                 f"the calibration lacks (it has {', '.join(names)})")
         return cls(tuple(cameras), meta)
+
+    @property
+    def frame_offsets(self) -> dict[str, float]:
+        """``[metadata] frame_offsets`` of this group's cameras: camera frame ``i + k`` shows the others' frame ``i``.
+
+        Cameras not listed (and all of them where the file gives none) are off by 0.
+        """
+        table = self.metadata.get("frame_offsets") or {}
+        return {n: float(table[n]) for n in self.names if n in table}
 
     def to_toml_string(self) -> str:
         """calibration.toml text: translations in metres, one section per camera."""

@@ -36,6 +36,7 @@ no dropping, no path); ``method="best-subset"`` takes, per point, the subset of
 the seen cameras with the lowest reprojection error (as aniposelib's
 ``triangulate_ransac``). Both then share steps 5 and 6.
 """
+import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -68,13 +69,20 @@ from sportspose.pipeline.reconstruction.triangulation import (
     subset_bitmasks,
     triangulate_masked,
 )
+from sportspose.pipeline.reconstruction.time_offsets import (
+    SYNC_MODES,
+    AppliedOffsets,
+    apply_offsets,
+    check_offsets_fit,
+    session_offsets,
+)
 from sportspose.pipeline.threads import in_background, ordered_map, thread_budget
-from sportspose.protocols.errors import InputError
+from sportspose.protocols.errors import InputError, check_choice
 from sportspose.protocols.files import StrPath, check_output_dir, output_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
 
 if TYPE_CHECKING:
-    from sportspose.protocols.session import Session
+    from sportspose.protocols.session import Session, Trial
 
 __all__ = ["METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams", "memory_estimate",
            "observations", "path_noise", "path_vertices", "reconstruct_session", "reconstruct_trial", "smooth_points"]
@@ -638,7 +646,7 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
 
 def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trials: Sequence[str] | None = None,
                         params: ReconstructionParams | None = None, progress: bool = True,
-                        log: Callable[[str], object] | None = None) -> dict[str, Path]:
+                        log: Callable[[str], object] | None = None, sync: str = "session") -> dict[str, Path]:
     """Reconstruct every trial of a session that has keypoints2d.
 
     Parameters
@@ -655,6 +663,13 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         A progress bar per trial (stderr).
     log : callable, optional
         Called with each finding as ``log("trial: message")``.
+    sync : str
+        Camera time offsets (:mod:`.time_offsets`): ``session`` applies the
+        trial's ``camera_frame_offsets``, else the calibration's
+        ``frame_offsets``; ``auto`` starts from those and estimates each
+        camera's offset in the trial from its 2D (:mod:`.sync_estimate`);
+        ``off`` applies none. What was applied is in poses3d.npz:
+        ``frame_offsets`` (n_cams,), ``frame_offsets_source``, and in ``params``.
 
     Returns
     -------
@@ -664,6 +679,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
     from sportspose.protocols.session import Session, load_session
     if not isinstance(session, Session):
         session = load_session(session)
+    check_choice("sync", sync, SYNC_MODES)
     params = params or ReconstructionParams()
     out_dir = check_output_dir(out_dir, session.inputs)
     if trials:
@@ -692,17 +708,55 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         assert trial.keypoints2d is not None
         kp = load_keypoints2d(trial.keypoints2d)
         cams = calibration.subset(kp.cameras, source=trial.keypoints2d)
-        rec = reconstruct_trial(kp.keypoints, cams, fps=session.fps, params=params, progress=progress,
+        keypoints, applied, estimated = _synced(kp.keypoints, cams, trial, calibration, sync, fps=session.fps,
+                                                params=params)
+        rec = reconstruct_trial(keypoints, cams, fps=session.fps, params=params, progress=progress,
                                 source=trial.keypoints2d, desc=trial.name)
         findings = list(rec.log)
+        if applied.describe():
+            findings.insert(0, str(applied.describe()))
+        findings[:0] = estimated
         if kp.fps is not None and abs(kp.fps - session.fps) > 1e-6:
             findings.insert(0, f"keypoints2d says fps {kp.fps} but the session's {session.fps} Hz is used")
         path = output_path(out_dir, trial.name, "poses3d.npz")
         extras = rec.npz_extras()
         extras["log"] = np.array(findings, dtype=str)
+        extras["frame_offsets"] = applied.offsets
+        extras["frame_offsets_source"] = np.array(applied.source)
+        record = json.loads(str(extras["params"]))
+        record["sync"] = sync
+        record["frame_offsets"] = {n: float(k) for n, k in zip(applied.cameras, applied.offsets)}
+        extras["params"] = np.array(json.dumps(record, sort_keys=True))
         save_poses3d(path, rec.joints, fps=session.fps, within=out_dir, **extras)
         if log is not None:
             for line in findings:
                 log(f"{trial.name}: {line}")
         written[trial.name] = path
     return written
+
+
+def _synced(keypoints: NDArray[np.float64], cameras: CameraGroup, trial: "Trial", calibration: CameraGroup,
+            sync: str, *, fps: float, params: ReconstructionParams,
+            ) -> tuple[NDArray[np.float64], AppliedOffsets, list[str]]:
+    """A trial's keypoints on the common clock by ``sync`` (:func:`reconstruct_session`), the record, findings."""
+    names = cameras.names
+    if sync == "off":
+        return apply_offsets(keypoints, names, np.zeros(len(names)), "none") + ([],)
+    offsets, origin = session_offsets(trial, calibration, names)
+    if sync == "auto":
+        from sportspose.pipeline.reconstruction.sync_estimate import estimate_trial_offsets
+        if len(names) < 3:
+            raise InputError(f"trial {trial.name}: --sync auto holds each camera out against the others and needs "
+                             f"at least 3 cameras, but the trial has {len(names)} ({', '.join(names)})")
+        check_offsets_fit(offsets, names, keypoints.shape[0], source=f"trial {trial.name}")
+        start = offsets
+        offsets, estimates = estimate_trial_offsets(keypoints, cameras, start, fps=fps, params=params)
+        notes = [f"camera {n}: time offset estimated {k:+.2f} frames (started from {s0:+g}); remaining "
+                 f"{e.offset:+.2f} +- {e.se:.2f}" if e.known else
+                 f"camera {n}: time offset {k:+g} frames kept (the motion is too slow to estimate it)"
+                 for n, k, s0, e in zip(names, offsets, start, estimates)]
+        origin = "estimated" if not np.array_equal(offsets, start) else origin
+        kp, applied = apply_offsets(keypoints, names, offsets, origin, source=f"trial {trial.name}")
+        return kp, applied, notes
+    kp, applied = apply_offsets(keypoints, names, offsets, origin, source=f"trial {trial.name}")
+    return kp, applied, []

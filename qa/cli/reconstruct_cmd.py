@@ -6,6 +6,7 @@ from pathlib import Path
 
 from sportspose.pipeline.io.exports import EXPORTERS
 from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
+from sportspose.pipeline.reconstruction.time_offsets import SYNC_MODES
 from sportspose.pipeline.reconstruction.triangulation import EXHAUSTIVE_MAX_CAMERAS, GENERATORS
 from sportspose.qa.cli.options import number
 
@@ -82,6 +83,13 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
     p.add_argument("--export", action="append", choices=sorted(EXPORTERS), default=[],
                    help="also write DIR/<trial>/poses3d.<fmt> (C3D and CSV in the world frame, mm; TRC for "
                         "OpenSim, Y up, mm); repeatable")
+    p.add_argument("--sync", choices=SYNC_MODES, default="session",
+                   help="cameras out of time: 'session' applies each trial's camera_frame_offsets (session.toml), "
+                        "else the calibration's [metadata] frame_offsets; 'auto' starts from those and estimates "
+                        "each camera's offset in every trial from its 2D (each camera held out against the others, "
+                        "sub-frame), applying those significant and at least half a frame; 'off' applies none. "
+                        "Sub-frame offsets interpolate the 2D tracks in time; the offsets applied are written "
+                        "into poses3d.npz (frame_offsets, params); default session")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -101,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
     params = params_from_args(args)
     written = reconstruct_session(args.session, args.out, trials=args.trial, params=params,
-                                  progress=not args.no_progress,
+                                  progress=not args.no_progress, sync=args.sync,
                                   log=lambda line: print(f"sportspose reconstruct: {line}", file=sys.stderr))
     from sportspose.pipeline.io.arrays import load_poses3d
     for path in written.values():
