@@ -114,9 +114,20 @@ def test_real_trials_equal_an_independent_leave_one_out(real_check):
         row = table[(table["trial"] == ALL_TRIALS) & (table["camera"] == name)].iloc[0]
         assert row["points"] == err.size
         np.testing.assert_allclose([row["mean_px"], row["median_px"]], [err.mean(), np.median(err)], rtol=1e-9)
-    # The demo's calibration sits 7-33 px from every camera's detections: none stands out, all are noted.
-    assert check.flagged == ()
-    assert any("calibration as a whole" in n for n in check.notes)
+    # The demo's calibration sits 7-33 px from every camera's detections: cam_01, cam_03 and cam_04 are off by
+    # 2-3 times the trials' detector noise (11-13 px), so the calibration fits this footage nowhere (issue 22).
+    assert check.flagged == ("cam_01", "cam_03", "cam_04")
+    assert check.misfit and not check.passed
+    assert check.verdict.startswith("FAIL: the calibration does not fit this footage")
+    assert "sportspose calibration refine" in check.verdict
+    assert check.notes[0].startswith("the calibration does not fit this footage: 3 of 4 cameras")
+    # rows and summary agree: a camera flagged in a trial is flagged in its pooled row, and only then
+    rows = table[table["trial"] != ALL_TRIALS]
+    for name in cams.names:
+        in_trials = set(rows.loc[rows["camera"] == name, "flag"]) - {"ok"}
+        pooled_flag = table.loc[(table["trial"] == ALL_TRIALS) & (table["camera"] == name), "flag"].item()
+        assert (pooled_flag == "ok") == (not in_trials), name
+    assert set(rows.loc[rows["camera"] == "cam_02", "flag"]) == {"ok"}
 
 
 def test_joint_table_pools_the_trials(real_check):

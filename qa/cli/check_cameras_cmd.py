@@ -15,7 +15,11 @@ def add_parser(subparsers: "Subparsers") -> None:
         description="For every trial with keypoints2d and every camera: reconstruct the trial from the other "
                     "cameras (the default method), project it into the held-out camera and compare with its own "
                     "detections (confidence >= --min-confidence). A camera whose systematic offset is significant "
-                    "(0.001) and more than twice the other cameras' median is flagged. Then, for every number of "
+                    "(0.001) and more than twice the other cameras' median, or more than 1.5 times the trial's own "
+                    "detector noise, is flagged 'outlier' (at least half the rig flagged: the calibration does not "
+                    "fit this footage); a camera whose detections fit the others best shifted in time by half a "
+                    "frame or more (significant at 0.001) beyond the offsets session.toml / calibration.toml give "
+                    "(applied first) is flagged 'out_of_sync' (frame_offset, frame_offset_se: its whole offset). Then, for every number of "
                     "cameras k, the best and worst k-camera rig by held-out error (from the candidates already "
                     "triangulated). Writes DIR/camera_check.csv, camera_check_joints.csv, camera_ablation.csv, "
                     "camera_ablation.png and report.html. The session folder is not modified.")
@@ -44,10 +48,17 @@ def run(args: argparse.Namespace) -> int:
                                                    min_confidence=args.min_confidence,
                                                    ablation=not args.no_ablation, progress=not args.no_progress)
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
-    print(f"{'camera':10s} {'points':>7s} {'median px':>10s} {'p90 px':>8s} {'offset px':>10s}  flag")
+    print(f"{'camera':10s} {'points':>7s} {'median px':>10s} {'p90 px':>8s} {'offset px':>10s} {'frames':>12s}  flag")
     for r in pooled.itertuples(index=False):
-        print(f"{r.camera:10s} {r.points:7d} {r.median_px:10.1f} {r.p90_px:8.1f} {r.offset_px:10.1f}  {r.flag}")
+        frames = f"{r.frame_offset:+.2f}+-{r.frame_offset_se:.2f}" if r.frame_offset == r.frame_offset else "-"
+        trials = check.flagged_trials(r.camera)
+        where = f" (in {', '.join(trials)})" if r.flag != "ok" and trials else ""
+        print(f"{r.camera:10s} {r.points:7d} {r.median_px:10.1f} {r.p90_px:8.1f} {r.offset_px:10.1f} {frames:>12s}  "
+              f"{r.flag}{where}")
     print("flagged: " + (", ".join(check.flagged) if check.flagged else "none"))
+    if check.out_of_sync:
+        print("out of sync: " + ", ".join(check.out_of_sync))
+    print(f"verdict: {check.verdict}")
     for note in check.notes:
         print(f"note: {note}")
     if ablation is not None:

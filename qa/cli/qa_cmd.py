@@ -86,6 +86,7 @@ def print_result(result, *, stream=None):
     if check is not None:
         flagged = ", ".join(check.flagged) or "none"
         print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
+        print(f"rig check: {check.verdict}", file=stream)
     elif getattr(result, "camera_check_skipped", None) and not getattr(result, "skipped", ()):
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)
     print(f"report: {result.files['report']}", file=stream)

@@ -21,7 +21,25 @@ when its systematic offset, the median held-out residual vector (px), is
 - far above the others': more than :data:`OFFSET_RATIO` (2) times the median
   offset of the other cameras;
 
-``ok`` otherwise. A bad camera also shifts the others' figures a little (it
+- or far above the detector's own noise: more than :data:`NOISE_RATIO` (1.5)
+  times the trial's robust detector noise sigma (px per axis, the noise the
+  reconstruction's path cost measures on the trial with every camera). A
+  detector's errors differ from joint to joint and frame to frame; a shift
+  shared by every joint of a camera, beyond its noise, is the calibration's.
+  This is what catches a rig whose calibration fits no camera, where "above
+  the others" cannot: when at least half the cameras are flagged the check
+  says so (:attr:`CameraCheck.misfit`: "the calibration does not fit this
+  footage").
+
+``out_of_sync`` when the camera's time offset in the trial (the shift of its
+detections in time that best fits the others' reconstruction,
+:func:`~sportspose.pipeline.reconstruction.time_offsets.estimate_time_offset`,
+on top of the offsets applied from session.toml / calibration.toml) is
+significant (0.001) and at least half a frame. ``ok`` otherwise. The pooled
+row of a camera (trial ``all``) carries the worst flag of its trial rows and
+of the rounds below, so that rows, summary, console and report agree.
+
+A bad camera also shifts the others' figures a little (it
 takes part in their reconstructions where it cannot be told apart as an
 outlier), so the session's check goes in rounds: the camera most clearly
 flagged is set aside, the others are held out again without it, until no
@@ -38,6 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.reconstruction.path_cost import outlier_threshold
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
+from sportspose.pipeline.reconstruction.time_offsets import OffsetEstimate, estimate_time_offset
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_NAMES
 
@@ -45,17 +64,20 @@ if TYPE_CHECKING:
     from sportspose.pipeline.camera.group import CameraGroup
 
 _F = NDArray[np.float64]  # shapes are in the docstrings
-Flag: TypeAlias = Literal["ok", "outlier"]
+Flag: TypeAlias = Literal["ok", "outlier", "out_of_sync"]
 CheckedTrial: TypeAlias = "tuple[str, _F, CameraGroup]"
 """A trial to check: name, keypoints (n_frames, n_cams, 17, 3) and its calibration."""
 
 MIN_CONFIDENCE = 0.5
 MIN_CAMERAS = 3
 OFFSET_RATIO = 2.0
+NOISE_RATIO = 1.5
 SIGNIFICANCE = 0.001
+REFINE_HINT = "try `sportspose calibration refine`"
 ALL_TRIALS = "all"
 CHECK_COLUMNS = ("camera", "trial", "points", "mean_px", "median_px", "p90_px", "flag",
-                 "offset_px", "offset_u_px", "offset_v_px", "offset_se_px")
+                 "frame_offset", "frame_offset_se", "offset_px", "offset_u_px", "offset_v_px", "offset_se_px",
+                 "noise_px", "frame_offset_applied")
 JOINT_COLUMNS = ("camera", "joint", "points", "mean_px", "median_px")
 _MEDIAN_SE = 1.2533141373155          # SE of a median = 1.2533 sigma / sqrt(n) for Gaussian samples
 _MAD_TO_SD = 1.482602218505602
@@ -172,7 +194,8 @@ def camera_stats(residuals: _F, trials: ArrayLike | None = None) -> dict[str, fl
     return stats
 
 
-def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, ratio: float = OFFSET_RATIO,
+def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, noise: float | None = None,
+                 ratio: float = OFFSET_RATIO, noise_ratio: float = NOISE_RATIO,
                  significance: float = SIGNIFICANCE) -> list[Flag]:
     """``outlier`` / ``ok`` per camera by the rule of the module docstring.
 
@@ -180,6 +203,9 @@ def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, ratio: float
     ----------
     offsets, standard_errors : sequence of float, length n_cams
         Offset length and its standard error per axis, px (NaN: not scored).
+    noise : float, optional
+        The trial's detector noise sigma, px per axis; None or NaN: judged
+        against the other cameras alone.
 
     Returns
     -------
@@ -192,13 +218,68 @@ def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, ratio: float
     for c in range(offset.size):
         others = np.delete(offset, c)
         others = others[np.isfinite(others)]
-        if not np.isfinite(offset[c]) or not np.isfinite(se[c]) or not others.size:
+        if not np.isfinite(offset[c]) or not np.isfinite(se[c]):
             flags.append("ok")
             continue
         significant = offset[c] > tau * se[c]
-        above = offset[c] > ratio * np.median(others)
-        flags.append("outlier" if significant and above else "ok")
+        above = bool(others.size) and offset[c] > ratio * np.median(others)
+        noisy = noise is not None and np.isfinite(noise) and offset[c] > noise_ratio * noise
+        flags.append("outlier" if significant and (above or noisy) else "ok")
     return flags
+
+
+def trial_noise(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: float,
+                params: ReconstructionParams | None = None, source: str | None = None) -> float:
+    """The trial's robust detector noise sigma (px per axis), as the reconstruction's path cost measures it.
+
+    Parameters
+    ----------
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+    cameras : CameraGroup
+
+    Returns
+    -------
+    float
+        NaN where the path cost measures none (another method or path cost).
+    """
+    rec = reconstruct_trial(keypoints, cameras, fps=fps, params=params or ReconstructionParams(), source=source)
+    return float(rec.noise.sigma_px) if rec.noise is not None else float("nan")
+
+
+def trial_time_offsets(residuals: _F, keypoints: ArrayLike, *, min_confidence: float = MIN_CONFIDENCE,
+                       ) -> list[OffsetEstimate]:
+    """Each camera's time offset in one trial, from its held-out residuals.
+
+    Parameters
+    ----------
+    residuals : ndarray, shape (n_cams, n_frames, 17, 2)
+        :func:`heldout_residuals` (projection minus detection, NaN where not scored).
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+        The detections they were computed from.
+
+    Returns
+    -------
+    list of OffsetEstimate
+        Per camera the shift of its detections on top of the keypoints' clock.
+    """
+    kp = np.asarray(keypoints, dtype=float)
+    out = []
+    for c in range(kp.shape[1]):
+        r = residuals[c]
+        det = np.where(np.isfinite(r).all(axis=-1, keepdims=True), kp[:, c, :, :2], np.nan)
+        out.append(estimate_time_offset(r + det, det))
+    return out
+
+
+def pooled_time_offset(estimates: Sequence[OffsetEstimate], applied: ArrayLike) -> tuple[float, float]:
+    """The inverse-variance mean of one camera's offsets over trials (applied + estimated) and its SE; NaN where none."""
+    a = np.asarray(applied, dtype=float)
+    known = [(a[i] + e.offset, e.se) for i, e in enumerate(estimates) if e.known and e.se > 0]
+    if not known:
+        return float("nan"), float("nan")
+    k, se = np.array(known).T
+    w = 1.0 / se ** 2
+    return float((w * k).sum() / w.sum()), float(1.0 / np.sqrt(w.sum()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,16 +293,50 @@ class CameraCheck:
     ratio: float = OFFSET_RATIO
     significance: float = SIGNIFICANCE
     notes: tuple[str, ...] = field(default_factory=tuple)
+    time_offsets: Mapping[tuple[str, str], OffsetEstimate] = field(default_factory=dict)
+    misfit: bool = False
+    noise_ratio: float = NOISE_RATIO
 
     @property
     def flagged(self) -> tuple[str, ...]:
-        """Cameras flagged on the pooled trials."""
+        """Cameras flagged ``outlier`` (their pooled row: in the rounds or in any trial)."""
         pooled = self.cameras[self.cameras["trial"] == ALL_TRIALS]
         return tuple(pooled.loc[pooled["flag"] == "outlier", "camera"])
 
+    @property
+    def out_of_sync(self) -> tuple[str, ...]:
+        """Cameras flagged ``out_of_sync`` in some trial (and not ``outlier``)."""
+        pooled = self.cameras[self.cameras["trial"] == ALL_TRIALS]
+        return tuple(pooled.loc[pooled["flag"] == "out_of_sync", "camera"])
+
+    def flagged_trials(self, camera: str) -> tuple[str, ...]:
+        """The trials whose row of ``camera`` is flagged (not ``ok``)."""
+        t = self.cameras
+        return tuple(t.loc[(t["camera"] == camera) & (t["trial"] != ALL_TRIALS) & (t["flag"] != "ok"), "trial"])
+
+    @property
+    def passed(self) -> bool:
+        """No row flagged and the calibration fits the footage."""
+        return not self.misfit and bool((self.cameras["flag"] == "ok").all())
+
+    @property
+    def verdict(self) -> str:
+        """One line: what the rig check found (the console's and the report's summary)."""
+        if self.misfit:
+            return (f"FAIL: the calibration does not fit this footage ({', '.join(self.flagged)} off by more than "
+                    f"{self.noise_ratio:g} x the detector noise or far above the others); {REFINE_HINT}")
+        parts = []
+        if self.flagged:
+            parts.append(f"calibration off for {', '.join(self.flagged)} ({REFINE_HINT})")
+        if self.out_of_sync:
+            parts.append(f"out of time: {', '.join(self.out_of_sync)} (set camera_frame_offsets in session.toml, "
+                         "see frame_offset in camera_check.csv, or reconstruct --sync auto)")
+        return "FAIL: " + "; ".join(parts) if parts else "PASS: no camera flagged"
+
 
 def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: ReconstructionParams | None = None,
-                 min_confidence: float = MIN_CONFIDENCE, progress: bool = False) -> CameraCheck:
+                 min_confidence: float = MIN_CONFIDENCE, progress: bool = False,
+                 applied: Mapping[str, ArrayLike] | None = None) -> CameraCheck:
     """The rig check of several trials of one rig, in rounds (module docstring).
 
     Parameters
@@ -234,6 +349,9 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
     min_confidence : float
     progress : bool
         A progress bar over the reconstructions (stderr).
+    applied : mapping of str to ndarray, shape (n_cams,), optional
+        Per trial, the time offsets (frames) already applied to its keypoints;
+        the estimated ones are added to them in ``frame_offset``.
 
     Returns
     -------
@@ -262,6 +380,9 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
     flagged: list[int] = []
     held = list(range(n_cams))
     notes: list[str] = []
+    noise = {name: trial_noise(kp, cams, fps=fps, params=params, source=name) for name, kp, cams in trials}
+    pooled_noise = float(np.nanmedian(list(noise.values()))) if np.isfinite(list(noise.values())).any() \
+        else float("nan")
     try:
         while True:
             for name, kp, cams in trials:
@@ -270,9 +391,14 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
                 final[name][held] = res[held]
             pooled = np.concatenate([final[name] for name, _, _ in trials], axis=1)
             stats = [camera_stats(pooled[c], trial_index) for c in held]
-            flags = flag_cameras([st["offset_px"] for st in stats], [st["offset_se_px"] for st in stats])
+            flags = flag_cameras([st["offset_px"] for st in stats], [st["offset_se_px"] for st in stats],
+                                 noise=pooled_noise)
             out = [i for i, f in enumerate(flags) if f == "outlier"]
             if not out:
+                break
+            if 2 * (len(flagged) + len(out)) >= n_cams:
+                # Half the rig or more is off: no majority left to hold the rest against.
+                flagged += [held[i] for i in out]
                 break
             z = [stats[i]["offset_px"] / stats[i]["offset_se_px"] for i in out]
             worst = held[out[int(np.argmax(z))]]
@@ -285,25 +411,49 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
             notes.append(f"camera {names[worst]} flagged: the others were held out again without it")
     finally:
         bar.close()
-    return _tables(trials, final, trial_index, [names[c] for c in flagged], min_confidence, notes)
+    zero = np.zeros(n_cams)
+    shifts = {name: np.asarray((applied or {}).get(name, zero), dtype=float) for name, _, _ in trials}
+    times = {(name, names[c]): e for name, kp, _ in trials
+             for c, e in enumerate(trial_time_offsets(final[name], kp, min_confidence=min_confidence))}
+    return _tables(trials, final, trial_index, [names[c] for c in flagged], min_confidence, notes,
+                   noise=noise, pooled_noise=pooled_noise, times=times, applied=shifts)
 
 
 def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index: NDArray[np.int_],
-            flagged: Collection[str], min_confidence: float, notes: Sequence[str]) -> CameraCheck:
+            flagged: Collection[str], min_confidence: float, notes: Sequence[str], *,
+            noise: Mapping[str, float], pooled_noise: float, times: Mapping[tuple[str, str], OffsetEstimate],
+            applied: Mapping[str, _F]) -> CameraCheck:
     names = trials[0][2].names
     rows: list[dict[str, Any]] = []
     notes = list(notes)
     groups: list[tuple[str, _F, NDArray[np.int_] | None]] = [(name, final[name], None) for name, _, _ in trials]
     groups.append((ALL_TRIALS, np.concatenate([final[name] for name, _, _ in trials], axis=1), trial_index))
     flags: list[Flag]
+    worst: dict[str, set[str]] = {n: set() for n in names}
     for trial, res, index in groups:
         stats = [camera_stats(res[c], index) for c in range(len(names))]
         if trial == ALL_TRIALS:
-            flags = ["outlier" if name in flagged else "ok" for name in names]
+            flags = []
+            for name in names:
+                seen = worst[name] | ({"outlier"} if name in flagged else set())
+                flags.append("outlier" if "outlier" in seen else "out_of_sync" if "out_of_sync" in seen else "ok")
         else:
-            flags = flag_cameras([st["offset_px"] for st in stats], [st["offset_se_px"] for st in stats])
-        for name, st, flag in zip(names, stats, flags):
-            rows.append({"camera": name, "trial": trial, **st, "flag": flag})
+            flags = flag_cameras([st["offset_px"] for st in stats], [st["offset_se_px"] for st in stats],
+                                 noise=noise[trial])
+            # A camera out of time also lands away from the others; the time offset says why.
+            flags = ["out_of_sync" if times[(trial, n)].significant() else f for n, f in zip(names, flags)]
+        for c, (name, st, flag) in enumerate(zip(names, stats, flags)):
+            if trial == ALL_TRIALS:
+                k, k_se = pooled_time_offset([times[(t, name)] for t, _, _ in trials],
+                                             [applied[t][c] for t, _, _ in trials])
+                sigma, shift = pooled_noise, np.nan
+            else:
+                e = times[(trial, name)]
+                k, k_se = (applied[trial][c] + e.offset, e.se) if e.known else (np.nan, np.nan)
+                sigma, shift = noise[trial], applied[trial][c]
+                worst[name].add(flag)
+            rows.append({"camera": name, "trial": trial, **st, "flag": flag, "frame_offset": k,
+                         "frame_offset_se": k_se, "noise_px": sigma, "frame_offset_applied": shift})
             if st["points"] == 0 and trial != ALL_TRIALS:
                 notes.append(f"{trial}: camera {name} has no detection of confidence >= {min_confidence:g} "
                              "with a reconstructed point: not scored")
@@ -317,13 +467,25 @@ def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index
             joint_rows.append({"camera": name, "joint": joint, "points": int(ok.sum()),
                                "mean_px": float(err.mean()) if err.size else np.nan,
                                "median_px": float(np.median(err)) if err.size else np.nan})
-    pooled_rows = [r for r in rows if r["trial"] == ALL_TRIALS]
-    tau = outlier_threshold(SIGNIFICANCE)
-    shifted = [f"{r['camera']} {r['offset_px']:.1f} px" for r in pooled_rows
-               if r["flag"] == "ok" and np.isfinite(r["offset_se_px"]) and r["offset_px"] > tau * r["offset_se_px"]]
-    if len(shifted) >= 2:
-        notes.append(f"significant offsets but no camera far above the others: {', '.join(shifted)}; "
-                     "the calibration as a whole may not fit this footage")
+    table = pd.DataFrame(rows, columns=list(CHECK_COLUMNS))
+    pooled_rows = table[table["trial"] == ALL_TRIALS]
+    off = tuple(pooled_rows.loc[pooled_rows["flag"] == "outlier", "camera"])
+    misfit = 2 * len(off) >= len(names)
+    for r in pooled_rows.itertuples(index=False):
+        where = [t for t in table.loc[(table["camera"] == r.camera) & (table["trial"] != ALL_TRIALS)
+                                      & (table["flag"] == r.flag), "trial"]]
+        if r.flag == "outlier":
+            notes.append(f"camera {r.camera}: systematic offset {r.offset_px:.1f} px (detector noise "
+                         f"{pooled_noise:.1f} px){' in ' + ', '.join(where) if where else ''}: its calibration "
+                         f"does not fit this footage; {REFINE_HINT}")
+        elif r.flag == "out_of_sync":
+            lines = [f"{t} {applied[t][names.index(r.camera)] + times[(t, r.camera)].offset:+.2f} "
+                     f"+- {times[(t, r.camera)].se:.2f}" for t in where]
+            notes.append(f"camera {r.camera}: out of time by (frames, its frame i + k shows the others' frame i) "
+                         f"{'; '.join(lines)}: set camera_frame_offsets in session.toml or reconstruct --sync auto")
+    if misfit:
+        notes.insert(0, f"the calibration does not fit this footage: {len(off)} of {len(names)} cameras "
+                        f"({', '.join(off)}) are off; {REFINE_HINT}")
     heldouts = tuple(HeldOut(name, names, final[name]) for name, _, _ in trials)
-    return CameraCheck(heldouts, pd.DataFrame(rows, columns=list(CHECK_COLUMNS)),
-                       pd.DataFrame(joint_rows, columns=list(JOINT_COLUMNS)), min_confidence, notes=tuple(notes))
+    return CameraCheck(heldouts, table, pd.DataFrame(joint_rows, columns=list(JOINT_COLUMNS)), min_confidence,
+                       notes=tuple(notes), time_offsets=dict(times), misfit=misfit)

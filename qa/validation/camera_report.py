@@ -10,11 +10,11 @@ import numpy as np
 
 from sportspose.protocols.files import atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
-from sportspose.qa.validation.camera_check import ALL_TRIALS, OFFSET_RATIO, SIGNIFICANCE
+from sportspose.qa.validation.camera_check import ALL_TRIALS, NOISE_RATIO, OFFSET_RATIO, SIGNIFICANCE
 from sportspose.qa.validation.report import _CSS, _f, _img, _table
 from sportspose.qa.validation.tables import write_csv
 
-_FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728"}
+_FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728", "out_of_sync": "#ff7f0e"}
 _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2 Total mean error (mm)"}
 
 
@@ -75,6 +75,53 @@ def camera_joint_bars(check):
     return _png(fig)
 
 
+def time_offset_plot(check):
+    """PNG: per camera, the held-out error against a shift of its detections in time, one line per trial.
+
+    The x axis is the camera's whole offset (frames, the convention of
+    ``camera_frame_offsets``: what was applied plus the shift tried); the dot
+    with its bar is the sub-frame estimate and its standard error.
+    """
+    from matplotlib.figure import Figure
+
+    names = list(dict.fromkeys(check.cameras["camera"]))
+    trials = [t for t in dict.fromkeys(check.cameras["trial"]) if t != ALL_TRIALS]
+    flags = dict(check.cameras.loc[check.cameras["trial"] == ALL_TRIALS, ["camera", "flag"]].itertuples(index=False))
+    rows = check.cameras.set_index(["trial", "camera"])
+    cols = min(4, len(names))
+    n_rows = int(np.ceil(len(names) / cols))
+    fig = Figure(figsize=(11, 2.5 * n_rows + 0.5))
+    axes = fig.subplots(n_rows, cols, squeeze=False, sharey=False)
+    colours = [f"C{i % 10}" for i in range(len(trials))]
+    for ax, cam in zip(axes.ravel(), names):
+        for trial, colour in zip(trials, colours):
+            e = check.time_offsets.get((trial, cam))
+            if e is None or not e.shifts:
+                continue
+            base = float(np.nan_to_num(rows.loc[(trial, cam), "frame_offset_applied"]))
+            x = base + np.asarray(e.shifts, dtype=float)
+            cost = np.asarray(e.cost, dtype=float)
+            ax.plot(x, cost, "-", color=colour, lw=1, label=trial)
+            if e.known and np.isfinite(cost).any():
+                ok = np.isfinite(cost)
+                y = np.interp(base + e.offset, x[ok], cost[ok])
+                ax.errorbar([base + e.offset], [y], xerr=[e.se], fmt="o", color=colour, ms=4, capsize=2)
+        flag = flags.get(cam, "ok")
+        ax.set_title(f"{cam} ({flag})", fontsize="small", color=_FLAG_COLOUR[flag])
+        ax.set_xlabel("offset (frames)", fontsize="x-small")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(names):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("median held-out px", fontsize="x-small")
+    if trials:
+        axes.ravel()[0].legend(fontsize="xx-small")
+    fig.suptitle("Each camera's detections shifted in time against the others' reconstruction "
+                 "(per-joint offsets removed); dot: the sub-frame estimate +- its standard error", fontsize="small")
+    fig.tight_layout()
+    return _png(fig)
+
+
 def ablation_plot(ablation):
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
@@ -113,25 +160,36 @@ def section_html(check, ablation, *, not_run=None):
     if check is None:
         parts.append(f'<p class="note">Not run: {html.escape(not_run or "no trial with keypoints2d")}.</p>')
         return "\n".join(parts)
-    flagged = check.flagged
-    verdict = (f'<div class="verdict fail">flagged: {html.escape(", ".join(flagged))}</div>' if flagged
-               else '<div class="verdict pass">no camera flagged</div>')
-    parts.append(verdict)
+    parts.append(f'<div class="verdict {"pass" if check.passed else "fail"}">{html.escape(check.verdict)}</div>')
     parts.append(
         '<p class="note">Each camera held out in turn: every trial reconstructed from the other cameras '
         f"(the default method), projected into it and compared with its own detections of confidence &ge; "
         f"{check.min_confidence:g}. A camera is flagged when its systematic offset (the median residual "
         f"vector) is significant at {SIGNIFICANCE:g} (3.72 standard errors, from the spread of its per-joint "
-        f"offsets) and more than {OFFSET_RATIO:g} times the median offset of the other cameras; the others are "
-        "then checked again without the flagged camera.</p>")
+        f"offsets) and more than {OFFSET_RATIO:g} times the median offset of the other cameras or more than "
+        f"{NOISE_RATIO:g} times the trial's own detector noise (its robust sigma, px per axis); the others are "
+        "then checked again without the flagged camera. With half the cameras or more flagged, the calibration "
+        "does not fit this footage. A camera is <em>out_of_sync</em> when its detections fit the others best "
+        "shifted in time by half a frame or more (significant at 0.001), beyond the offsets session.toml or "
+        "calibration.toml give (applied first); <em>frame offset</em> is its whole offset in frames (its frame "
+        "i + k shows the others' frame i), empty where the motion is too slow to tell.</p>")
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
     parts.append(_table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
-                         "flag"),
+                         "frame offset", "flag"),
                         [(r.camera, r.points, _f(r.mean_px), _f(r.median_px), _f(r.p90_px), _f(r.offset_px),
-                          f"({_f(r.offset_u_px)}, {_f(r.offset_v_px)})", r.flag)
+                          f"({_f(r.offset_u_px)}, {_f(r.offset_v_px)})", _frames(r), r.flag)
                          for r in pooled.itertuples(index=False)],
-                        classes=["bad" if f == "outlier" else "" for f in pooled["flag"]]))
+                        classes=["" if f == "ok" else "bad" for f in pooled["flag"]]))
+    trials = check.cameras[check.cameras["trial"] != ALL_TRIALS]
+    parts.append("<h3>Per trial</h3>")
+    parts.append(_table(("trial", "camera", "points", "median px", "offset px", "detector noise px", "frame offset",
+                         "flag"),
+                        [(r.trial, r.camera, r.points, _f(r.median_px), _f(r.offset_px), _f(r.noise_px),
+                          _frames(r), r.flag) for r in trials.itertuples(index=False)],
+                        classes=["" if f == "ok" else "bad" for f in trials["flag"]]))
     parts.append(_img(camera_bars(check), "held-out error per camera"))
+    parts.append("<h3>Time offsets</h3>")
+    parts.append(_img(time_offset_plot(check), "held-out error against a time offset, per camera"))
     parts.append(_img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
     if check.notes:
         parts.append("<ul class=\"notes\">" + "".join(f"<li>{html.escape(n)}</li>" for n in check.notes) + "</ul>")
@@ -150,6 +208,13 @@ def section_html(check, ablation, *, not_run=None):
     return "\n".join(parts)
 
 
+def _frames(row):
+    """A row's frame offset with its standard error, or empty."""
+    if not np.isfinite(row.frame_offset):
+        return ""
+    return f"{row.frame_offset:+.2f} \u00b1 {row.frame_offset_se:.2f}"
+
+
 def write_report(check, ablation, path, *, title):
     """A report.html of the camera section alone (``sportspose check-cameras``)."""
     body = section_html(check, ablation)
@@ -159,10 +224,17 @@ def write_report(check, ablation, path, *, title):
     return path
 
 
-def session_trials(session, *, trials=None):
-    """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), and the fps."""
+def session_trials(session, *, trials=None, applied=None, log=None):
+    """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), on the common clock.
+
+    Each trial's keypoints have the camera time offsets of session.toml (else
+    calibration.toml) applied (:func:`~sportspose.pipeline.reconstruction.time_offsets.session_offsets`);
+    ``applied``, a dict, receives them per trial (ndarray (n_cams,)), and
+    ``log`` is called with the line saying what was shifted.
+    """
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.io.arrays import load_keypoints2d
+    from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
     from sportspose.protocols.errors import InputError
 
     chosen = [session.trial(t) for t in trials] if trials else [t for t in session.trials if t.keypoints2d]
@@ -175,7 +247,14 @@ def session_trials(session, *, trials=None):
     out = []
     for t in chosen:
         kp = load_keypoints2d(t.keypoints2d)
-        out.append((t.name, kp.keypoints, calibration.subset(kp.cameras, source=t.keypoints2d)))
+        cams = calibration.subset(kp.cameras, source=t.keypoints2d)
+        offsets, origin = session_offsets(t, calibration, cams.names)
+        keypoints, record = apply_offsets(kp.keypoints, cams.names, offsets, origin, source=f"trial {t.name}")
+        if applied is not None:
+            applied[t.name] = record.offsets
+        if log is not None and record.describe():
+            log(f"{t.name}: {record.describe()}")
+        out.append((t.name, keypoints, cams))
     return out
 
 
@@ -210,8 +289,14 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
     from sportspose.qa.validation.camera_check import MIN_CONFIDENCE, check_trials
 
     min_confidence = MIN_CONFIDENCE if min_confidence is None else min_confidence
-    data = session_trials(session, trials=trials)
-    check = check_trials(data, fps=session.fps, params=params, min_confidence=min_confidence, progress=progress)
+    applied = {}
+    shifted = []
+    data = session_trials(session, trials=trials, applied=applied, log=shifted.append)
+    check = check_trials(data, fps=session.fps, params=params, min_confidence=min_confidence, progress=progress,
+                         applied=applied)
+    if shifted:
+        from dataclasses import replace
+        check = replace(check, notes=tuple(shifted) + check.notes)
     result = None
     if ablation:
         judged = data if references is None else [d for d in data if d[0] in references]
