@@ -248,3 +248,97 @@ def test_check_cameras_output_never_holds_or_replaces_the_inputs(tmp_path, capsy
     assert sorted(p.name for p in tmp_path.rglob("*")) == before
     assert main(["check-cameras", str(session), "--out", str(tmp_path / "o"), "--min-confidence", "1.5"]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+# -- issue 22: time offsets per trial, a rig that fits nowhere, rows and summary agreeing --------------------
+@pytest.mark.parametrize("k", [2.0, 0.75])
+def test_a_camera_out_of_time_is_flagged_out_of_sync_with_its_offset(real_profile_trials, k):
+    from sportspose.qa.synth.camera_clock import camera_clock_keypoints
+    trials = [(t.activity, camera_clock_keypoints(t, {"cam_06": k}), RIG) for t in real_profile_trials[:2]]
+    check = check_trials(trials, fps=90.0)
+    rows = check.cameras.set_index(["trial", "camera"])
+    for name, _, _ in trials:
+        assert rows.loc[(name, "cam_06"), "flag"] == "out_of_sync"
+        assert abs(rows.loc[(name, "cam_06"), "frame_offset"] - k) < 0.15
+        assert rows.loc[(name, "cam_06"), "frame_offset_se"] < 0.25
+        others = rows.loc[name].drop("cam_06")
+        assert set(others["flag"]) == {"ok"} and (others["frame_offset"].abs() < 0.5).all()
+    assert check.out_of_sync == ("cam_06",) and check.flagged == ()
+    assert rows.loc[(ALL_TRIALS, "cam_06"), "flag"] == "out_of_sync"
+    assert not check.passed and "out of time: cam_06" in check.verdict
+    assert any(n.startswith("camera cam_06: out of time by") for n in check.notes)
+
+
+def test_applied_offsets_count_in_frame_offset_and_clear_the_flag(real_profile_trials):
+    from sportspose.pipeline.reconstruction.time_offsets import shift_tracks
+    from sportspose.qa.synth.camera_clock import camera_clock_keypoints
+    t = real_profile_trials[0]
+    applied = np.zeros(len(RIG))
+    applied[5] = 2.0
+    kp, _ = shift_tracks(camera_clock_keypoints(t, {"cam_06": 2.0}), applied)
+    check = check_trials([(t.activity, kp, RIG)], fps=90.0, applied={t.activity: applied})
+    row = check.cameras.set_index(["trial", "camera"]).loc[(t.activity, "cam_06")]
+    assert row["flag"] == "ok" and row["frame_offset_applied"] == 2.0
+    assert abs(row["frame_offset"] - 2.0) < 0.15
+
+
+def test_a_still_trial_leaves_the_frame_offset_empty():
+    t = synth_trial("static", seed=3, errors=DetectorErrors(), rig=RIG, n_frames=60)
+    check = check_trials([("static", t.keypoints2d, RIG)], fps=90.0)
+    assert check.cameras["frame_offset"].isna().all() and set(check.cameras["flag"]) == {"ok"}
+
+
+def test_pose2sim_trials_raise_no_false_sync_alarm(real_check):
+    _, check = real_check
+    assert "out_of_sync" not in set(check.cameras["flag"])
+    moving = check.cameras[check.cameras["trial"] != "static"]
+    assert moving["frame_offset"].notna().all() and (moving["frame_offset"].abs() < 0.5).all()
+    assert check.cameras.loc[check.cameras["trial"] == "static", "frame_offset"].isna().all()   # 12 still frames
+
+
+def test_a_rig_whose_calibration_fits_no_camera_fails(real_profile_trials):
+    # every camera turned by 1 degree, each about another axis: none stands out against the others
+    rng = np.random.default_rng(5)
+    bad = []
+    for cam in RIG:
+        axis = rng.normal(size=3)
+        R = rodrigues_to_matrix(axis / np.linalg.norm(axis) * np.radians(1.2)) @ cam.R
+        bad.append(cam.replace(rotation=matrix_to_rodrigues(R), translation=-R @ cam.center))
+    check = _check(real_profile_trials, RIG.replace_cameras(bad))
+    assert check.misfit and len(check.flagged) >= 4
+    assert check.verdict.startswith("FAIL: the calibration does not fit this footage")
+    assert "sportspose calibration refine" in check.notes[0]
+
+
+def test_check_cameras_cli_rows_console_and_report_agree(tmp_path, capsys):
+    from sportspose.qa.synth.camera_clock import camera_clock_keypoints
+    t = _trials(DetectorErrors(), n=1, frames=100)[0]
+    root = tmp_path / "s"
+    RIG.to_toml(root / "calibration.toml") if root.mkdir() is None else None
+    save_keypoints2d(root / "trials" / "t1" / "keypoints2d.npz", camera_clock_keypoints(t, {"cam_02": 2.0}),
+                     RIG.names)
+    (root / "session.toml").write_text('subject = "S01"\nfps = 90.0\ncalibration = "calibration.toml"\n\n'
+                                       '[[trial]]\nname = "t1"\nkind = "capture"\nactivity = "tennis"\n'
+                                       'keypoints2d = "trials/t1/keypoints2d.npz"\n')
+    out = tmp_path / "out"
+    assert main(["check-cameras", str(root), "--out", str(out), "--no-progress", "--no-ablation"]) == 0
+    console = capsys.readouterr().out
+    table = pd.read_csv(out / "camera_check.csv")
+    assert list(table.columns[:9]) == ["camera", "trial", "points", "mean_px", "median_px", "p90_px", "flag",
+                                       "frame_offset", "frame_offset_se"]
+    flagged_rows = table.loc[table["flag"] != "ok", ["camera", "trial", "flag"]].values.tolist()
+    assert flagged_rows == [["cam_02", "t1", "out_of_sync"], ["cam_02", "all", "out_of_sync"]]
+    assert "out of sync: cam_02" in console and "verdict: FAIL: out of time: cam_02" in console
+    html = (out / "report.html").read_text()
+    assert '<div class="verdict fail">FAIL: out of time: cam_02' in html and "no camera flagged" not in html
+    assert "Time offsets" in html
+    # and set in session.toml, the offset is applied: nothing left to flag
+    (root / "session.toml").write_text((root / "session.toml").read_text()
+                                       + "camera_frame_offsets = { cam_02 = 2 }\n")
+    assert main(["check-cameras", str(root), "--out", str(tmp_path / "out2"), "--no-progress", "--no-ablation"]) == 0
+    console = capsys.readouterr().out
+    table = pd.read_csv(tmp_path / "out2" / "camera_check.csv")
+    assert set(table["flag"]) == {"ok"} and "verdict: PASS" in console
+    row = table[(table["camera"] == "cam_02") & (table["trial"] == "t1")].iloc[0]
+    assert row["frame_offset_applied"] == 2.0 and abs(row["frame_offset"] - 2.0) < 0.15
+    assert '<div class="verdict pass">PASS' in (tmp_path / "out2" / "report.html").read_text()
