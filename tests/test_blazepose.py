@@ -193,7 +193,9 @@ def test_cli_default_model_on_the_demo_video(tmp_path, detector, monkeypatch):
     from sportspose.qa.synth import make_rig
     video = _package_file("Sports2D", "Demo/demo.mp4")
     root = tmp_path / "session"
-    make_rig().subset(["cam_02"]).to_toml(root / "calibration.toml")
+    from sportspose.pipeline.detection.video import video_info
+    from test_detect import resized
+    resized(make_rig().subset(["cam_02"]), *video_info(video)[2]).to_toml(root / "calibration.toml")
     (root / "trials" / "walk" / "videos").mkdir(parents=True)
     shutil.copy(video, root / "trials" / "walk" / "videos" / "cam_02.mp4")
     (root / "session.toml").write_text('fps = 30.0\ncalibration = "calibration.toml"\n[[trial]]\nname = "walk"\n'

@@ -342,3 +342,23 @@ def test_check_cameras_cli_rows_console_and_report_agree(tmp_path, capsys):
     row = table[(table["camera"] == "cam_02") & (table["trial"] == "t1")].iloc[0]
     assert row["frame_offset_applied"] == 2.0 and abs(row["frame_offset"] - 2.0) < 0.15
     assert '<div class="verdict pass">PASS' in (tmp_path / "out2" / "report.html").read_text()
+
+
+def test_check_cameras_names_a_video_of_another_size(tmp_path, capsys):
+    from sportspose.pipeline.detection.video import write_video
+    t = _trials(DetectorErrors(), n=1, frames=40)[0]
+    root = tmp_path / "s"
+    RIG.to_toml(root / "calibration.toml") if root.mkdir() is None else None
+    save_keypoints2d(root / "trials" / "t1" / "keypoints2d.npz", t.keypoints2d, RIG.names)
+    (root / "session.toml").write_text('subject = "S01"\nfps = 90.0\ncalibration = "calibration.toml"\n\n'
+                                       '[[trial]]\nname = "t1"\nkind = "capture"\nactivity = "tennis"\n'
+                                       'keypoints2d = "trials/t1/keypoints2d.npz"\nvideos = "trials/t1/videos"\n')
+    # cam_02's video is 1192 rows against the calibration's 1200: an encoder's padding, warned
+    write_video(root / "trials" / "t1" / "videos" / "cam_02.avi", np.zeros((2, 1192, 1920, 3), np.uint8), fps=90)
+    assert main(["check-cameras", str(root), "--out", str(tmp_path / "o"), "--no-progress", "--no-ablation"]) == 0
+    out = capsys.readouterr().out
+    assert "note: t1: camera cam_02:" in out and "is 1920 x 1192 px but the calibration's image is 1920 x 1200" in out
+    write_video(root / "trials" / "t1" / "videos" / "cam_03.avi", np.zeros((2, 600, 960, 3), np.uint8), fps=90)
+    assert main(["check-cameras", str(root), "--out", str(tmp_path / "o2"), "--no-progress", "--no-ablation"]) == 2
+    err = capsys.readouterr().err
+    assert "cam_03.avi is 960 x 600 px but the calibration's image is 1920 x 1200 px" in err

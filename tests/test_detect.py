@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
+from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.detection.detect import detect_session, detect_videos
 from sportspose.pipeline.detection.topdown import TopDownDetector, TopDownModel
 from sportspose.pipeline.detection.video import write_video
@@ -160,9 +161,21 @@ def test_models_of_neither_layout_are_refused_with_their_shapes(tmp_path):
         TopDownModel(tmp_path / "junk.onnx")
 
 
+def resized(rig, width, height):
+    """The rig's cameras at another image size, K scaled with it (the calibration of the videos' size)."""
+    cams = []
+    for c in rig:
+        K = np.array(c.matrix, dtype=float)
+        K[0] *= width / c.size[0]
+        K[1] *= height / c.size[1]
+        K[2] = [0.0, 0.0, 1.0]
+        cams.append(c.replace(size=(float(width), float(height)), matrix=K))
+    return rig.replace_cameras(cams)
+
+
 def make_session(tmp_path, n_frames=(3, 3)):
     root = tmp_path / "session"
-    rig = make_rig().subset(["cam_03", "cam_01"])
+    rig = resized(make_rig().subset(["cam_03", "cam_01"]), 80, 60)     # the videos' size
     rig.to_toml(root / "calibration.toml")
     for cam, n in zip(rig.names, n_frames):
         write_video(root / "trials" / "t1" / "videos" / f"{cam}.avi",
@@ -247,3 +260,32 @@ def test_onnx_sessions_keep_the_thread_budget(tmp_path, monkeypatch):
     monkeypatch.setenv(THREADS_ENV, "3")
     assert onnx_session(path).get_session_options().intra_op_num_threads == 3
     assert onnx_session(path, threads=2).get_session_options().intra_op_num_threads == 2
+
+
+def test_a_video_of_another_size_than_the_calibration_is_named(tmp_path, capsys):
+    root = make_session(tmp_path)
+    rig = CameraGroup.from_toml(root / "calibration.toml")
+    model = str(heatmap_model(tmp_path))
+    # 60 rows against a calibration of 64: an encoder's padding to 16 px, warned with both sizes
+    resized(rig, 80, 64).to_toml(root / "calibration.toml")
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: t1: camera cam_03:" in err and "is 80 x 60 px but the calibration's image is 80 x 64 px" in err
+    assert "padding to a multiple of 16 px" in err
+    # rescaled footage (80 x 60 against 160 x 120) is refused, before any work
+    resized(rig, 160, 120).to_toml(root / "calibration.toml")
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out2")]) == 2
+    err = capsys.readouterr().err
+    assert "cam_03.avi is 80 x 60 px but the calibration's image is 160 x 120 px" in err and "Traceback" not in err
+    assert not (tmp_path / "out2").exists()
+    resized(rig, 60, 80).to_toml(root / "calibration.toml")
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out3")]) == 2
+    assert "turned: portrait against landscape" in capsys.readouterr().err
+
+
+def test_padding_rule():
+    from sportspose.pipeline.detection.video_size import padding_only
+    assert padding_only((1080, 1920), (1088, 1920)) and padding_only((1920, 1088), (1920, 1080))
+    assert padding_only((1080, 1920), (1080, 1920))
+    assert not padding_only((1080, 1920), (1072, 1920))       # neither is the padded one: 1080 is not a multiple of 16
+    assert not padding_only((1280, 720), (1920, 1080)) and not padding_only((1080, 1920), (1104, 1920))

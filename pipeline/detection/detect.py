@@ -16,7 +16,8 @@ Keypoints are image pixels (OpenCV convention: integer coordinates at pixel
 centres) with confidence in [0, 1], NaN x/y where nothing was detected.
 """
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+import warnings
 from pathlib import Path
 from typing import Protocol
 
@@ -77,7 +78,7 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
 
 def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None = None,
                    model: StrPath | None = None, max_frames: int | None = None, progress: bool = False,
-                   detector: Detector | None = None) -> list[Path]:
+                   detector: Detector | None = None, warn: Callable[[str], object] | None = None) -> list[Path]:
     """Run detection on the trials of a session that have ``videos``.
 
     Writes ``out_dir/<trial>/keypoints2d.npz`` (FORMATS.md "Detection outputs"),
@@ -97,6 +98,10 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
         Only the first frames of each trial (quick looks).
     detector : Detector, optional
         A ready detector (overrides ``model``).
+    warn : callable, optional
+        Called with each warning line (a video padded against the
+        calibration's size, the time offsets the readers will apply);
+        default: Python's ``warnings.warn``.
 
     Returns
     -------
@@ -104,9 +109,14 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
         The files written.
     """
     from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.pipeline.detection.video_size import check_video_sizes
     from sportspose.pipeline.io.arrays import save_keypoints2d
+    from sportspose.pipeline.reconstruction.time_offsets import session_offsets
     from sportspose.protocols.session import load_session
 
+    if warn is None:
+        def warn(line: str) -> None:
+            warnings.warn(line, UserWarning, stacklevel=3)
     session = load_session(session_path)
     out = check_output_dir(out_dir, (session.root,) + session.inputs)
     if trial is not None:
@@ -117,9 +127,22 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
         trials = [t for t in session.trials if t.videos is not None]
         if not trials:
             raise InputError(f"{session.source}: no trial has a 'videos' folder; nothing to detect")
-    cameras = CameraGroup.from_toml(session.require_calibration("detection (the camera names)")).names
+    group = CameraGroup.from_toml(session.require_calibration("detection (the camera names)"))
+    cameras = group.names
     # Fail before any work; every trial left has videos (checked above).
     plan = [(t, find_camera_videos(t.videos, cameras)) for t in trials if t.videos is not None]
+    sizes = {c.name: c.size for c in group}
+    for t, videos in plan:
+        for line in check_video_sizes(videos, sizes):
+            warn(f"{t.name}: {line}")
+        # The time offsets are data for the readers of keypoints2d (reconstruct, check-cameras, qa), which
+        # apply them; detection keeps each video's own frames, so that they are applied once. Checked here.
+        offsets, origin = session_offsets(t, group, cameras)
+        if offsets.any():
+            warn(f"{t.name}: camera time offsets from {origin} "
+                 f"({', '.join(f'{n} {k:+g}' for n, k in zip(cameras, offsets) if k)}) are applied by the "
+                 "readers of its keypoints2d (reconstruct, check-cameras, qa); keypoints2d keeps each video's "
+                 "frames")
     if detector is None:
         detector = load_detector(model)
     written: list[Path] = []

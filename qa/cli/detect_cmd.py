@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
 
     from sportspose.pipeline.detection.detect import detect_session
     written = detect_session(args.session, args.out, trial=args.trial, model=args.model,
-                             max_frames=args.max_frames, progress=True)
+                             max_frames=args.max_frames, progress=True,
+                             warn=lambda line: print(f"warning: {line}", file=sys.stderr))
     for path in written:
         print(path, file=sys.stdout)
     return 0

@@ -63,6 +63,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import MAX_ABS_MM, load_keypoints2d, load_poses3d
+from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
 from sportspose.pipeline.io.npz import NpzReader, read_npy
 from sportspose.pipeline.reconstruction.reconstruct import reconstruct_trial
 from sportspose.protocols.errors import InputError, check_finite, check_number
@@ -324,8 +325,11 @@ def load_session_folder(path: StrPath, *, name: str | None = None, progress: boo
             calibration = calibration or CameraGroup.from_toml(
                 session.require_calibration(f"reconstructing trial {trial.name}"))
             kp = load_keypoints2d(trial.keypoints2d)
-            rec = reconstruct_trial(kp.keypoints, calibration.subset(kp.cameras, source=trial.keypoints2d),
-                                    fps=session.fps, progress=progress, source=trial.keypoints2d, desc=trial.name)
+            cams = calibration.subset(kp.cameras, source=trial.keypoints2d)
+            offsets, origin = session_offsets(trial, calibration, cams.names)    # cameras out of time
+            synced, _ = apply_offsets(kp.keypoints, cams.names, offsets, origin, source=f"trial {trial.name}")
+            rec = reconstruct_trial(synced, cams, fps=session.fps, progress=progress, source=trial.keypoints2d,
+                                    desc=trial.name)
             sequences.append(make_sequence(trial.name, rec.joints, session.fps, source=trial.keypoints2d))
         else:
             warnings.warn(f"{session.source}: trial {trial.name} gives only videos; run `sportspose detect` "

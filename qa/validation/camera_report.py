@@ -230,9 +230,15 @@ def session_trials(session, *, trials=None, applied=None, log=None):
     Each trial's keypoints have the camera time offsets of session.toml (else
     calibration.toml) applied (:func:`~sportspose.pipeline.reconstruction.time_offsets.session_offsets`);
     ``applied``, a dict, receives them per trial (ndarray (n_cams,)), and
-    ``log`` is called with the line saying what was shifted.
+    ``log`` is called with the line saying what was shifted, and with a line
+    per video (where the trial has ``videos``) padded against the calibration's
+    image size; a video of any other size is refused (InputError, both sizes).
     """
+    from pathlib import Path
+
     from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.pipeline.detection.video import find_camera_videos
+    from sportspose.pipeline.detection.video_size import check_video_sizes
     from sportspose.pipeline.io.arrays import load_keypoints2d
     from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
     from sportspose.protocols.errors import InputError
@@ -248,6 +254,17 @@ def session_trials(session, *, trials=None, applied=None, log=None):
     for t in chosen:
         kp = load_keypoints2d(t.keypoints2d)
         cams = calibration.subset(kp.cameras, source=t.keypoints2d)
+        if t.videos is not None and Path(t.videos).is_dir():
+            # The footage the keypoints came from, where the session has it: at the calibrated size?
+            videos = {}
+            for name in cams.names:
+                try:
+                    videos.update(find_camera_videos(t.videos, [name]))
+                except InputError:
+                    pass                                  # videos are optional here; detect names the missing
+            for line in check_video_sizes(videos, {c.name: c.size for c in cams}):
+                if log is not None:
+                    log(f"{t.name}: {line}")
         offsets, origin = session_offsets(t, calibration, cams.names)
         keypoints, record = apply_offsets(kp.keypoints, cams.names, offsets, origin, source=f"trial {t.name}")
         if applied is not None:
