@@ -340,7 +340,7 @@ def test_check_cameras_cli_rows_console_and_report_agree(tmp_path, capsys):
     table = pd.read_csv(tmp_path / "out2" / "camera_check.csv")
     assert set(table["flag"]) == {"ok"} and "verdict: PASS" in console
     row = table[(table["camera"] == "cam_02") & (table["trial"] == "t1")].iloc[0]
-    assert row["frame_offset_applied"] == 2.0 and abs(row["frame_offset"] - 2.0) < 0.15
+    assert abs(row["frame_offset"] - 2.0) < 0.15                  # the whole offset: applied + estimated
     assert '<div class="verdict pass">PASS' in (tmp_path / "out2" / "report.html").read_text()
 
 

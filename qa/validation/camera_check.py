@@ -76,8 +76,10 @@ SIGNIFICANCE = 0.001
 REFINE_HINT = "try `sportspose calibration refine`"
 ALL_TRIALS = "all"
 CHECK_COLUMNS = ("camera", "trial", "points", "mean_px", "median_px", "p90_px", "flag",
-                 "frame_offset", "frame_offset_se", "offset_px", "offset_u_px", "offset_v_px", "offset_se_px",
-                 "noise_px", "frame_offset_applied")
+                 "frame_offset", "frame_offset_se", "offset_px", "offset_u_px", "offset_v_px", "offset_se_px")
+# Kept in CameraCheck.cameras for the report, not (yet) written to camera_check.csv: the trial's detector
+# noise sigma (px) the offset was judged against, and the time offset applied before the check (frames).
+EXTRA_COLUMNS = ("noise_px", "frame_offset_applied")
 JOINT_COLUMNS = ("camera", "joint", "points", "mean_px", "median_px")
 _MEDIAN_SE = 1.2533141373155          # SE of a median = 1.2533 sigma / sqrt(n) for Gaussian samples
 _MAD_TO_SD = 1.482602218505602
@@ -467,7 +469,7 @@ def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index
             joint_rows.append({"camera": name, "joint": joint, "points": int(ok.sum()),
                                "mean_px": float(err.mean()) if err.size else np.nan,
                                "median_px": float(np.median(err)) if err.size else np.nan})
-    table = pd.DataFrame(rows, columns=list(CHECK_COLUMNS))
+    table = pd.DataFrame(rows, columns=list(CHECK_COLUMNS + EXTRA_COLUMNS))
     pooled_rows = table[table["trial"] == ALL_TRIALS]
     off = tuple(pooled_rows.loc[pooled_rows["flag"] == "outlier", "camera"])
     misfit = 2 * len(off) >= len(names)

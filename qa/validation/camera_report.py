@@ -10,7 +10,7 @@ import numpy as np
 
 from sportspose.protocols.files import atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
-from sportspose.qa.validation.camera_check import ALL_TRIALS, NOISE_RATIO, OFFSET_RATIO, SIGNIFICANCE
+from sportspose.qa.validation.camera_check import ALL_TRIALS, CHECK_COLUMNS, NOISE_RATIO, OFFSET_RATIO, SIGNIFICANCE
 from sportspose.qa.validation.report import _CSS, _f, _img, _table
 from sportspose.qa.validation.tables import write_csv
 
@@ -144,7 +144,7 @@ def ablation_plot(ablation):
 
 def write_files(check, ablation, out_dir):
     """camera_check.csv, camera_check_joints.csv, camera_ablation.csv and camera_ablation.png in ``out_dir``."""
-    files = {"camera_check": write_csv(check.cameras, out_dir / "camera_check.csv"),
+    files = {"camera_check": write_csv(check.cameras[list(CHECK_COLUMNS)], out_dir / "camera_check.csv"),
              "camera_check_joints": write_csv(check.joints, out_dir / "camera_check_joints.csv")}
     if ablation is not None:
         files["camera_ablation"] = write_csv(ablation.table, out_dir / "camera_ablation.csv")
