@@ -264,3 +264,29 @@ def test_caliscope_offset_is_written_and_improves_the_board_scores(caliscope_rig
     # issue 22 measured 0.66 -> 0.29 mm and 4.54 -> 1.13 px
     assert geo_on < 0.6 * geo_off and held_on < 0.5 * held_off, (geo_on, geo_off, held_on, held_off)
     assert geo_on < 0.35 and held_on < 1.3 and geo_off > 0.6 and held_off > 4.0   # here 0.30 / 0.67 mm, 1.13 / 4.54 px
+
+
+# -- qa applies them too ---------------------------------------------------------
+def test_qa_applies_the_sessions_offsets_to_its_reconstruction_and_rig_check(tmp_path):
+    from sportspose.pipeline.io.arrays import load_keypoints2d
+    from sportspose.qa.synth import write_session
+    from sportspose.qa.validation.workbench import run_qa
+
+    root = write_session(tmp_path / "s", seed=2, activities=("jump",), n_frames=60)
+    path = root / "trials" / "jump_01" / "keypoints2d.npz"
+    kp = load_keypoints2d(path)
+    c = kp.cameras.index("cam_04")
+    late, _ = shift_tracks(kp.keypoints, np.where(np.arange(len(kp.cameras)) == c, -2.0, 0.0))  # frame i+2 shows i
+    save_keypoints2d(path, late, kp.cameras, fps=kp.fps)
+    text = (root / "session.toml").read_text()
+    (root / "session.toml").write_text(text.replace('keypoints2d = "trials/jump_01/keypoints2d.npz"',
+                                                    'keypoints2d = "trials/jump_01/keypoints2d.npz"\n'
+                                                    "camera_frame_offsets = { cam_04 = 2 }"))
+    result = run_qa(root, tmp_path / "qa", progress=False, poses3d_dir=tmp_path / "p3d")
+    rows = result.camera_check.cameras.set_index(["trial", "camera"])
+    assert rows.loc[("jump_01", "cam_04"), "flag"] == "ok"
+    assert abs(rows.loc[("jump_01", "cam_04"), "frame_offset"] - 2.0) < 0.2
+    assert rows.loc[("jump_01", "cam_04"), "frame_offset_applied"] == 2.0
+    assert any("jump_01: camera time offsets from session.toml applied" in n for n in result.camera_check.notes)
+    rec = load_poses3d(tmp_path / "p3d" / "jump_01" / "poses3d.npz")
+    assert rec.extras["frame_offsets"][c] == 2.0
