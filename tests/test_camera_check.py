@@ -297,15 +297,10 @@ def test_pose2sim_trials_raise_no_false_sync_alarm(real_check):
 
 
 def test_a_rig_whose_calibration_fits_no_camera_fails(real_profile_trials):
-    # every camera turned by 1 degree, each about another axis: none stands out against the others
-    rng = np.random.default_rng(5)
-    bad = []
-    for cam in RIG:
-        axis = rng.normal(size=3)
-        R = rodrigues_to_matrix(axis / np.linalg.norm(axis) * np.radians(1.2)) @ cam.R
-        bad.append(cam.replace(rotation=matrix_to_rodrigues(R), translation=-R @ cam.center))
-    check = _check(real_profile_trials, RIG.replace_cameras(bad))
-    assert check.misfit and len(check.flagged) >= 4
+    # every camera panned by 1.5 degrees, one way or the other: none stands out against the others
+    bad = RIG.replace_cameras([_turned(c, 1.5 if i % 2 else -1.5) for i, c in enumerate(RIG)])
+    check = _check(real_profile_trials, bad)
+    assert check.misfit and len(check.flagged) >= 4, check.cameras
     assert check.verdict.startswith("FAIL: the calibration does not fit this footage")
     assert "sportspose calibration refine" in check.notes[0]
 

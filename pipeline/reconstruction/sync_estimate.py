@@ -51,29 +51,40 @@ def heldout_offsets(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
         others = [i for i in range(n_cams) if i != c and i not in exclude]
         rec = reconstruct_trial(kp[:, others], cameras.subset([cameras.names[i] for i in others]), fps=fps,
                                 params=params)
-        out.append(offset_of_camera(rec.joints, kp[:, c], cameras[c], min_confidence=min_confidence))
+        out.append(offset_of_camera(rec.unsmoothed, kp[:, c], cameras[c], smooth=rec.joints,
+                                    min_confidence=min_confidence))
     return out
 
 
-def offset_of_camera(joints: ArrayLike, keypoints: ArrayLike, camera: Camera, *,
+def offset_of_camera(joints: ArrayLike, keypoints: ArrayLike, camera: Camera, *, smooth: ArrayLike | None = None,
                      min_confidence: float = MIN_CONFIDENCE) -> OffsetEstimate:
     """One camera's offset against joints reconstructed without it.
 
     Parameters
     ----------
     joints : ndarray, shape (n_frames, 17, 3)
-        mm, NaN where missing.
+        mm, NaN where missing: best the unsmoothed reconstruction.
+    smooth : ndarray, shape (n_frames, 17, 3), optional
+        The smoothed reconstruction, whose projected velocity is the regressor
+        (:func:`~.time_offsets.estimate_time_offset`).
     keypoints : ndarray, shape (n_frames, 17, 3)
         The camera's detections.
     camera : Camera
     """
-    X = np.asarray(joints, dtype=float)
     det = np.asarray(keypoints, dtype=float)
     with np.errstate(invalid="ignore"):
-        front = np.isfinite(X).all(axis=-1) & (camera.depth(X) > 0)
         scored = np.isfinite(det[..., :2]).all(axis=-1) & (det[..., 2] >= min_confidence)
-    Q = np.where(front[..., None], camera.project(X), np.nan)      
-    return estimate_time_offset(Q, np.where(scored[..., None], det[..., :2], np.nan))
+    S = None if smooth is None else projected_joints(smooth, camera)
+    return estimate_time_offset(projected_joints(joints, camera), np.where(scored[..., None], det[..., :2], np.nan),
+                                smooth=S)
+
+
+def projected_joints(joints: ArrayLike, camera: Camera) -> NDArray[np.float64]:
+    """Pixels (n_frames, 17, 2) of joints (n_frames, 17, 3) mm in front of the camera; NaN elsewhere."""
+    X = np.asarray(joints, dtype=float)
+    with np.errstate(invalid="ignore"):
+        front = np.isfinite(X).all(axis=-1) & (camera.depth(X) > 0)
+    return np.where(front[..., None], camera.project(X), np.nan)
 
 
 def estimate_trial_offsets(keypoints: ArrayLike, cameras: CameraGroup, start: ArrayLike, *, fps: float,

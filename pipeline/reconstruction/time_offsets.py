@@ -186,8 +186,8 @@ def apply_offsets(keypoints: ArrayLike, cameras: Sequence[str], offsets: ArrayLi
 MAX_SEARCH = 10           # frames either way the coarse search tries
 MAX_SE = 0.5              # frames: a standard error above this cannot tell the offset (the motion is too slow)
 MIN_POINTS = 30           # joint-frames an estimate needs
-BLOCK_FRAMES = 15         # a joint's track is cut into blocks of this many frames for the standard error
-MIN_CLUSTERS = 8          # joint-blocks the standard error needs
+BLOCK_FRAMES = 8          # the track is cut into blocks of this many frames for the standard error
+MIN_CLUSTERS = 6          # blocks the standard error needs (at least 48 frames)
 MIN_SPEED_PX = 1.0        # px per frame (RMS) the joints must move across the image to tell an offset
 MODEL_PX = 0.5            # px of error that may follow the motion (a floor under the standard error)
 SYNC_SIGNIFICANCE_Z = 3.29  # two-sided 0.001 of a normal: the offset is significant beyond z standard errors
@@ -203,7 +203,7 @@ class OffsetEstimate:
     above :data:`MAX_SE`, the joints slower than :data:`MIN_SPEED_PX` across
     the image, or fewer than :data:`MIN_POINTS` points); ``cost`` holds the
     median residual (px) at each integer shift in ``shifts``; ``speed_px``
-    the joints' RMS speed across the image, px per frame.
+    the joints' speed across the image, px per frame, weighted by the motion.
     """
 
     offset: float
@@ -229,8 +229,8 @@ def _demeaned(a: _F, w: _F) -> _F:
     return a - mean
 
 
-def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offset: int = MAX_SEARCH,
-                         iterations: int = 20) -> OffsetEstimate:
+def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, smooth: ArrayLike | None = None,
+                         max_offset: int = MAX_SEARCH, iterations: int = 20) -> OffsetEstimate:
     """The shift s (frames) of a camera's detections that best fits the others' reconstruction.
 
     The model: ``detected[i + s] = projected[i] + b_j + noise``, with ``b_j`` a
@@ -238,10 +238,10 @@ def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offse
     offsets, which a time shift cannot make). A coarse search over whole
     shifts (median residual) is refined by Gauss-Newton on the track's
     velocity, with Huber weights (1.345 robust sigmas). The standard error is
-    a delete-one-cluster jackknife over each joint's track cut in blocks of
-    :data:`BLOCK_FRAMES` frames: errors correlated in time within a block
-    (detector drift, the others' smoothed reconstruction) and a few joints
-    that disagree widen it, as they should.
+    a delete-one-block jackknife over blocks of :data:`BLOCK_FRAMES` frames
+    (all joints of a block together): errors correlated in time (detector
+    drift, the others' smoothed reconstruction) or across the joints of the
+    view (a camera's shake) widen it, as they should.
 
     Parameters
     ----------
@@ -251,6 +251,12 @@ def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offse
     detected : ndarray, shape (n_frames, n_joints, 2)
         This camera's detections on the same frames (offsets already applied
         included), px; NaN where not scored.
+    smooth : ndarray, shape (n_frames, n_joints, 2), optional
+        The same projection of the smoothed reconstruction, whose velocity is
+        the regressor; ``projected`` is then best the unsmoothed one. (A
+        low-pass filter's error follows the motion's curvature, which in a
+        short trial correlates with its velocity and would pass for an offset.)
+        Default: ``projected`` gives both.
     max_offset : int
         Whole shifts -max_offset .. max_offset are searched.
 
@@ -264,9 +270,12 @@ def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offse
     D = np.asarray(detected, dtype=float)
     if Q.shape != D.shape or Q.ndim != 3 or Q.shape[-1] != 2:
         raise InputError(f"projected has shape {Q.shape} and detected {D.shape}; expected both (n_frames, n_joints, 2)")
+    S = Q if smooth is None else np.asarray(smooth, dtype=float)
+    if S.shape != Q.shape:
+        raise InputError(f"smooth has shape {S.shape} but projected {Q.shape}")
     n = Q.shape[0]
     max_offset = int(min(max_offset, max(n - 3, 0)))
-    velocity = np.gradient(Q, axis=0) if n >= 2 else np.full_like(Q, np.nan)
+    velocity = np.gradient(S, axis=0) if n >= 2 else np.full_like(Q, np.nan)
 
     def residual(s: float) -> tuple[_F, _F]:
         # Q(u - s): the projection moved onto the detections' clock, and its velocity there.
@@ -284,9 +293,10 @@ def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offse
     if not np.isfinite(c).any():
         return OffsetEstimate(np.nan, np.nan, 0, shifts, tuple(cost))
     s: float = float(shifts[int(np.nanargmin(c))])
-    # Clusters for the standard error: each joint's track in blocks of BLOCK_FRAMES (errors within one are
-    # correlated in time: the detector's drift, the others' smoothed reconstruction).
-    cluster = (np.arange(n)[:, None] // BLOCK_FRAMES) * Q.shape[1] + np.arange(Q.shape[1])[None, :]
+    # Clusters for the standard error: blocks of BLOCK_FRAMES frames, all joints together (errors are
+    # correlated in time, the others' smoothed reconstruction and a detector's drift, and across the joints
+    # of one view, a camera's shake).
+    cluster = np.broadcast_to((np.arange(n) // BLOCK_FRAMES)[:, None], Q.shape[:2])
     se, points = np.nan, 0
     w_prev = None
     for _ in range(iterations):
@@ -321,10 +331,12 @@ def estimate_time_offset(projected: ArrayLike, detected: ArrayLike, *, max_offse
         s = float(np.clip(s + step, -max_offset, max_offset))
         if abs(step) < 1e-4:
             break
-    # How fast the joints move across this image, px per frame (RMS about each joint's mean velocity). An
-    # error that follows the motion (a detector lagging, the smoothing) of MODEL_PX mimics MODEL_PX / speed
-    # frames: a floor under the standard error, and below MIN_SPEED_PX no offset can be told at all.
-    speed = float(np.sqrt(gg / max(float(w.sum()), 1e-300)))
+    # How fast the joints move across this image, px per frame, weighted by the motion itself (sum |v|^2 /
+    # sum |v|: still frames, which tell nothing, do not dilute it). An error of MODEL_PX that follows the
+    # motion (a detector lagging, the smoothing) shifts the estimate by up to MODEL_PX / speed frames: a
+    # floor under the standard error; below MIN_SPEED_PX no offset can be told at all.
+    moving = float((w * np.linalg.norm(gt, axis=-1)).sum())
+    speed = gg / moving if moving > 0 else 0.0
     se = float(np.hypot(se, MODEL_PX / speed)) if speed > 0 else np.inf
     if not (np.isfinite(se) and se <= MAX_SE and speed >= MIN_SPEED_PX):
         return OffsetEstimate(np.nan, se, points, shifts, tuple(cost), speed)

@@ -18,26 +18,25 @@ when its systematic offset, the median held-out residual vector (px), is
   median residuals of each trial (1.2533 x 1.4826 MAD / sqrt(n): the
   trial-joints, not the frames, are the independent samples of a detector's
   offsets), and
-- far above the others': more than :data:`OFFSET_RATIO` (2) times the median
-  offset of the other cameras;
-
-- or far above the detector's own noise: more than :data:`NOISE_RATIO` (1.5)
-  times the trial's robust detector noise sigma (px per axis, the noise the
-  reconstruction's path cost measures on the trial with every camera). A
-  detector's errors differ from joint to joint and frame to frame; a shift
-  shared by every joint of a camera, beyond its noise, is the calibration's.
-  This is what catches a rig whose calibration fits no camera, where "above
-  the others" cannot: when at least half the cameras are flagged the check
-  says so (:attr:`CameraCheck.misfit`: "the calibration does not fit this
-  footage").
+- large: more than :data:`NOISE_RATIO` (1.5) times the trial's own robust
+  detector noise sigma (px per axis, the noise the reconstruction's path cost
+  measures on the trial with every camera). A detector's errors differ from
+  joint to joint and frame to frame and average out in the median; a shift
+  shared by every joint of a camera, beyond that noise, is the calibration's.
+  Judged so, and not only against the other cameras, a rig whose calibration
+  fits no camera cannot pass: when at least half the cameras are flagged the
+  check says so (:attr:`CameraCheck.misfit`: "the calibration does not fit
+  this footage"). Where no noise is measured (another path cost), large is
+  more than :data:`OFFSET_RATIO` (2) times the other cameras' median offset.
 
 ``out_of_sync`` when the camera's time offset in the trial (the shift of its
 detections in time that best fits the others' reconstruction,
 :func:`~sportspose.pipeline.reconstruction.time_offsets.estimate_time_offset`,
 on top of the offsets applied from session.toml / calibration.toml) is
 significant (0.001) and at least half a frame. ``ok`` otherwise. The pooled
-row of a camera (trial ``all``) carries the worst flag of its trial rows and
-of the rounds below, so that rows, summary, console and report agree.
+row of a camera (trial ``all``) carries the worst flag of its trial rows
+(``outlier`` before ``out_of_sync``), else ``outlier`` where the rounds below
+flag it, so that rows, summary, console and report agree.
 
 A bad camera also shifts the others' figures a little (it
 takes part in their reconstructions where it cannot be told apart as an
@@ -56,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.reconstruction.path_cost import outlier_threshold
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
+from sportspose.pipeline.reconstruction.sync_estimate import projected_joints
 from sportspose.pipeline.reconstruction.time_offsets import OffsetEstimate, estimate_time_offset
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_NAMES
@@ -107,7 +107,8 @@ class HeldOut:
 def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: float,
                       params: ReconstructionParams | None = None, min_confidence: float = MIN_CONFIDENCE,
                       source: str | None = None, progress: Callable[[], object] | None = None,
-                      held: Sequence[int] | None = None, exclude: Collection[int] = ()) -> _F:
+                      held: Sequence[int] | None = None, exclude: Collection[int] = (),
+                      projections: dict[int, tuple[_F, _F]] | None = None) -> _F:
     """Each camera's detections against the reconstruction from the other cameras.
 
     Parameters
@@ -127,6 +128,10 @@ def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: floa
         The cameras to hold out (default: all); the others' rows stay NaN.
     exclude : sequence of int
         Cameras left out of every reconstruction (set aside as flagged).
+    projections : dict, optional
+        Receives per held-out camera the projections (n_frames, 17, 2) px of
+        the others' reconstruction into it, unsmoothed and smoothed (NaN behind
+        it or where missing), for its time offset (:func:`trial_time_offsets`).
 
     Returns
     -------
@@ -151,6 +156,8 @@ def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: floa
             scored = np.isfinite(det[..., :2]).all(axis=-1) & (det[..., 2] >= min_confidence) & \
                 np.isfinite(rec.joints).all(axis=-1) & (cam.depth(rec.joints) > 0)
         out[c] = np.where(scored[..., None], cam.project(rec.joints) - det[..., :2], np.nan)
+        if projections is not None:
+            projections[c] = (projected_joints(rec.unsmoothed, cam), projected_joints(rec.joints, cam))
         if progress is not None:
             progress()
     return out
@@ -206,8 +213,9 @@ def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, noise: float
     offsets, standard_errors : sequence of float, length n_cams
         Offset length and its standard error per axis, px (NaN: not scored).
     noise : float, optional
-        The trial's detector noise sigma, px per axis; None or NaN: judged
-        against the other cameras alone.
+        The trial's detector noise sigma, px per axis: an offset beyond
+        ``noise_ratio`` times it is large. None or NaN (no noise measured):
+        large is more than ``ratio`` times the other cameras' median.
 
     Returns
     -------
@@ -224,9 +232,11 @@ def flag_cameras(offsets: ArrayLike, standard_errors: ArrayLike, *, noise: float
             flags.append("ok")
             continue
         significant = offset[c] > tau * se[c]
-        above = bool(others.size) and offset[c] > ratio * np.median(others)
-        noisy = noise is not None and np.isfinite(noise) and offset[c] > noise_ratio * noise
-        flags.append("outlier" if significant and (above or noisy) else "ok")
+        if noise is not None and np.isfinite(noise):
+            large = offset[c] > noise_ratio * noise          # beyond what the detector makes
+        else:                                                 # no noise measured: against the others alone
+            large = bool(others.size) and offset[c] > ratio * np.median(others)
+        flags.append("outlier" if significant and large else "ok")
     return flags
 
 
@@ -248,28 +258,34 @@ def trial_noise(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: float,
     return float(rec.noise.sigma_px) if rec.noise is not None else float("nan")
 
 
-def trial_time_offsets(residuals: _F, keypoints: ArrayLike, *, min_confidence: float = MIN_CONFIDENCE,
-                       ) -> list[OffsetEstimate]:
-    """Each camera's time offset in one trial, from its held-out residuals.
+def trial_time_offsets(projections: Mapping[int, tuple[_F, _F]], keypoints: ArrayLike, *,
+                       min_confidence: float = MIN_CONFIDENCE) -> list[OffsetEstimate]:
+    """Each camera's time offset in one trial, against the others' reconstruction held out from it.
 
     Parameters
     ----------
-    residuals : ndarray, shape (n_cams, n_frames, 17, 2)
-        :func:`heldout_residuals` (projection minus detection, NaN where not scored).
+    projections : mapping of int to (ndarray, ndarray)
+        Per camera, :func:`heldout_residuals`'s projections (unsmoothed,
+        smoothed), each (n_frames, 17, 2) px.
     keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
-        The detections they were computed from.
+        The detections they are compared with.
 
     Returns
     -------
     list of OffsetEstimate
-        Per camera the shift of its detections on top of the keypoints' clock.
+        Per camera the shift of its detections on top of the keypoints' clock
+        (an estimate of nothing, NaN, for a camera without projections).
     """
     kp = np.asarray(keypoints, dtype=float)
     out = []
     for c in range(kp.shape[1]):
-        r = residuals[c]
-        det = np.where(np.isfinite(r).all(axis=-1, keepdims=True), kp[:, c, :, :2], np.nan)
-        out.append(estimate_time_offset(r + det, det))
+        if c not in projections:
+            out.append(OffsetEstimate(np.nan, np.nan, 0))
+            continue
+        raw, smooth = projections[c]
+        with np.errstate(invalid="ignore"):
+            scored = np.isfinite(kp[:, c, :, :2]).all(axis=-1) & (kp[:, c, :, 2] >= min_confidence)
+        out.append(estimate_time_offset(raw, np.where(scored[..., None], kp[:, c, :, :2], np.nan), smooth=smooth))
     return out
 
 
@@ -376,6 +392,7 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
         raise InputError(f"the session has {n_cams} cameras ({', '.join(names)}) but the rig check needs at least "
                          f"{MIN_CAMERAS}: with a camera held out, two others must remain to triangulate")
     final = {name: np.full((n_cams,) + kp.shape[:1] + (kp.shape[2], 2), np.nan) for name, kp, _ in trials}
+    projections: dict[str, dict[int, tuple[_F, _F]]] = {name: {} for name, _, _ in trials}
     trial_index = np.concatenate([np.full(kp.shape[0], i) for i, (_, kp, _) in enumerate(trials)])
     bar = tqdm(total=n_cams * len(trials), desc="camera check", unit="reconstruction", disable=not progress or None,
                leave=False)
@@ -389,7 +406,8 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
         while True:
             for name, kp, cams in trials:
                 res = heldout_residuals(kp, cams, fps=fps, params=params, min_confidence=min_confidence,
-                                        source=name, held=held, exclude=flagged, progress=bar.update)
+                                        source=name, held=held, exclude=flagged, progress=bar.update,
+                                        projections=projections[name])
                 final[name][held] = res[held]
             pooled = np.concatenate([final[name] for name, _, _ in trials], axis=1)
             stats = [camera_stats(pooled[c], trial_index) for c in held]
@@ -416,7 +434,7 @@ def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: Reconstr
     zero = np.zeros(n_cams)
     shifts = {name: np.asarray((applied or {}).get(name, zero), dtype=float) for name, _, _ in trials}
     times = {(name, names[c]): e for name, kp, _ in trials
-             for c, e in enumerate(trial_time_offsets(final[name], kp, min_confidence=min_confidence))}
+             for c, e in enumerate(trial_time_offsets(projections[name], kp, min_confidence=min_confidence))}
     return _tables(trials, final, trial_index, [names[c] for c in flagged], min_confidence, notes,
                    noise=noise, pooled_noise=pooled_noise, times=times, applied=shifts)
 
@@ -437,8 +455,11 @@ def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index
         if trial == ALL_TRIALS:
             flags = []
             for name in names:
-                seen = worst[name] | ({"outlier"} if name in flagged else set())
-                flags.append("outlier" if "outlier" in seen else "out_of_sync" if "out_of_sync" in seen else "ok")
+                # A camera out of time in its trials lands away from the others too: the time says why,
+                # unless a trial of its own says its calibration is off.
+                seen = worst[name]
+                flags.append("outlier" if "outlier" in seen else "out_of_sync" if "out_of_sync" in seen
+                             else "outlier" if name in flagged else "ok")
         else:
             flags = flag_cameras([st["offset_px"] for st in stats], [st["offset_se_px"] for st in stats],
                                  noise=noise[trial])
