@@ -4,26 +4,41 @@
 section); ``sportspose qa`` adds the section to its report. Figures are built
 on a bare matplotlib ``Figure`` (no pyplot state), as the other report plots.
 """
-import html
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from sportspose.protocols.files import atomic_path, write_text_atomic
+from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
 from sportspose.qa.validation.camera_check import ALL_TRIALS, CHECK_COLUMNS, NOISE_RATIO, OFFSET_RATIO, SIGNIFICANCE
-from sportspose.qa.validation.report import _CSS, _f, _img, _table
+from sportspose.qa.validation.report_html import escape, img, items, number, page, table
 from sportspose.qa.validation.tables import write_csv
+
+if TYPE_CHECKING:  # matplotlib and the reconstruction are imported where they are used
+    from matplotlib.figure import Figure
+
+    from sportspose.pipeline.reconstruction.params import ReconstructionParams
+    from sportspose.protocols.session import Session
+    from sportspose.qa.validation.camera_ablation import Ablation
+    from sportspose.qa.validation.camera_check import CameraCheck, CheckedTrial
+
+References = Mapping[str, tuple[NDArray[np.float64], str]]
+"""Trial -> (reference joints (n_frames, 17, 3) mm, activity): what the ablation is judged against."""
 
 _FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728", "out_of_sync": "#ff7f0e"}
 _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2 Total mean error (mm)"}
 
 
-def _png(fig):
+def _png(fig: "Figure") -> bytes:
     from sportspose.qa.validation.plots import _png as png   # matplotlib: imported when a figure is drawn
     return png(fig)
 
 
-def camera_bars(check):
+def camera_bars(check: "CameraCheck") -> bytes:
     """PNG: per camera, the held-out error (median, with the 90th percentile) and the offset, flagged in red."""
     from matplotlib.figure import Figure
 
@@ -50,7 +65,7 @@ def camera_bars(check):
     return _png(fig)
 
 
-def camera_joint_bars(check):
+def camera_joint_bars(check: "CameraCheck") -> bytes:
     """PNG: one bar chart per camera, the median held-out error per joint."""
     from matplotlib.figure import Figure
 
@@ -75,7 +90,7 @@ def camera_joint_bars(check):
     return _png(fig)
 
 
-def time_offset_plot(check):
+def time_offset_plot(check: "CameraCheck") -> bytes:
     """PNG: per camera, the held-out error against a shift of its detections in time, one line per trial.
 
     The x axis is the camera's whole offset (frames, the convention of
@@ -106,7 +121,7 @@ def time_offset_plot(check):
                 ok = np.isfinite(cost)
                 y = np.interp(base + e.offset, x[ok], cost[ok])
                 ax.errorbar([base + e.offset], [y], xerr=[e.se], fmt="o", color=colour, ms=4, capsize=2)
-        flag = flags.get(cam, "ok")
+        flag = str(flags.get(cam, "ok"))
         ax.set_title(f"{cam} ({flag})", fontsize="small", color=_FLAG_COLOUR[flag])
         ax.set_xlabel("offset (frames)", fontsize="x-small")
         ax.grid(alpha=0.3)
@@ -122,7 +137,7 @@ def time_offset_plot(check):
     return _png(fig)
 
 
-def ablation_plot(ablation):
+def ablation_plot(ablation: "Ablation") -> bytes:
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
 
@@ -142,8 +157,9 @@ def ablation_plot(ablation):
     return _png(fig)
 
 
-def write_files(check, ablation, out_dir):
+def write_files(check: "CameraCheck", ablation: "Ablation | None", out_dir: StrPath) -> dict[str, Path]:
     """camera_check.csv, camera_check_joints.csv, camera_ablation.csv and camera_ablation.png in ``out_dir``."""
+    out_dir = Path(out_dir)
     files = {"camera_check": write_csv(check.cameras[list(CHECK_COLUMNS)], out_dir / "camera_check.csv"),
              "camera_check_joints": write_csv(check.joints, out_dir / "camera_check_joints.csv")}
     if ablation is not None:
@@ -154,13 +170,13 @@ def write_files(check, ablation, out_dir):
     return files
 
 
-def section_html(check, ablation, *, not_run=None):
+def section_html(check: "CameraCheck | None", ablation: "Ablation | None", *, not_run: str | None = None) -> str:
     """The report section: the rule, the pooled table, the bar charts, the ablation."""
     parts = ["<h2>Cameras: held-out check and ablation</h2>"]
     if check is None:
-        parts.append(f'<p class="note">Not run: {html.escape(not_run or "no trial with keypoints2d")}.</p>')
+        parts.append(f'<p class="note">Not run: {escape(not_run or "no trial with keypoints2d")}.</p>')
         return "\n".join(parts)
-    parts.append(f'<div class="verdict {"pass" if check.passed else "fail"}">{html.escape(check.verdict)}</div>')
+    parts.append(f'<div class="verdict {"pass" if check.passed else "fail"}">{escape(check.verdict)}</div>')
     parts.append(
         '<p class="note">Each camera held out in turn: every trial reconstructed from the other cameras '
         f"(the default method), projected into it and compared with its own detections of confidence &ge; "
@@ -168,64 +184,61 @@ def section_html(check, ablation, *, not_run=None):
         f"vector) is significant at {SIGNIFICANCE:g} (3.72 standard errors, from the spread of its per-joint "
         f"offsets) and more than {NOISE_RATIO:g} times the trial's own detector noise (its robust sigma, px per "
         f"axis; where none is measured, more than {OFFSET_RATIO:g} times the other cameras' median offset); the "
-        "others are "
-        "then checked again without the flagged camera. With half the cameras or more flagged, the calibration "
-        "does not fit this footage. A camera is <em>out_of_sync</em> when its detections fit the others best "
-        "shifted in time by half a frame or more (significant at 0.001), beyond the offsets session.toml or "
-        "calibration.toml give (applied first); <em>frame offset</em> is its whole offset in frames (its frame "
-        "i + k shows the others' frame i), empty where the motion is too slow to tell.</p>")
+        "others are then checked again without the flagged camera. With half the cameras or more flagged, the "
+        "calibration does not fit this footage. A camera is <em>out_of_sync</em> when its detections fit the "
+        "others best shifted in time by half a frame or more (significant at 0.001), beyond the offsets "
+        "session.toml or calibration.toml give (applied first); <em>frame offset</em> is its whole offset in "
+        "frames (its frame i + k shows the others' frame i), empty where the motion is too slow to tell.</p>")
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
-    parts.append(_table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
-                         "frame offset", "flag"),
-                        [(r.camera, r.points, _f(r.mean_px), _f(r.median_px), _f(r.p90_px), _f(r.offset_px),
-                          f"({_f(r.offset_u_px)}, {_f(r.offset_v_px)})", _frames(r), r.flag)
-                         for r in pooled.itertuples(index=False)],
-                        classes=["" if f == "ok" else "bad" for f in pooled["flag"]]))
-    trials = check.cameras[check.cameras["trial"] != ALL_TRIALS]
+    parts.append(table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
+                        "frame offset", "flag"),
+                       [(r.camera, r.points, number(r.mean_px), number(r.median_px), number(r.p90_px),
+                         number(r.offset_px), f"({number(r.offset_u_px)}, {number(r.offset_v_px)})", _frames(r),
+                         r.flag) for r in pooled.itertuples(index=False)],
+                       row_classes=["" if f == "ok" else "bad" for f in pooled["flag"]]))
+    per_trial = check.cameras[check.cameras["trial"] != ALL_TRIALS]
     parts.append("<h3>Per trial</h3>")
-    parts.append(_table(("trial", "camera", "points", "median px", "offset px", "detector noise px", "frame offset",
-                         "flag"),
-                        [(r.trial, r.camera, r.points, _f(r.median_px), _f(r.offset_px), _f(r.noise_px),
-                          _frames(r), r.flag) for r in trials.itertuples(index=False)],
-                        classes=["" if f == "ok" else "bad" for f in trials["flag"]]))
-    parts.append(_img(camera_bars(check), "held-out error per camera"))
+    parts.append(table(("trial", "camera", "points", "median px", "offset px", "detector noise px", "frame offset",
+                        "flag"),
+                       [(r.trial, r.camera, r.points, number(r.median_px), number(r.offset_px), number(r.noise_px),
+                         _frames(r), r.flag) for r in per_trial.itertuples(index=False)],
+                       row_classes=["" if f == "ok" else "bad" for f in per_trial["flag"]]))
+    parts.append(img(camera_bars(check), "held-out error per camera"))
     parts.append("<h3>Time offsets</h3>")
-    parts.append(_img(time_offset_plot(check), "held-out error against a time offset, per camera"))
-    parts.append(_img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
+    parts.append(img(time_offset_plot(check), "held-out error against a time offset, per camera"))
+    parts.append(img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
     if check.notes:
-        parts.append("<ul class=\"notes\">" + "".join(f"<li>{html.escape(n)}</li>" for n in check.notes) + "</ul>")
+        parts.append(items(check.notes))
     if ablation is not None and not ablation.table.empty:
         parts.append("<h3>Camera ablation</h3>")
         parts.append(f'<p class="note">For each number of cameras, the best and worst rig by '
-                     f"{html.escape(_METRIC_LABEL[ablation.metric])}, from the candidates already triangulated "
+                     f"{escape(_METRIC_LABEL[ablation.metric])}, from the candidates already triangulated "
                      "(no refinement per rig).</p>")
-        parts.append(_table(("cameras", "which", "rig", _METRIC_LABEL[ablation.metric]),
-                            [(r.cameras, r.which, r.rig, _f(r.value, 2))
+        parts.append(table(("cameras", "which", "rig", _METRIC_LABEL[ablation.metric]),
+                            [(r.cameras, r.which, r.rig, number(r.value, 2))
                              for r in ablation.table.itertuples(index=False)]))
-        parts.append(_img(ablation_plot(ablation), "camera ablation"))
+        parts.append(img(ablation_plot(ablation), "camera ablation"))
         if ablation.notes:
-            parts.append("<ul class=\"notes\">" + "".join(f"<li>{html.escape(n)}</li>" for n in ablation.notes)
-                         + "</ul>")
+            parts.append(items(ablation.notes))
     return "\n".join(parts)
 
 
-def _frames(row):
+def _frames(row: Any) -> str:
     """A row's frame offset with its standard error, or empty."""
     if not np.isfinite(row.frame_offset):
         return ""
     return f"{row.frame_offset:+.2f} \u00b1 {row.frame_offset_se:.2f}"
 
 
-def write_report(check, ablation, path, *, title):
+def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPath, *, title: str) -> Path:
     """A report.html of the camera section alone (``sportspose check-cameras``)."""
-    body = section_html(check, ablation)
-    text = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
-            f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
-    write_text_atomic(path, text)
-    return path
+    write_text_atomic(path, page(title, f"<h1>{escape(title)}</h1>\n{section_html(check, ablation)}"))
+    return Path(path)
 
 
-def session_trials(session, *, trials=None, applied=None, log=None):
+def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
+                   applied: dict[str, NDArray[np.float64]] | None = None,
+                   log: Callable[[str], object] | None = None) -> "list[CheckedTrial]":
     """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), on the common clock.
 
     Each trial's keypoints have the camera time offsets of session.toml (else
@@ -235,8 +248,6 @@ def session_trials(session, *, trials=None, applied=None, log=None):
     per video (where the trial has ``videos``) padded against the calibration's
     image size; a video of any other size is refused (InputError, both sizes).
     """
-    from pathlib import Path
-
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.detection.video import find_camera_videos
     from sportspose.pipeline.detection.video_size import check_video_sizes
@@ -253,11 +264,12 @@ def session_trials(session, *, trials=None, applied=None, log=None):
     calibration = CameraGroup.from_toml(session.require_calibration("the rig check"))
     out = []
     for t in chosen:
+        assert t.keypoints2d is not None                    # lacking ones refused above
         kp = load_keypoints2d(t.keypoints2d)
         cams = calibration.subset(kp.cameras, source=t.keypoints2d)
         if t.videos is not None and Path(t.videos).is_dir():
             # The footage the keypoints came from, where the session has it: at the calibrated size?
-            videos = {}
+            videos: dict[str, Path] = {}
             for name in cams.names:
                 try:
                     videos.update(find_camera_videos(t.videos, [name]))
@@ -276,21 +288,24 @@ def session_trials(session, *, trials=None, applied=None, log=None):
     return out
 
 
-def run_camera_check(session, out_dir, *, trials=None, params=None, references=None, min_confidence=None,
-                     ablation=True, progress=True):
-    """The rig check and the ablation of a session, with their files (CSV, plot) in ``out_dir``.
+def camera_scores(session: "Session", *, trials: Sequence[str] | None = None,
+                  params: "ReconstructionParams | None" = None, references: References | None = None,
+                  min_confidence: float | None = None, ablation: bool = True,
+                  progress: bool = True) -> "tuple[CameraCheck, Ablation | None]":
+    """The rig check and the ablation of a session; reads its keypoints2d and calibration, writes nothing.
 
     Parameters
     ----------
     session : Session
-    out_dir : path
     trials : sequence of str, optional
         Only these trials (default: every trial with keypoints2d).
     params : ReconstructionParams, optional
-    references : dict, optional
-        Trial -> (reference joints, activity): the ablation is judged against
-        them (Table-2 Total mean error); default: held-out error.
+    references : mapping, optional
+        Trial -> (reference joints (n_frames, 17, 3) mm, activity): the
+        ablation is judged against them (Table-2 Total mean error), on those
+        trials only; default: held-out error on every trial.
     min_confidence : float, optional
+        Default :data:`~.camera_check.MIN_CONFIDENCE`.
     ablation : bool
         Run the ablation too.
     progress : bool
@@ -299,21 +314,18 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
     -------
     check : CameraCheck
     ablation : Ablation or None
-    files : dict of str to Path
+        None when not asked for, or when no trial has a reference.
     """
-    from pathlib import Path
-
     from sportspose.qa.validation.camera_ablation import ablation as run_ablation
     from sportspose.qa.validation.camera_check import MIN_CONFIDENCE, check_trials
 
     min_confidence = MIN_CONFIDENCE if min_confidence is None else min_confidence
-    applied = {}
-    shifted = []
+    applied: dict[str, NDArray[np.float64]] = {}
+    shifted: list[str] = []
     data = session_trials(session, trials=trials, applied=applied, log=shifted.append)
     check = check_trials(data, fps=session.fps, params=params, min_confidence=min_confidence, progress=progress,
                          applied=applied)
     if shifted:
-        from dataclasses import replace
         check = replace(check, notes=tuple(shifted) + check.notes)
     result = None
     if ablation:
@@ -321,16 +333,33 @@ def run_camera_check(session, out_dir, *, trials=None, params=None, references=N
         if judged:
             result = run_ablation(judged, fps=session.fps, params=params, references=references,
                                   min_confidence=min_confidence, progress=progress)
-    return check, result, write_files(check, result, Path(out_dir))
+    return check, result
 
 
-def check_session_cameras(session, out_dir, *, trials=None, min_confidence=None, ablation=True, progress=True):
+def run_camera_check(session: "Session", out_dir: StrPath, *, trials: Sequence[str] | None = None,
+                     params: "ReconstructionParams | None" = None, references: References | None = None,
+                     min_confidence: float | None = None, ablation: bool = True,
+                     progress: bool = True) -> "tuple[CameraCheck, Ablation | None, dict[str, Path]]":
+    """:func:`camera_scores` and their files (CSV, plot) in ``out_dir`` (:func:`write_files`).
+
+    Returns
+    -------
+    check : CameraCheck
+    ablation : Ablation or None
+    files : dict of str to Path
+    """
+    check, result = camera_scores(session, trials=trials, params=params, references=references,
+                                  min_confidence=min_confidence, ablation=ablation, progress=progress)
+    return check, result, write_files(check, result, out_dir)
+
+
+def check_session_cameras(session: "Session", out_dir: StrPath, *, trials: Sequence[str] | None = None,
+                          min_confidence: float | None = None, ablation: bool = True,
+                          progress: bool = True) -> "tuple[CameraCheck, Ablation | None, dict[str, Path]]":
     """Everything ``sportspose check-cameras`` writes: :func:`run_camera_check`'s files and report.html.
 
     The command and ``sportspose batch`` both call this. Returns ``(check, ablation, files)``.
     """
-    from pathlib import Path
-
     check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
                                             ablation=ablation, progress=progress)
     files["report"] = write_report(check, result, Path(out_dir) / "report.html",
