@@ -52,8 +52,8 @@ def main():
     others = [i for i in range(7) if i != 2]
     rec = reconstruct_trial(kp[:, others], rig.subset([rig.names[i] for i in others]), fps=90.0)
     det = np.where((kp[:, 2, :, 2] >= 0.5)[..., None], kp[:, 2, :, :2], np.nan)
-    Q = rig[2].project(rec.joints)
-    t, est, peak = timed(lambda: estimate_time_offset(Q, det), args.runs * 3)
+    Q, S = rig[2].project(rec.unsmoothed), rig[2].project(rec.joints)
+    t, est, peak = timed(lambda: estimate_time_offset(Q, det, smooth=S), args.runs * 3)
     print(f"estimate_time_offset, one camera, {n} frames: {t * 1e3:.1f} ms ({n / t:,.0f} frames/s), peak "
           f"{peak:.1f} MiB; cam_03 {est.offset:+.3f} +- {est.se:.3f} frames (truth +2)")
     t, (found, _), peak = timed(lambda: estimate_trial_offsets(kp, rig, np.zeros(7), fps=90.0), args.runs)
