@@ -289,3 +289,22 @@ def test_padding_rule():
     assert padding_only((1080, 1920), (1080, 1920))
     assert not padding_only((1080, 1920), (1072, 1920))       # neither is the padded one: 1080 is not a multiple of 16
     assert not padding_only((1280, 720), (1920, 1080)) and not padding_only((1080, 1920), (1104, 1920))
+
+
+def test_detect_checks_the_trials_time_offsets_and_leaves_them_to_the_readers(tmp_path, capsys):
+    root = make_session(tmp_path)
+    text = (root / "session.toml").read_text()
+    model = str(heatmap_model(tmp_path))
+    with_offsets = text.replace('videos = "trials/t1/videos"', 'videos = "trials/t1/videos"\n'
+                                "camera_frame_offsets = { cam_01 = 1.5 }")
+    (root / "session.toml").write_text(with_offsets)
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "t1: camera time offsets from session.toml (cam_01 +1.5) are applied by the readers" in err
+    kp = load_keypoints2d(tmp_path / "out" / "t1" / "keypoints2d.npz")
+    plain = detect_videos({c: root / "trials" / "t1" / "videos" / f"{c}.avi" for c in ("cam_03", "cam_01")},
+                          TopDownDetector(TopDownModel(model)))[0]
+    np.testing.assert_array_equal(kp.keypoints, plain)                  # each video's own frames, unshifted
+    (root / "session.toml").write_text(with_offsets.replace("cam_01 = 1.5", "cam_09 = 1"))
+    assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out2")]) == 2
+    assert "camera_frame_offsets names cameras cam_09, which the calibration lacks" in capsys.readouterr().err
