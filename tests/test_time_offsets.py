@@ -290,3 +290,14 @@ def test_qa_applies_the_sessions_offsets_to_its_reconstruction_and_rig_check(tmp
     assert any("jump_01: camera time offsets from session.toml applied" in n for n in result.camera_check.notes)
     rec = load_poses3d(tmp_path / "p3d" / "jump_01" / "poses3d.npz")
     assert rec.extras["frame_offsets"][c] == 2.0
+
+
+def test_auto_sync_applies_nothing_to_the_real_pose2sim_trials():
+    from pose2sim_demo import FPS, calibration, keypoints
+    cams = calibration()
+    for trial in ("static", "P1", "P2"):
+        offsets, estimates = estimate_trial_offsets(keypoints(trial), cams, np.zeros(len(cams)), fps=FPS)
+        assert offsets.tolist() == [0.0] * len(cams), (trial, offsets)
+        known = [e for e in estimates if e.known]
+        assert (trial == "static") == (not known)                      # 12 still frames tell nothing
+        assert all(abs(e.offset) < 0.3 for e in known)
