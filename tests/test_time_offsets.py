@@ -87,6 +87,11 @@ def test_calibration_toml_frame_offsets_round_trip_and_refusals(tmp_path):
     back = CameraGroup.from_toml(path)
     assert back.frame_offsets == {"cam_02": 1.0, "cam_05": -2.0}
     assert back.subset(["cam_05", "cam_01"]).frame_offsets == {"cam_05": -2.0}
+    sub = tmp_path / "sub.toml"
+    back.subset(["cam_05", "cam_01"]).to_toml(sub)                  # a subset writes only its own cameras' offsets
+    assert CameraGroup.from_toml(sub).frame_offsets == {"cam_05": -2.0}
+    back.subset(["cam_01"]).to_toml(sub)
+    assert "frame_offsets" not in CameraGroup.from_toml(sub).metadata
     text = path.read_text()
     for bad, message in (("{cam_99 = 1}", "names cameras cam_99, which the calibration lacks"),
                          ("{cam_02 = nan}", "metadata.frame_offsets.cam_02' is nan but expected a finite number"),

@@ -92,12 +92,21 @@ class CameraGroup:
 
     def subset(self, names: Iterable[str], *, source: StrPath | None = None) -> "CameraGroup":
         """The cameras named, in that order; InputError names any not in the group."""
+        names = list(names)
         missing = [n for n in names if n not in self.names]
         if missing:
             where = f"{source}: " if source else ""
             raise InputError(f"{where}cameras {', '.join(map(str, missing))} are not in the calibration "
                              f"(which has {', '.join(self.names)})")
-        return CameraGroup(tuple(self[n] for n in names), self.metadata)
+        meta = dict(self.metadata)
+        if isinstance(meta.get("frame_offsets"), Mapping):
+            # offsets of the cameras kept only: the group written out must read back
+            kept = {n: k for n, k in meta["frame_offsets"].items() if n in names}
+            if kept:
+                meta["frame_offsets"] = kept
+            else:
+                del meta["frame_offsets"]
+        return CameraGroup(tuple(self[n] for n in names), meta)
 
     @property
     def extrinsics(self) -> NDArray[np.float64]:
