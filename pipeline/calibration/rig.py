@@ -621,10 +621,13 @@ def _result(s: _Setup, v: _Views, lenses: _Lenses, start: _Start, a: _Adjusted, 
     if s.mirrored is not None:
         mirrored = tuple(int(x) for x in (s.mirrored[:, v.frames] & v.usable).sum(axis=1))
     mean = float(norms.mean())
-    group = CameraGroup(tuple(cameras), {"adjusted": True, "error": mean, "world": where,
-                                         "source": f"sportspose calibrate ({s.board.type} board, "
-                                                   f"{'Zhang' if fixed.count(None) else 'fixed intrinsics'} "
-                                                   "+ bundle adjustment)"})
+    meta: dict[str, Any] = {"adjusted": True, "error": mean, "world": where,
+                             "source": f"sportspose calibrate ({s.board.type} board, "
+                                       f"{'Zhang' if fixed.count(None) else 'fixed intrinsics'} + bundle adjustment)"}
+    if any(offsets):
+        # The offsets the views were matched with (FORMATS.md): readers of 2D apply them.
+        meta["frame_offsets"] = {names[c]: int(o) for c, o in enumerate(offsets) if o}
+    group = CameraGroup(tuple(cameras), meta)
     n_frames = s.pts.shape[1]
     board_R = np.full((n_frames, 3), np.nan)
     board_t = np.full((n_frames, 3), np.nan)
