@@ -26,7 +26,9 @@ nav:
   - Datasets and clusters: batch.md
   - Refining a calibration: calibration_refine.md
   - QA results and reports: qa-results.md
+  - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
+  - Shared steps: shared-steps.md
   - API reference:
       - api/index.md
       - Protocols: api/protocols.md
