@@ -11,6 +11,7 @@ from sportspose.pipeline.calibration.refine_extrinsics import refine_extrinsics
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 from sportspose.pipeline.io.arrays import save_keypoints2d
+from sportspose.pipeline.reconstruction.time_offsets import shift_tracks
 from sportspose.qa.cli import main
 from sportspose.qa.synth import write_session
 from sportspose.qa.synth.detector import DetectorErrors
@@ -51,7 +52,7 @@ def test_real_trial_held_out_from_the_refine(real, train, held, ratio):
     assert ref.median_after_px < 0.6 * ref.median_before_px
 
 
-def _real_session(root, cams, kp, calibration_name="calibration.toml"):
+def _real_session(root, cams, kp, calibration_name="calibration.toml", offsets=None):
     root.mkdir(parents=True, exist_ok=True)
     cams.to_toml(root / calibration_name)
     lines = ['subject = "P"', f"fps = {FPS}", f'calibration = "{calibration_name}"', ""]
@@ -59,6 +60,8 @@ def _real_session(root, cams, kp, calibration_name="calibration.toml"):
         (root / t).mkdir(exist_ok=True)
         save_keypoints2d(root / t / "keypoints2d.npz", kp[t], cams.names, fps=FPS)
         lines += ["[[trial]]", f'name = "{t}"', 'kind = "capture"', f'keypoints2d = "{t}/keypoints2d.npz"', ""]
+        if offsets and t in offsets:
+            lines.insert(-1, f"camera_frame_offsets = {offsets[t]}")
     (root / "session.toml").write_text("\n".join(lines))
     return root
 
@@ -226,3 +229,33 @@ def test_a_judging_trial_with_two_cameras_is_named_and_its_fields_left_empty(rea
     assert "note: trial P2 has 2 cameras: too few to hold one out, not judged" in capsys.readouterr().out
     lines = (tmp_path / "r_refine.csv").read_text().splitlines()
     assert all(line.endswith(",,") for line in lines[1:]) and len(lines) == 5
+
+
+def test_the_sessions_time_offsets_are_applied_as_every_reader_of_2d_does(real, tmp_path, capsys):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp, offsets={"P1": "{ cam_02 = 1.0, cam_04 = -0.5 }"})
+    out = tmp_path / "a.toml"
+    args = ["--trial", "static", "--trial", "P1"]
+    assert main(["calibration", "refine", str(session), *args, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "note: P1: camera time offsets from session.toml applied (frames): cam_02 +1, cam_04 -0.5" in printed
+    # the same as the tracks shifted by hand and given without offsets
+    shifted, _ = shift_tracks(kp["P1"], np.array([0.0, 1.0, 0.0, -0.5]))
+    by_hand = _real_session(tmp_path / "h", cams, {**kp, "P1": shifted})
+    plain = tmp_path / "b.toml"
+    assert main(["calibration", "refine", str(by_hand), *args, "--out", str(plain)]) == 0
+    assert out.read_bytes() == plain.read_bytes()
+    assert (tmp_path / "a_refine.csv").read_bytes() == (tmp_path / "b_refine.csv").read_bytes()
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ("{ cam_09 = 1.0 }", "cam_09"),
+    ("{ cam_02 = nan }", "cam_02"),
+])
+def test_offsets_for_a_camera_the_calibration_lacks_or_not_finite_exit_2(real, tmp_path, capsys, table, message):
+    cams, kp = real
+    session = _real_session(tmp_path / "s", cams, kp, offsets={"P1": table})
+    assert main(["calibration", "refine", str(session), "--out", str(tmp_path / "o.toml")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.toml").exists()

@@ -47,8 +47,12 @@ def refine_csv_path(out_file: str | Path) -> Path:
     return out.with_name(f"{out.stem}_refine.csv")
 
 
-def _session_trials(session: "Session", group: "CameraGroup") -> list[tuple[str, Any, tuple[str, ...]]]:
+def _session_trials(session: "Session", group: "CameraGroup",
+                    notes: list[str]) -> list[tuple[str, Any, tuple[str, ...]]]:
+    """Every trial with keypoints2d, its cameras' time offsets applied (the trial's ``camera_frame_offsets``,
+    else the calibration's ``[metadata] frame_offsets``), as every reader of 2D does."""
     from sportspose.pipeline.io.arrays import load_keypoints2d
+    from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
 
     out = []
     for t in session.trials:
@@ -56,7 +60,11 @@ def _session_trials(session: "Session", group: "CameraGroup") -> list[tuple[str,
             continue
         kp = load_keypoints2d(t.keypoints2d)
         group.subset(kp.cameras, source=t.keypoints2d)                    # names any camera the calibration lacks
-        out.append((t.name, kp.keypoints, kp.cameras))
+        offsets, origin = session_offsets(t, group, kp.cameras)
+        keypoints, record = apply_offsets(kp.keypoints, kp.cameras, offsets, origin, source=f"trial {t.name}")
+        if record.describe():
+            notes.append(f"{t.name}: {record.describe()}")
+        out.append((t.name, keypoints, kp.cameras))
     return out
 
 
@@ -133,7 +141,8 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
 
     calibration = session.require_calibration("calibration refine")
     group = CameraGroup.from_toml(calibration)
-    every = _session_trials(session, group)
+    notes: list[str] = []
+    every = _session_trials(session, group, notes)
     if not every:
         raise InputError(f"{session.source}: no trial gives keypoints2d: nothing to refine the calibration on")
     if trials:
@@ -150,7 +159,6 @@ def refine_session(session: "Session", out_file: str | Path, *, trials: Sequence
     if moved and not force:
         raise InputError(f"camera{'s' if len(moved) > 1 else ''} {', '.join(moved)} would move more than --max-move ({max_move_mm / 1000:g} m or "
                          f"{max_move_deg:g} deg): the refine stops (--force writes it anyway); nothing written")
-    notes: list[str] = []
     judge = others or chosen
     before = heldout_means(group, judge, fps=session.fps, notes=notes)
     after = heldout_means(ref.cameras, judge, fps=session.fps)
