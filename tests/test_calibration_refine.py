@@ -259,3 +259,13 @@ def test_offsets_for_a_camera_the_calibration_lacks_or_not_finite_exit_2(real, t
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o.toml").exists()
+
+
+def test_the_calibrations_frame_offsets_are_applied_and_kept(real, tmp_path, capsys):
+    cams, kp = real
+    timed = CameraGroup(cams.cameras, {**cams.metadata, "frame_offsets": {"cam_03": 0.5}})
+    session = _real_session(tmp_path / "s", timed, kp)
+    out = tmp_path / "r.toml"
+    assert main(["calibration", "refine", str(session), "--trial", "static", "--trial", "P1", "--out", str(out)]) == 0
+    assert "camera time offsets from calibration.toml applied (frames): cam_03 +0.5" in capsys.readouterr().out
+    assert CameraGroup.from_toml(out).frame_offsets == {"cam_03": 0.5}
