@@ -51,6 +51,10 @@ _KEYS: dict[str, tuple[str, ...]] = {
                 "legacy_pattern"),
     "chessboard": ("inner_corners_x", "inner_corners_y", "square_length_mm"),
 }
+# caliscope's own charuco.toml (its keys, as it writes them): read as a ChArUco board.
+_CALISCOPE_KEYS = ("columns", "rows", "board_height", "board_width", "dictionary", "units", "aruco_scale",
+                   "square_size_override_cm", "inverted", "legacy_pattern")
+_UNIT_MM = {"inch": 25.4, "inches": 25.4, "in": 25.4, "cm": 10.0, "mm": 1.0, "m": 1000.0}
 # Fewest corners in a view for it to count, per type (ChArUco: partial views with >= 6 corners).
 MIN_CHARUCO_CORNERS = 6
 
@@ -357,7 +361,21 @@ def default_board() -> AnyBoard:
 
 
 def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoard:
-    """A validated board of the table's ``type`` (default "aruco") from a parsed BOARD.toml."""
+    """A validated board of the table's ``type`` from a parsed BOARD.toml.
+
+    Without ``type``, the type whose keys hold every key of the table (when
+    exactly one does; "aruco" when several do, as before types were inferred).
+    caliscope's own ``charuco.toml`` (``columns``, ``rows``,
+    ``square_size_override_cm``, ``aruco_scale``...) is read as the ChArUco
+    board it describes (:func:`_from_caliscope`).
+    """
+    if "type" not in data:
+        keys = set(data)
+        fits = [t for t in BOARD_TYPES if keys <= set(_KEYS[t])]
+        if keys <= set(_CALISCOPE_KEYS) and keys & {"columns", "rows"}:
+            return _charuco_from_table(_from_caliscope(data, source), source, Path(source) if source else None)
+        if len(fits) == 1:
+            data = {**data, "type": fits[0]}
     kind = get_key(data, "type", str, source=source, default="aruco")
     if kind not in BOARD_TYPES:
         raise InputError(f"{source}: key 'type' is {kind!r} but expected one of {', '.join(BOARD_TYPES)}")
@@ -374,6 +392,50 @@ def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoar
     if kind == "chessboard":
         return _chessboard_from_table(data, source, source_path)
     return _aruco_from_table(data, source, source_path)
+
+
+def _from_caliscope(data: dict[str, Any], source: StrPath | None) -> dict[str, Any]:
+    """caliscope's charuco.toml as our ChArUco keys (FORMATS.md).
+
+    caliscope's ``columns`` and ``rows`` count squares (our ``squares_x``,
+    ``squares_y``); the square side is ``square_size_override_cm`` when given,
+    else the largest that fits ``board_width`` x ``board_height`` (in
+    ``units``, inch by default, as caliscope sizes its printout); the marker is
+    ``aruco_scale`` of the square; ``inverted`` means printed white on black.
+    """
+    cols = _count(data, "columns", source, least=2)
+    rows = _count(data, "rows", source, least=2)
+    if "square_size_override_cm" in data:
+        square = 10.0 * float(get_number(data, "square_size_override_cm", source=source, lo=0.0, lo_open=True,
+                                         hi=MAX_BOARD_MM / 10))
+    else:
+        units = get_key(data, "units", str, source=source, default="inch")
+        if units not in _UNIT_MM:
+            raise InputError(f"{source}: key 'units' is {units!r} but expected one of {', '.join(_UNIT_MM)}")
+        w = float(get_number(data, "board_width", source=source, lo=0.0, lo_open=True, hi=MAX_BOARD_MM))
+        h = float(get_number(data, "board_height", source=source, lo=0.0, lo_open=True, hi=MAX_BOARD_MM))
+        square = _UNIT_MM[units] * min(w / cols, h / rows)
+    scale = float(get_number(data, "aruco_scale", source=source, lo=0.0, lo_open=True, hi=1.0, default=0.75))
+    return {"type": "charuco", "dictionary": get_key(data, "dictionary", str, source=source, default="DICT_4X4_50"),
+            "squares_x": cols, "squares_y": rows, "square_length_mm": square, "marker_length_mm": scale * square,
+            "inverted": get_key(data, "inverted", bool, source=source, default=False),
+            "legacy_pattern": get_key(data, "legacy_pattern", bool, source=source, default=False)}
+
+
+def _larger_dictionary(name: str, n_ids: int) -> str:
+    """Advice naming the smallest predefined dictionary of the same marker size that holds ``n_ids`` ids."""
+    import cv2
+
+    prefix = name.rsplit("_", 1)[0]                               # DICT_4X4_50 -> DICT_4X4
+    same = []
+    for other in aruco_dictionary_names():
+        if other.rsplit("_", 1)[0] == prefix and other.rsplit("_", 1)[1].isdigit():
+            size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, other)).bytesList.shape[0]
+            if size >= n_ids:
+                same.append((size, other))
+    if same:
+        return f"use {min(same)[1]} (the same {prefix[5:]} markers, {min(same)[0]} ids), and print the board with it"
+    return f"use a dictionary with at least {n_ids} ids (e.g. DICT_6X6_1000 or DICT_APRILTAG_36h11)"
 
 
 def _dictionary(data: dict[str, Any], source: StrPath | None) -> tuple[str, "cv2.aruco.Dictionary"]:
@@ -416,7 +478,8 @@ def _charuco_from_table(data: dict[str, Any], source: StrPath | None, source_pat
     n_codes = dictionary.bytesList.shape[0]
     if n_markers > n_codes:
         raise InputError(f"{source}: {sx} x {sy} squares hold {n_markers} markers (ids 0..{n_markers - 1}) but "
-                         f"{name} has only {n_codes} ids; use a larger dictionary")
+                         f"{name} cannot hold them: it has only {n_codes} ids (0..{n_codes - 1}); "
+                         f"{_larger_dictionary(name, n_markers)}")
     return CharucoBoard(dictionary=name, squares_x=sx, squares_y=sy, square_length_mm=square, marker_length_mm=marker,
                         inverted=inverted, legacy_pattern=legacy, source=source_path)
 
@@ -444,7 +507,8 @@ def _aruco_from_table(data: dict[str, Any], source: StrPath | None, source_path:
             raise InputError(f"{source}: {where} is not a table")
         mid = get_key(m, "id", int, source=source, where=where)
         if not 0 <= mid < n_codes:
-            raise InputError(f"{source}: {where}.id is {mid} but {name} has ids 0..{n_codes - 1}")
+            raise InputError(f"{source}: {where}.id is {mid} but {name} cannot hold it: it has ids 0..{n_codes - 1}"
+                             + (f"; {_larger_dictionary(name, mid + 1)}" if mid >= n_codes else ""))
         ids.append(mid)
         rows.append(_mm_pair(m, "corner_mm", source, where, "[x_mm, y_mm]"))
     dup = sorted({i for i in ids if ids.count(i) > 1})

@@ -308,11 +308,11 @@ def test_camera_that_never_shares_a_view_is_named():
 def test_too_few_detections_for_intrinsics():
     rig, board, R, T, px, seen, noise = _corner_problem(n_views=25)
     seen = seen.copy()
-    keep = np.flatnonzero(seen[2].any(axis=-1))[:3]
+    keep = np.flatnonzero(seen[2].any(axis=-1))[:2]
     mask = np.zeros(seen.shape[1], bool)
     mask[keep] = True
     seen[2] &= mask[:, None]
-    with pytest.raises(InputError, match=r"camera cam_03: too few detections for intrinsics: .* in \d+ frames but at least 6"):
+    with pytest.raises(InputError, match=r"camera cam_03: too few detections for intrinsics: .* in \d+ frames but at least \d+"):
         calibrate_rig(_obs_from(rig, px + noise, seen), board)
 
 

@@ -19,7 +19,7 @@ of distorted pixel coordinates in ``board.points_3d`` order, NaN where a corner
 was not found, so that a whole rig is (n_cams, n_frames, n_points, 2) with
 frames simultaneous by index (FORMATS.md, "Calibration inputs").
 """
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -128,6 +128,11 @@ class ArucoDetector:
         """Corners (n_points, 2) in pixels, NaN where unseen, and whether the board was seen mirrored."""
         return _search(self._detect, grey, self.board.min_view_points)
 
+    def detect_view(self, grey: GreyImage) -> "ViewDetection":
+        """The view's corners and whether they were found mirrored (detector "aruco")."""
+        pts, mirrored = self.detect(grey)
+        return ViewDetection(pts, mirrored=mirrored, detector="aruco" if np.isfinite(pts[:, 0]).any() else "")
+
     def _detect(self, grey: GreyImage) -> NDArray[np.float64]:
         corners, ids, _ = self._detector.detectMarkers(grey)
         out = np.full((self.board.n_points, 2), np.nan)
@@ -163,6 +168,11 @@ class CharucoDetector:
         # interpolation then sees the black-on-white board it was written for.
         return _search(self._detect, grey, self.board.min_view_points, inverted=self.board.inverted)
 
+    def detect_view(self, grey: GreyImage) -> "ViewDetection":
+        """The view's corners and whether they were found mirrored (detector "charuco")."""
+        pts, mirrored = self.detect(grey)
+        return ViewDetection(pts, mirrored=mirrored, detector="charuco" if np.isfinite(pts[:, 0]).any() else "")
+
     def _detect(self, grey: GreyImage) -> NDArray[np.float64]:
         corners, ids, _, _ = self._detector.detectBoard(grey)
         out = np.full((self.board.n_points, 2), np.nan)
@@ -171,16 +181,42 @@ class CharucoDetector:
         return out
 
 
-class ChessboardDetector:
-    """``cv2.findChessboardCornersSB`` for a :class:`ChessBoard`, all corners or none.
+# Which detector found a view (BoardObservations.detectors); "" where none did.
+CHESS_SB = "sb"                 # findChessboardCornersSB, CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY
+CHESS_CLASSIC = "classic"       # findChessboardCorners + cornerSubPix
+# A chessboard's squares must match the board's colours this well (correlation of the square
+# centres' grey values with the pattern; real photos give 0.87-0.99) for its corner order to be trusted.
+MIN_CHESS_CONTRAST = 0.5
 
-    The board is found on an image of at most ``search_px`` pixels across
-    (``findChessboardCornersSB``, which also orders the corners by the colour
-    of the squares), then each corner is refined on the full image by
-    ``cornerSubPix`` in a window under a third of the smallest corner spacing
-    (a saddle point is symmetric, so it has no pull to one side). On rendered
-    views this is as accurate as ``CALIB_CB_ACCURACY`` at full resolution and
-    about ten times faster (``benchmarks/bench_board_detection.py``).
+
+class ChessboardDetector:
+    """A :class:`ChessBoard`'s inner corners, all or none, in the board's own order.
+
+    Two OpenCV detectors, the first that finds the board wins:
+
+    1. ``cv2.findChessboardCornersSB`` with ``CALIB_CB_EXHAUSTIVE |
+       CALIB_CB_ACCURACY`` on an image of at most ``search_px`` pixels across
+       (on the Pose2Sim demo's 1088 x 1920 photos it finds 14 of 14 boards in
+       0.3 s each, against 8 of 14 without the flags; at full size it takes
+       up to 16 s a photo);
+    2. the classic ``cv2.findChessboardCorners`` (adaptive threshold,
+       normalised image) on the full image.
+
+    Each corner is then refined on the full image by ``cornerSubPix`` in a
+    window under a third of the smallest corner spacing (a saddle point is
+    symmetric, so it has no pull to one side).
+
+    The corner order is then checked against the board frame, as neither
+    detector promises it (the classic one numbers these photos from the
+    opposite corner, turned 180 deg): of the orderings of the grid (as
+    found, turned 180 deg, mirrored in x, mirrored in y), the one kept must
+    run board x -> y the way a board seen from its front does (positive
+    handedness in the image) and put a white square at the top-left
+    (FORMATS.md), judged by the grey values at the squares' centres. A view
+    whose squares do not show the pattern (correlation under
+    ``MIN_CHESS_CONTRAST``) is rejected. A half-turn symmetric board
+    (inner corners even x even or odd x odd) cannot be told from its turned
+    self: its order is kept as found (positive handedness only).
     """
 
     def __init__(self, board: ChessBoard, *, search_px: int = 1000) -> None:
@@ -190,13 +226,15 @@ class ChessboardDetector:
 
     def detect(self, grey: GreyImage) -> tuple[NDArray[np.float64], bool]:
         """Corners (n_points, 2) in pixels, NaN where unseen; a chessboard is never reported mirrored."""
+        return self.detect_view(grey).points, False
+
+    def detect_view(self, grey: GreyImage) -> "ViewDetection":
+        """The view's corners, which detector found them and whether their order was corrected."""
         out = np.full((self.board.n_points, 2), np.nan)
-        scale = min(1.0, self.search_px / max(grey.shape))
-        small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        ok, corners = cv2.findChessboardCornersSB(small, self.pattern, flags=0)
-        if not ok:
-            return out, False
-        c = (np.asarray(corners, np.float64).reshape(-1, 2) + 0.5) / scale - 0.5   # pixel centres at integers
+        found = self._find(grey)
+        if found is None:
+            return ViewDetection(out)
+        c, detector = found
         grid = c.reshape(self.pattern[1], self.pattern[0], 2)
         spacing = min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
                       np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
@@ -206,9 +244,133 @@ class ChessboardDetector:
         # A corner that wanders off (another edge in its window, the image border) spoils the view:
         # the detector reports every corner or none.
         if np.linalg.norm(refined - c, axis=1).max() > max(2.0, 0.5 * half):
-            return out, False
-        out[:] = refined
-        return out, False
+            return ViewDetection(out, detector=detector, note="a corner moved too far in sub-pixel refinement")
+        order, note = chessboard_order(grey, refined.astype(np.float64), self.board)
+        if order is None:
+            return ViewDetection(out, detector=detector, note=note)
+        out[:] = refined[order]
+        return ViewDetection(out, detector=detector, reordered=bool(np.any(order != np.arange(order.size))), note=note)
+
+    def _find(self, grey: GreyImage) -> tuple[NDArray[np.float64], str] | None:
+        """Corners (n_points, 2) in full-image pixels and the detector that found them, or None."""
+        scale = min(1.0, self.search_px / max(grey.shape))
+        small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        ok, corners = cv2.findChessboardCornersSB(small, self.pattern,
+                                                  flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+        if ok:
+            return (np.asarray(corners, np.float64).reshape(-1, 2) + 0.5) / scale - 0.5, CHESS_SB  # pixel centres at integers
+        ok, corners = cv2.findChessboardCorners(grey, self.pattern,
+                                                flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if ok:
+            return np.asarray(corners, np.float64).reshape(-1, 2), CHESS_CLASSIC
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class ViewDetection:
+    """One view's corners and how they were found.
+
+    Attributes
+    ----------
+    points : ndarray, shape (n_points, 2)
+        Pixels in ``board.points_3d`` order, NaN where unseen.
+    mirrored : bool
+    detector : str
+        Which detector found the board ("" where none did).
+    reordered : bool
+        The detector's corner order was corrected to the board's.
+    note : str
+        Why a found board was rejected, or what was corrected ("" when nothing).
+    """
+
+    points: NDArray[np.float64]
+    mirrored: bool = False
+    detector: str = ""
+    reordered: bool = False
+    note: str = ""
+
+
+def chessboard_order(grey: GreyImage, corners: NDArray[np.float64], board: ChessBoard,
+                     ) -> tuple[NDArray[np.intp] | None, str]:
+    """The order that puts detected chessboard corners in ``board.points_3d`` order, or None with the reason.
+
+    Parameters
+    ----------
+    grey : ndarray, shape (h, w), uint8
+    corners : ndarray, shape (n_points, 2)
+        As a detector gave them, rows of ``inner_corners_x`` corners.
+
+    Returns
+    -------
+    order : ndarray of int, shape (n_points,), or None
+        ``corners[order]`` is in board order.
+    note : str
+        What was corrected, or why the view is rejected.
+    """
+    nx, ny = board.inner_corners_x, board.inner_corners_y
+    j, i = np.mgrid[0:ny, 0:nx]
+    grid = np.column_stack([i.ravel(), j.ravel()]).astype(np.float64)
+    # The corners must sit on the board's grid as numbered (rows of nx); a detection read along
+    # the other axis (rows of ny) is renumbered. The tolerance, a quarter of the corner spacing,
+    # leaves room for lens distortion.
+    base, read = np.arange(nx * ny).reshape(ny, nx), ""
+    H = _grid_homography(grid, corners)
+    if H is None and nx != ny:
+        base, read = np.arange(nx * ny).reshape(nx, ny).T, "read along the board's other axis, "
+        H = _grid_homography(grid, corners[base.ravel()])
+        corners = corners[base.ravel()]
+    if H is None:
+        return None, "its corners do not lie on the board's grid in any order"
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    candidates = {"as found": idx, "turned 180 deg": idx[::-1, ::-1], "mirrored in x": idx[:, ::-1],
+                  "mirrored in y": idx[::-1, :]}
+    b, a = np.mgrid[0:ny + 1, 0:nx + 1]
+    centres = np.column_stack([a.ravel() - 0.5, b.ravel() - 0.5, np.ones(a.size)]) @ H.T
+    xy = centres[:, :2] / centres[:, 2:]
+    h, w = grey.shape
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] <= w - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= h - 1)
+    xi = np.clip(np.rint(xy[:, 0]).astype(int), 0, w - 1)
+    yi = np.clip(np.rint(xy[:, 1]).astype(int), 0, h - 1)
+    v = cv2.GaussianBlur(grey, (5, 5), 0)[yi, xi].astype(np.float64)
+    pattern = np.where((a.ravel() + b.ravel()) % 2 == 0, 1.0, -1.0)      # +1: white, as the top-left square
+    v, pattern = v[inside], pattern[inside]
+    z = (v - v.mean()) / max(float(v.std()), 1e-9)
+    corr = float(np.mean(z * pattern))
+    if abs(corr) < MIN_CHESS_CONTRAST:
+        return None, f"its squares do not show a chessboard's colours (correlation {corr:.2f})"
+    white_first = corr > 0
+    for name, order in candidates.items():
+        g = corners[order.ravel()].reshape(ny, nx, 2)
+        dx, dy = g[0, -1] - g[0, 0], g[-1, 0] - g[0, 0]
+        handed = dx[0] * dy[1] - dx[1] * dy[0] > 0
+        # Turning the grid by 180 deg moves the top-left square to the bottom-right one, of the
+        # other colour when nx + ny is odd; mirroring in x moves it to the top-right (other colour
+        # when nx is odd... of the same colour when nx is even).
+        a0, b0 = {"as found": (0, 0), "turned 180 deg": (nx, ny), "mirrored in x": (nx, 0),
+                  "mirrored in y": (0, ny)}[name]
+        top_left_white = white_first == ((a0 + b0) % 2 == 0)
+        if handed and (top_left_white or board.half_turn_symmetric):
+            full = base.ravel()[order.ravel()]
+            fixed = read + ("" if name == "as found" else f"{name} ")
+            return full, "" if not fixed else f"corner order {fixed.rstrip(', ')} to the board's"
+    return None, "no order of its corners fits the board seen from its front"
+
+
+def _grid_homography(grid: NDArray[np.float64], corners: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Homography grid -> corners when every corner lies within a quarter spacing of it, else None."""
+    H, _ = cv2.findHomography(grid, corners, 0)
+    if H is None or not np.isfinite(H).all():
+        return None
+    p = np.column_stack([grid, np.ones(len(grid))]) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fit = p[:, :2] / p[:, 2:]
+    step = np.column_stack([grid[:, 0] + 1.0, grid[:, 1], np.ones(len(grid))]) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spacing = np.linalg.norm(step[:, :2] / step[:, 2:] - fit, axis=1)
+    err = np.linalg.norm(fit - corners, axis=1)
+    if not (np.isfinite(err).all() and np.isfinite(spacing).all()) or err.max() > 0.25 * spacing.min():
+        return None
+    return np.asarray(H, np.float64)
 
 
 def refine_corners_by_edges(image: GreyImage, corners: NDArray[np.float64], *, n_samples: int = 16,
@@ -322,6 +484,13 @@ class BoardObservations:
         Source frame index of each row (``every`` k-th frame of the inputs).
     mirrored : ndarray of bool, shape (n_cams, n_frames), optional
         Views in which the board was found mirrored.
+    detectors : ndarray of str, shape (n_cams, n_frames), optional
+        Which detector found each view ("sb", "classic", "aruco", "charuco";
+        "" where none did).
+    notes : ndarray of str, shape (n_cams, n_frames), optional
+        Per view, a corner order corrected or why a found board was rejected.
+    sources : tuple of tuple of str, optional
+        Per camera, the image file of each row (image folders; empty for a video).
     """
 
     names: tuple[str, ...]
@@ -329,6 +498,9 @@ class BoardObservations:
     points: NDArray[np.float64]
     frame_numbers: NDArray[np.int64]
     mirrored: NDArray[np.bool_] | None = None
+    detectors: NDArray[np.str_] | None = None
+    notes: NDArray[np.str_] | None = None
+    sources: tuple[tuple[str, ...], ...] = ()
 
     @property
     def n_cams(self) -> int:
@@ -364,7 +536,7 @@ def camera_frames(path: StrPath, *, every: int = 1) -> Iterator[tuple[int, GreyI
     if every < 1:
         raise InputError(f"every is {every} but must be >= 1")
     if path.is_dir():
-        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        files = _image_files(path)
         if not files:
             raise InputError(f"{path}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
         for i in range(0, len(files), every):
@@ -449,8 +621,10 @@ def detect_inputs(paths: Iterable[StrPath], board: Board, *, every: int = 1,
                          + ", ".join(f"{n} {k}" for n, k in folders.items()))
     detector = make_detector(board, refine=refine)
     per_cam, flips, sizes, numbers = [], [], [], {}
+    found_by, notes, sources = [], [], []
     for name, path in zip(names, inputs):
-        rows, mirrored, size = [], [], None
+        rows, mirrored, size, by, why = [], [], None, [], []
+        sources.append(tuple(p.name for p in _image_files(path)[::every]) if path.is_dir() else ())
         total = _frame_count(path)
         frames = camera_frames(path, every=every)
         bar = tqdm(frames, desc=f"detect {name}", unit="frame", total=None if total is None else -(-total // every),
@@ -461,12 +635,16 @@ def detect_inputs(paths: Iterable[StrPath], board: Board, *, every: int = 1,
                 size = (float(w), float(h))
             elif size != (float(w), float(h)):
                 raise InputError(f"{path}: frame {i} is {w}x{h} px but earlier frames are {size[0]:g}x{size[1]:g}")
-            pts, flipped = detector.detect(img)
-            rows.append(pts)
-            mirrored.append(flipped)
+            view = detector.detect_view(img)
+            rows.append(view.points)
+            mirrored.append(view.mirrored)
+            by.append(view.detector)
+            why.append(view.note)
             numbers[len(rows) - 1] = i
         per_cam.append(np.array(rows).reshape(len(rows), board.n_points, 2))
         flips.append(np.array(mirrored, bool))
+        found_by.append(by)
+        notes.append(why)
         sizes.append(size)
     lengths = {n: len(p) for n, p in zip(names, per_cam)}
     if len(set(lengths.values())) > 1:
@@ -476,12 +654,42 @@ def detect_inputs(paths: Iterable[StrPath], board: Board, *, every: int = 1,
              if not (np.isfinite(c[..., 0]).sum(axis=1) >= board.min_view_points).any()]
     if empty:
         also = "; also mirrored" if not isinstance(board, ChessBoard) else ""
+        # Boards found but refused (their corner order, a corner lost in refinement) are said as such.
+        refused = {n: [w for w in notes[names.index(n)] if w] for n, _, _ in empty}
+        rejected = "; ".join(f"camera {n}: {len(w)} found but rejected ({', '.join(sorted(set(w)))})"
+                             for n, w in refused.items() if w)
         raise InputError("; ".join(f"camera {n} ({p}): no board in any of its {k} frames" for n, p, k in empty)
                          + f" (searched for a {board.describe()}, >= {board.min_view_points} corners per view, "
-                           f"black on white and white on black{also})")
+                           f"black on white and white on black{also})" + (f"; {rejected}" if rejected else "")
+                         + _swapped_hint(board, [p for _, p, _ in empty], every))
     points = np.stack(per_cam)
     n = points.shape[1]
     # every camera gave a frame (else the checks above refused it), so every size is known
     known_sizes = cast("tuple[tuple[float, float], ...]", tuple(sizes))
     return BoardObservations(names=tuple(names), sizes=known_sizes, points=points,
-                             frame_numbers=np.array([numbers[k] for k in range(n)]), mirrored=np.stack(flips))
+                             frame_numbers=np.array([numbers[k] for k in range(n)]), mirrored=np.stack(flips),
+                             detectors=np.array(found_by, dtype=str).reshape(points.shape[:2]),
+                             notes=np.array(notes, dtype=str).reshape(points.shape[:2]), sources=tuple(sources))
+
+
+def _image_files(folder: Path) -> list[Path]:
+    """A folder's images in sorted file-name order (the frames of an image-folder camera)."""
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _swapped_hint(board: Board, paths: Sequence[Path], every: int, *, tries: int = 10) -> str:
+    """", the board is found with its inner-corner counts swapped" when that is so in the first frames, else ""."""
+    if not isinstance(board, ChessBoard) or board.inner_corners_x == board.inner_corners_y:
+        return ""
+    swapped = ChessBoard(board.inner_corners_y, board.inner_corners_x, board.square_length_mm)
+    det = ChessboardDetector(swapped)
+    for path in paths:
+        for k, (_, img) in enumerate(camera_frames(path, every=every)):
+            if k >= tries:
+                break
+            if np.isfinite(det.detect(img)[0][:, 0]).all():
+                return (f"; but {path.name} shows a chessboard of {swapped.inner_corners_x} x "
+                        f"{swapped.inner_corners_y} inner corners: the board file's counts look swapped "
+                        f"(inner_corners_x = {board.inner_corners_x}, inner_corners_y = {board.inner_corners_y})")
+    return ""
+

@@ -63,8 +63,11 @@ class CalibrationParams:
         See :func:`~sportspose.pipeline.calibration.bundle_adjust.bundle_adjust`.
     max_iterations : int
         Levenberg-Marquardt iterations per bundle adjustment.
-    min_views : int
-        Usable views a camera needs for its intrinsics.
+    min_views : int or None
+        Usable views a camera needs for its intrinsics; None (default): as
+        many as the lens model and the corners per view need
+        (:func:`~sportspose.pipeline.calibration.intrinsics.minimum_views`:
+        3 for a 4 x 7 chessboard), k3 left out below what it needs.
     min_corners : int or None
         Corners a view needs to count (default the board's: 2 markers of an
         ArUco board, 6 ChArUco corners, every chessboard corner).
@@ -104,7 +107,7 @@ class CalibrationParams:
     loss_scale_px: float = 1.0
     solver: Solver = "schur"
     max_iterations: int = 100
-    min_views: int = 6
+    min_views: int | None = None
     min_corners: int | None = None
     views: ViewMethod = "cover"
     max_views: int = 200
@@ -127,6 +130,8 @@ class CalibrationParams:
         for name, least in (("max_iterations", 1), ("min_views", 3), ("max_views", 2), ("every", 1),
                             ("max_frame_offset", 1)):
             value = getattr(self, name)
+            if value is None and name == "min_views":
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise InputError(f"{name} is {value!r} but must be an integer >= {least}")
         for name in ("min_corners", "floor_frame"):

@@ -280,6 +280,11 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
             continue
         intr = calibrate_intrinsics(P[c], board, observations.sizes[c], name=names[c], model=params.distortion_model,
                                     min_views=params.min_views, min_points=params.min_corners)
+        # Views Zhang's fit found wrong are left out of the rest too; rows are named as the observations'.
+        drop = [f for f, _ in intr.rejected]
+        usable[c, drop] = False
+        P[c, drop] = np.nan
+        intr = replace(intr, views=frames[intr.views], rejected=tuple((int(frames[f]), e) for f, e in intr.rejected))
         zhang.append(intr)
         cams_k.append(Camera(name=names[c], size=observations.sizes[c], matrix=intr.matrix,
                              distortion=intr.distortion[:4] if intr.fisheye else intr.distortion,
@@ -328,8 +333,8 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
     fisheye = np.array([k.fisheye for k in cams_k])
     keep_intrinsics = np.array([f is not None for f in fixed])
     # Coefficients refined and written per camera: the model's, or as many as the file gave.
-    n_dist = np.array([k.distortion.size if f is not None else DISTORTION_MODELS[params.distortion_model]
-                       for k, f in zip(cams_k, fixed)])
+    n_dist = np.array([k.distortion.size if f is not None else DISTORTION_MODELS[z.model if z else params.distortion_model]
+                       for k, f, z in zip(cams_k, fixed, zhang)])
     board0 = np.concatenate([matrix_to_rodrigues(Rw), tw], axis=1)
     pts3 = board.points_3d
     res0 = reprojection_residuals(cam0, board0, pts3, cam_i, obs_view, point_i, observed, fisheye)
@@ -345,7 +350,11 @@ def _calibrate_once(observations: "BoardObservations", board: Board,
     cams, boards, opt = bundle_adjust(cam0, board0, pts3, cam_i, obs_view, point_i, observed, intrinsics="fixed",
                                       n_dist=refined, fixed_intrinsics=keep_intrinsics, **kw)
     sync: tuple[FrameOffset, ...] = ()
-    warnings: list[str] = []
+    warnings: list[str] = [note for z in zhang if z is not None for note in z.notes]
+    if board.half_turn_symmetric:     # one camera (a rig with it is refused above)
+        warnings.append(f"{board.describe()} looks the same turned by 180 deg (inner corners even x even or odd x "
+                        "odd): fine for one camera's intrinsics, but no rig can agree which corner is which; an "
+                        "asymmetric board (one odd and one even count, e.g. 9 x 6) or a ChArUco board avoids it")
     if params.sync != "none" and n_cams > 1:
         sync = tuple(estimate_frame_offsets(pts, frames, pts3, cams_k, R, t, rodrigues_to_matrix(cams[:, :3]),
                                             cams[:, 3:6], max_offset=params.max_frame_offset))

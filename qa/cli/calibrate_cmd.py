@@ -53,7 +53,8 @@ _OPTIONS: dict[str, tuple[str, dict[str, Any], str]] = {
     "loss_scale_px": ("--loss-scale", dict(type=number(lo=0, lo_open=True, hi=1e4, unit="px"), metavar="PX"), "robust loss scale, px"),
     "solver": ("--solver", dict(choices=SOLVERS), "bundle adjustment solver"),
     "max_iterations": ("--max-iterations", dict(type=number(lo=1, hi=10_000, integer=True), metavar="N"), "iterations per bundle adjustment"),
-    "min_views": ("--min-views", dict(type=number(lo=3, hi=100_000, integer=True), metavar="N"), "usable board views needed per camera for intrinsics"),
+    "min_views": ("--min-views", dict(type=number(lo=3, hi=100_000, integer=True), metavar="N"), "usable board views needed per camera for intrinsics (default: as many as the lens model "
+                  "and the corners per view need, 3 for a 4 x 7 chessboard; k3 is left out below what it needs)"),
     "min_corners": ("--min-corners", dict(type=number(lo=4, hi=100_000, integer=True), metavar="N"),
                     "corners a view needs to count (default: the board's; 6 for ChArUco, 2 markers for ArUco, "
                     "all for a chessboard)"),
@@ -83,7 +84,7 @@ def add_parser(subparsers: "Subparsers") -> None:
                     "calibration.toml (translations in metres) and a report beside it: <out>_report.csv/.txt "
                     "(reprojection error per camera, px; views; coverage), <out>_cameras.png and "
                     "<out>_coverage.png.")
-    p.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="video file or image folder, one per camera")
+    p.add_argument("inputs", nargs="*", type=Path, metavar="INPUT", help="video file or image folder, one per camera")
     p.add_argument("--board", type=Path, default=None, help="BOARD.toml (default: the built-in six-marker ArUco board)")
     p.add_argument("--out", type=Path, required=True, help="calibration.toml to write")
     p.add_argument("--intrinsics", dest="intrinsics_files", type=Path, action="append", default=None, metavar="FILE",
@@ -93,6 +94,10 @@ def add_parser(subparsers: "Subparsers") -> None:
         default = getattr(_D, name)
         shown = "" if default is None else f" (default {default})"
         p.add_argument(flag, dest=name, default=default, help=text + shown, **kw)
+    p.add_argument("--scene-points", type=Path, default=None, metavar="FILE",
+                   help="extrinsics from known scene points instead of board views (Pose2Sim's 'scene' method): "
+                        "a TOML of 3D points in metres and their pixels per camera (docs/scene_points.md); each "
+                        "camera posed by solvePnP, then all refined together with the --intrinsics fixed; no INPUT")
     p.add_argument("--no-view-rejection", action="store_true", help="keep every view in the bundle adjustment")
     p.add_argument("--no-report", action="store_true", help="write calibration.toml only")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -115,17 +120,47 @@ def run(args: argparse.Namespace) -> int:
     params = params_from_args(args)
     if args.out.suffix.lower() != ".toml":
         raise InputError(f"--out is {args.out} but calibration files are written as .toml")
+    if args.scene_points is not None:
+        return _run_scene(args)
+    if not args.inputs:
+        raise InputError("calibrate needs INPUT (a board video or image folder per camera), or --scene-points")
     report = report_paths(args.out.with_suffix(""))
     inputs = list(args.inputs) + ([args.board] if args.board is not None else []) + list(args.intrinsics_files or [])
     for out in [args.out] + ([] if args.no_report else list(report.values())):
         check_output_dir(out, inputs)
     board = load_board(args.board) if args.board is not None else default_board()
-    _, result = calibrate_files(args.inputs, board, params=params, intrinsics=args.intrinsics_files,
-                                progress=not args.no_progress)
+    observations, result = calibrate_files(args.inputs, board, params=params, intrinsics=args.intrinsics_files,
+                                           progress=not args.no_progress)
     result.cameras.to_toml(args.out)
-    print(report_text(result), end="")                  # warnings included
+    print(report_text(result, observations), end="")                  # warnings included
     print(f"wrote {args.out}")
     if not args.no_report:
-        paths = write_calibration_report(result, args.out.with_suffix(""), board=board)
+        paths = write_calibration_report(result, args.out.with_suffix(""), board=board, observations=observations)
         print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0 if result.success else 1
+
+
+def _run_scene(args: argparse.Namespace) -> int:
+    """``--scene-points``: poses from known points, intrinsics fixed from ``--intrinsics``."""
+    from sportspose.pipeline.calibration.rig import load_intrinsics
+    from sportspose.pipeline.calibration.scene import calibrate_scene, load_scene_points, scene_report
+    from sportspose.protocols.files import write_text_atomic
+
+    if args.inputs:
+        raise InputError("--scene-points takes no INPUT: the poses come from the scene points, the intrinsics "
+                         "from --intrinsics")
+    if not args.intrinsics_files:
+        raise InputError("--scene-points needs --intrinsics FILE: the scene method poses cameras whose K and "
+                         "distortion are known (calibrate each camera on a chessboard first)")
+    report = args.out.with_name(args.out.stem + "_report.txt")
+    for out in (args.out, report):
+        check_output_dir(out, [args.scene_points, *args.intrinsics_files])
+    scene = load_scene_points(args.scene_points)
+    group, _ = load_intrinsics(args.intrinsics_files)
+    result = calibrate_scene(scene, group)
+    result.cameras.to_toml(args.out)
+    text = scene_report(result)
+    print(text, end="")
+    write_text_atomic(report, text)
+    print(f"wrote {args.out}, {report}")
+    return 0

@@ -24,6 +24,7 @@ from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 if TYPE_CHECKING:  # the calibration and matplotlib are imported where they are used
     from matplotlib.figure import Figure
 
+    from sportspose.pipeline.calibration.board_detection import BoardObservations
     from sportspose.pipeline.calibration.rig import CalibrationResult
     from sportspose.protocols.board import Board
 
@@ -49,8 +50,54 @@ def calibration_table(result: "CalibrationResult") -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
-def report_text(result: "CalibrationResult") -> str:
-    """The table, the views kept, the chaining tree and the warnings as plain text (what ``calibrate`` prints)."""
+def views_text(result: "CalibrationResult", observations: "BoardObservations") -> list[str]:
+    """Per camera, each view with a board: its frame (and image file), the detector that found it, and its fate.
+
+    A view is "used", "not kept" (by the view selection), "rejected" (after
+    Zhang's first solve its RMS error was far above the other views', given),
+    or "refused" (a board was found but its corners did not fit the board: the
+    reason). A corner order corrected to the board's is said.
+    """
+    lines: list[str] = []
+    dets, notes = observations.detectors, observations.notes
+    if dets is None or notes is None:
+        return lines
+    zhang = result.zhang or (None,) * observations.n_cams
+    for c, name in enumerate(observations.names):
+        files = observations.sources[c] if c < len(observations.sources) else ()
+        m = result.obs_camera == c
+        used = set(np.unique(result.obs_frame[m]).tolist())
+        z = zhang[c] if c < len(zhang) else None
+        rejected = dict(z.rejected) if z is not None else {}
+        median = float(np.median(z.view_rms_px)) if z is not None and z.view_rms_px.size else float("nan")
+        parts = []
+        for f in range(observations.n_frames):
+            if not dets[c, f]:
+                continue
+            where = f"frame {int(observations.frame_numbers[f])}" + (f" ({files[f]})" if f < len(files) else "")
+            found = np.isfinite(observations.points[c, f, :, 0]).any()
+            if not found:
+                fate = f"refused: {notes[c, f]}"
+            elif f in rejected:
+                fate = (f"rejected: RMS {rejected[f]:.2f} px after the first solve, far above the others' "
+                        f"(median of the views kept {median:.2f} px)")
+            else:
+                fate = "used" if f in used else "not kept"
+                if notes[c, f]:
+                    fate += f", {notes[c, f]}"
+            parts.append(f"  {where}: {dets[c, f]}, {fate}")
+        if parts:
+            lines.append(f"views of {name} (detector sb = findChessboardCornersSB, classic = findChessboardCorners):"
+                         if any(d in ("sb", "classic") for d in dets[c]) else f"views of {name}:")
+            lines += parts
+    return lines
+
+
+def report_text(result: "CalibrationResult", observations: "BoardObservations | None" = None) -> str:
+    """The table, the views kept, the chaining tree and the warnings as plain text (what ``calibrate`` prints).
+
+    With ``observations``, also each view's detector and fate (:func:`views_text`).
+    """
     table = calibration_table(result)
     lines = [f"reprojection error, px (mean {result.mean_error_px:.3f}; before bundle adjustment "
              f"{result.initial_error_px:.3f}); world: {result.cameras.metadata.get('world', '?')}",
@@ -67,6 +114,8 @@ def report_text(result: "CalibrationResult") -> str:
         lines.append("extrinsics chained along: "
                      + ", ".join(f"{a} -> {b} ({n} shared views)" for a, b, n in result.spanning_tree))
     lines.append(f"bundle adjustment: {'converged' if result.success else 'NOT converged'} ({result.message})")
+    if observations is not None:
+        lines += views_text(result, observations)
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines) + "\n"
 
@@ -195,7 +244,8 @@ def plot_coverage(result: "CalibrationResult", path: StrPath) -> None:
 
 
 def write_calibration_report(result: "CalibrationResult", prefix: StrPath, *,
-                             board: "Board | None" = None) -> dict[str, Path]:
+                             board: "Board | None" = None,
+                             observations: "BoardObservations | None" = None) -> dict[str, Path]:
     """Write ``<prefix>_report.csv``, ``<prefix>_report.txt``, ``<prefix>_cameras.png`` and ``<prefix>_coverage.png``.
 
     Returns
@@ -204,7 +254,7 @@ def write_calibration_report(result: "CalibrationResult", prefix: StrPath, *,
     """
     paths = report_paths(prefix)
     write_text_atomic(paths["csv"], calibration_table(result).to_csv(index=False, float_format="%.4f"))
-    write_text_atomic(paths["txt"], report_text(result))
+    write_text_atomic(paths["txt"], report_text(result, observations))
     plot_rig(result, paths["png"], board=board)
     plot_coverage(result, paths["coverage"])
     return paths
