@@ -40,6 +40,9 @@ def add_parser(subparsers: "Subparsers") -> None:
                    metavar=("W", "H"),
                    help="image size for calib.pkl files without one, px (default 1920 1200)")
     c.set_defaults(func=run)
+    from sportspose.qa.cli import calibration_compare_cmd
+
+    calibration_compare_cmd.add_parser(sub)
     p.set_defaults(func=_no_action, parser=p)
 
 
