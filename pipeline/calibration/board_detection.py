@@ -19,7 +19,7 @@ of distorted pixel coordinates in ``board.points_3d`` order, NaN where a corner
 was not found, so that a whole rig is (n_cams, n_frames, n_points, 2) with
 frames simultaneous by index (FORMATS.md, "Calibration inputs").
 """
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -194,10 +194,11 @@ class ChessboardDetector:
 
     Two OpenCV detectors, the first that finds the board wins:
 
-    1. ``cv2.findChessboardCornersSB`` with ``CALIB_CB_EXHAUSTIVE |
-       CALIB_CB_ACCURACY`` on an image of at most ``search_px`` pixels across
-       (on the Pose2Sim demo's 1088 x 1920 photos it finds 14 of 14 boards in
-       0.3 s each, against 8 of 14 without the flags; at full size it takes
+    1. ``cv2.findChessboardCornersSB`` on an image of at most ``search_px``
+       pixels across, plain and then, where that fails, with
+       ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY`` (on the Pose2Sim demo's
+       1088 x 1920 photos the plain search finds 9 of 14 boards in 0.1 s
+       each, the exhaustive one all 14 in 0.3 s each; at full size it takes
        up to 16 s a photo);
     2. the classic ``cv2.findChessboardCorners`` (adaptive threshold,
        normalised image) on the full image.
@@ -255,10 +256,11 @@ class ChessboardDetector:
         """Corners (n_points, 2) in full-image pixels and the detector that found them, or None."""
         scale = min(1.0, self.search_px / max(grey.shape))
         small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        ok, corners = cv2.findChessboardCornersSB(small, self.pattern,
-                                                  flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
-        if ok:
-            return (np.asarray(corners, np.float64).reshape(-1, 2) + 0.5) / scale - 0.5, CHESS_SB  # pixel centres at integers
+        # The plain search first (a third of the time); the exhaustive one where it fails.
+        for flags in (0, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
+            ok, corners = cv2.findChessboardCornersSB(small, self.pattern, flags=flags)
+            if ok:
+                return (np.asarray(corners, np.float64).reshape(-1, 2) + 0.5) / scale - 0.5, CHESS_SB  # pixel centres at integers
         ok, corners = cv2.findChessboardCorners(grey, self.pattern,
                                                 flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
         if ok:
@@ -660,8 +662,7 @@ def detect_inputs(paths: Iterable[StrPath], board: Board, *, every: int = 1,
                              for n, w in refused.items() if w)
         raise InputError("; ".join(f"camera {n} ({p}): no board in any of its {k} frames" for n, p, k in empty)
                          + f" (searched for a {board.describe()}, >= {board.min_view_points} corners per view, "
-                           f"black on white and white on black{also})" + (f"; {rejected}" if rejected else "")
-                         + _swapped_hint(board, [p for _, p, _ in empty], every))
+                           f"black on white and white on black{also})" + (f"; {rejected}" if rejected else ""))
     points = np.stack(per_cam)
     n = points.shape[1]
     # every camera gave a frame (else the checks above refused it), so every size is known
@@ -675,21 +676,4 @@ def detect_inputs(paths: Iterable[StrPath], board: Board, *, every: int = 1,
 def _image_files(folder: Path) -> list[Path]:
     """A folder's images in sorted file-name order (the frames of an image-folder camera)."""
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-
-
-def _swapped_hint(board: Board, paths: Sequence[Path], every: int, *, tries: int = 10) -> str:
-    """", the board is found with its inner-corner counts swapped" when that is so in the first frames, else ""."""
-    if not isinstance(board, ChessBoard) or board.inner_corners_x == board.inner_corners_y:
-        return ""
-    swapped = ChessBoard(board.inner_corners_y, board.inner_corners_x, board.square_length_mm)
-    det = ChessboardDetector(swapped)
-    for path in paths:
-        for k, (_, img) in enumerate(camera_frames(path, every=every)):
-            if k >= tries:
-                break
-            if np.isfinite(det.detect(img)[0][:, 0]).all():
-                return (f"; but {path.name} shows a chessboard of {swapped.inner_corners_x} x "
-                        f"{swapped.inner_corners_y} inner corners: the board file's counts look swapped "
-                        f"(inner_corners_x = {board.inner_corners_x}, inner_corners_y = {board.inner_corners_y})")
-    return ""
 
