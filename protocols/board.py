@@ -51,10 +51,6 @@ _KEYS: dict[str, tuple[str, ...]] = {
                 "legacy_pattern"),
     "chessboard": ("inner_corners_x", "inner_corners_y", "square_length_mm"),
 }
-# caliscope's own charuco.toml (its keys, as it writes them): read as a ChArUco board.
-_CALISCOPE_KEYS = ("columns", "rows", "board_height", "board_width", "dictionary", "units", "aruco_scale",
-                   "square_size_override_cm", "inverted", "legacy_pattern")
-_UNIT_MM = {"inch": 25.4, "inches": 25.4, "in": 25.4, "cm": 10.0, "mm": 1.0, "m": 1000.0}
 # Fewest corners in a view for it to count, per type (ChArUco: partial views with >= 6 corners).
 MIN_CHARUCO_CORNERS = 6
 
@@ -367,13 +363,15 @@ def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoar
     exactly one does; "aruco" when several do, as before types were inferred).
     caliscope's own ``charuco.toml`` (``columns``, ``rows``,
     ``square_size_override_cm``, ``aruco_scale``...) is read as the ChArUco
-    board it describes (:func:`_from_caliscope`).
+    board it describes (:mod:`sportspose.protocols.board_caliscope`).
     """
     if "type" not in data:
+        from sportspose.protocols.board_caliscope import is_caliscope_board, table_from_caliscope
+
         keys = set(data)
         fits = [t for t in BOARD_TYPES if keys <= set(_KEYS[t])]
-        if keys <= set(_CALISCOPE_KEYS) and keys & {"columns", "rows"}:
-            return _charuco_from_table(_from_caliscope(data, source), source, Path(source) if source else None)
+        if is_caliscope_board(data):
+            return _charuco_from_table(table_from_caliscope(data, source), source, Path(source) if source else None)
         if len(fits) == 1:
             data = {**data, "type": fits[0]}
     kind = get_key(data, "type", str, source=source, default="aruco")
@@ -392,34 +390,6 @@ def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoar
     if kind == "chessboard":
         return _chessboard_from_table(data, source, source_path)
     return _aruco_from_table(data, source, source_path)
-
-
-def _from_caliscope(data: dict[str, Any], source: StrPath | None) -> dict[str, Any]:
-    """caliscope's charuco.toml as our ChArUco keys (FORMATS.md).
-
-    caliscope's ``columns`` and ``rows`` count squares (our ``squares_x``,
-    ``squares_y``); the square side is ``square_size_override_cm`` when given,
-    else the largest that fits ``board_width`` x ``board_height`` (in
-    ``units``, inch by default, as caliscope sizes its printout); the marker is
-    ``aruco_scale`` of the square; ``inverted`` means printed white on black.
-    """
-    cols = _count(data, "columns", source, least=2)
-    rows = _count(data, "rows", source, least=2)
-    if "square_size_override_cm" in data:
-        square = 10.0 * float(get_number(data, "square_size_override_cm", source=source, lo=0.0, lo_open=True,
-                                         hi=MAX_BOARD_MM / 10))
-    else:
-        units = get_key(data, "units", str, source=source, default="inch")
-        if units not in _UNIT_MM:
-            raise InputError(f"{source}: key 'units' is {units!r} but expected one of {', '.join(_UNIT_MM)}")
-        w = float(get_number(data, "board_width", source=source, lo=0.0, lo_open=True, hi=MAX_BOARD_MM))
-        h = float(get_number(data, "board_height", source=source, lo=0.0, lo_open=True, hi=MAX_BOARD_MM))
-        square = _UNIT_MM[units] * min(w / cols, h / rows)
-    scale = float(get_number(data, "aruco_scale", source=source, lo=0.0, lo_open=True, hi=1.0, default=0.75))
-    return {"type": "charuco", "dictionary": get_key(data, "dictionary", str, source=source, default="DICT_4X4_50"),
-            "squares_x": cols, "squares_y": rows, "square_length_mm": square, "marker_length_mm": scale * square,
-            "inverted": get_key(data, "inverted", bool, source=source, default=False),
-            "legacy_pattern": get_key(data, "legacy_pattern", bool, source=source, default=False)}
 
 
 def _larger_dictionary(name: str, n_ids: int) -> str:

@@ -221,9 +221,9 @@ def calibrate_scene(scene: ScenePoints, intrinsics: CameraGroup, *, refine: bool
                             method="trf", x_scale="jac", loss="huber", f_scale=2.0, max_nfev=200)
         poses = fit.x[:6 * n_c].reshape(n_c, 6)
         X = fit.x[6 * n_c:].reshape(n_p, 3)
-    posed = [cam.replace(rotation=poses[c, :3], translation=poses[c, 3:]) for c, cam in enumerate(cams)]
-    rms = {n: _rms(cam.project(X[seen[n]]) - scene.pixels[n][seen[n]]) for n, cam in zip(names, posed)}
-    group = CameraGroup(tuple(posed), {"adjusted": bool(refine), "world": "scene points",
+    final = [cam.replace(rotation=poses[c, :3], translation=poses[c, 3:]) for c, cam in enumerate(cams)]
+    rms = {n: _rms(cam.project(X[seen[n]]) - scene.pixels[n][seen[n]]) for n, cam in zip(names, final)}
+    group = CameraGroup(tuple(final), {"adjusted": bool(refine), "world": "scene points",
                                        "error": float(np.mean(list(rms.values()))),
                                        "source": "sportspose calibrate (scene points: solvePnP"
                                                  + (" + bundle adjustment, intrinsics fixed)" if refine else ")")})
