@@ -205,3 +205,23 @@ def test_photo_folder_without_a_board_names_the_camera_and_board(tmp_path, capsy
     assert code == 2 and "Traceback" not in err
     assert (f"camera cam09 ({folder}): no board in any of its 3 frames (searched for a chessboard of 4 x 7 inner "
             "corners, 60 mm squares") in err
+
+
+def test_report_names_each_views_detector_and_the_view_rejected(photos):
+    """A view whose corners came out in the wrong order is rejected after the first solve, and the report says
+    which, with its file and error; the others are listed as used, with the detector that found them."""
+    from dataclasses import replace
+
+    from sportspose.qa.validation.calibration_report import report_text
+
+    cam, obs = photos
+    P = obs.points.copy()
+    P[0, 2] = P[0, 2][np.arange(28).reshape(7, 4).T.ravel()]
+    bad = replace(obs, points=P)
+    result = calibrate_rig(bad, BOARD)
+    text = report_text(result, bad)
+    assert f"frame 2 (cam{cam}_03_int.jpg): sb, rejected: RMS " in text
+    assert "px after the first solve, far above the others'" in text
+    for i in (1, 2, 4, 5, 6, 7):
+        assert f"(cam{cam}_0{i}_int.jpg): sb, used" in text
+    assert result.stats[0].n_views == 6 and result.stats[0].rms_px < 0.5
