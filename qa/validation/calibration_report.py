@@ -50,6 +50,10 @@ def calibration_table(result: "CalibrationResult") -> pd.DataFrame:
     return pd.DataFrame(rows, columns=list(COLUMNS))
 
 
+# Views listed one by one up to this many per camera (photos); beyond it (video) only the unusual ones.
+MAX_VIEW_LINES = 30
+
+
 def views_text(result: "CalibrationResult", observations: "BoardObservations") -> list[str]:
     """Per camera, each view with a board: its frame (and image file), the detector that found it, and its fate.
 
@@ -86,6 +90,12 @@ def views_text(result: "CalibrationResult", observations: "BoardObservations") -
                 if notes[c, f]:
                     fate += f", {notes[c, f]}"
             parts.append(f"  {where}: {dets[c, f]}, {fate}")
+        if len(parts) > MAX_VIEW_LINES:
+            # A video has hundreds of views: the plain ones are counted, the others still listed.
+            plain = [line for line in parts if line.endswith(", used") or line.endswith(", not kept")]
+            by_detector = {d: int((dets[c] == d).sum()) for d in sorted(set(dets[c].tolist()) - {""})}
+            parts = [f"  {len(plain)} views found and used or not kept as they are ("
+                     + ", ".join(f"{d}: {k}" for d, k in by_detector.items()) + ")"] + [p for p in parts if p not in plain]
         if parts:
             lines.append(f"views of {name} (detector sb = findChessboardCornersSB, classic = findChessboardCorners):"
                          if any(d in ("sb", "classic") for d in dets[c]) else f"views of {name}:")
