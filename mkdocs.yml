@@ -24,6 +24,9 @@ nav:
   - Tutorial: tutorial.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - Calibration boards: boards.md
+  - Comparing calibrations: calibration_compare.md
+  - Scene points: scene_points.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md
