@@ -204,3 +204,10 @@ def test_cli_compare_bad_input(tmp_path, capsys):
     code = main(["calibration", "compare", str(a), str(DATA / "camera_array.toml"), "--out", str(tmp_path / "o")])
     assert code == 2
     assert "share no camera name and hold 3 and 4 cameras" in capsys.readouterr().err
+
+
+def test_two_cameras_score_the_board_geometry_only(caliscope_scores):
+    names = caliscope_scores["names"][:2]
+    s = board_score(caliscope_scores["theirs"], caliscope_scores["points"][:2], names, caliscope_scores["board"])
+    assert np.isnan(s.heldout_median_px) and s.n_heldout == 0 and s.offsets_from == "none (2 cameras)"
+    assert 0.0 < s.board_geometry_median_mm < 2.0

@@ -202,11 +202,11 @@ class BoardScore:
     board_geometry_median_mm : float
         Median |triangulated corner-pair distance - the board's|, mm.
     heldout_median_px : float
-        Median distance of each camera's corners from their prediction by the others, px.
+        Median distance of each camera's corners from their prediction by the others, px (NaN with 2 cameras).
     frame_offsets : dict of str -> int
         The offsets applied (camera frame i + k = the others' frame i).
     offsets_from : str
-        "metadata" or "estimated".
+        "metadata", "estimated" or "none (2 cameras)".
     n_pairs, n_heldout : int
         Corner pairs and held-out corners the medians are over.
     """
@@ -284,9 +284,8 @@ def board_score(cameras: CameraGroup, points: NDArray[np.float64], names: Sequen
     if missing:
         raise InputError(f"board footage camera {', '.join(missing)} is not in the calibration "
                          f"(it has {', '.join(cameras.names)})")
-    if len(names) < 3:
-        raise InputError(f"board scores need at least 3 cameras (a held-out camera and two to triangulate); "
-                         f"the footage has {len(names)}")
+    if len(names) < 2:
+        raise InputError(f"board scores need at least 2 cameras to triangulate; the footage has {len(names)}")
     group = cameras.subset(names)
     n_cams = len(names)
     if offsets is not None:
@@ -295,6 +294,8 @@ def board_score(cameras: CameraGroup, points: NDArray[np.float64], names: Sequen
             raise InputError(f"frame offsets {bad} are not whole frames; board scores shift whole frames")
         shift = [int(round(float(offsets.get(n, 0)))) for n in names]
         source = "metadata"
+    elif n_cams < 3:                                # no camera can be held out: frames as they are
+        shift, source = [0] * n_cams, "none (2 cameras)"
     else:
         shift = [0] * n_cams
         for c in range(n_cams):                     # each camera against the others as they are
@@ -316,7 +317,7 @@ def board_score(cameras: CameraGroup, points: NDArray[np.float64], names: Sequen
     d = np.linalg.norm(X[:, iu] - X[:, ju], axis=-1)
     err = np.abs(d - d_true[None])
     err = err[np.isfinite(err)]
-    held = _heldout(group, px)
+    held = _heldout(group, px) if n_cams >= 3 else np.zeros(0)     # held-out error needs two others
     held = held[np.isfinite(held)]
     return BoardScore(board_geometry_median_mm=float(np.median(err)) if err.size else float("nan"),
                       heldout_median_px=float(np.median(held)) if held.size else float("nan"),

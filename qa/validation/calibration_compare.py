@@ -67,8 +67,13 @@ def summary_text(comparison: "Comparison", labels: tuple[str, str],
             lines.append(f"  {label}: board corner-pair distance error median {s.board_geometry_median_mm:.3f} mm "
                          f"({s.n_pairs} pairs), held-out camera error median {s.heldout_median_px:.3f} px "
                          f"({s.n_heldout} corners); frame offsets {s.offsets_from}: {offs}")
-        best = min(scores.items(), key=lambda kv: (kv[1].heldout_median_px, kv[1].board_geometry_median_mm))
-        lines.append(f"  lower is better on both; the held-out error favours {best[0]}")
+        held = {k: v.heldout_median_px for k, v in scores.items() if np.isfinite(v.heldout_median_px)}
+        if held:
+            lines.append(f"  lower is better on both; the held-out error favours {min(held, key=held.__getitem__)}")
+        else:
+            geo = {k: v.board_geometry_median_mm for k, v in scores.items()}
+            lines.append(f"  lower is better; the board geometry favours {min(geo, key=geo.__getitem__)} "
+                         "(no held-out error with 2 cameras)")
     return "\n".join(lines) + "\n"
 
 
