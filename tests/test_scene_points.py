@@ -111,6 +111,9 @@ def test_cli_scene_points(tmp_path, capsys):
     assert "bad.toml: points.xyz_m has shape (2, 2) but expected (n_points, 3)" in capsys.readouterr().err
     code = main(["calibrate", "--scene-points", str(scene_file), "--out", str(out)])
     assert code == 2 and "--scene-points needs --intrinsics" in capsys.readouterr().err
+    code = main(["calibrate", "--out", str(out)])
+    assert code == 2 and "calibrate needs INPUT (a board video or image folder per camera), or --scene-points" \
+        in capsys.readouterr().err
 
 
 def test_scene_file_checks(tmp_path):
