@@ -46,7 +46,7 @@ def test_load_board_with_default_size(tmp_path):
     (("DICT_4X4_50", "DICT_9X9_1"), r"key 'dictionary' is 'DICT_9X9_1', not an OpenCV ArUco dictionary"),
     (("[130.0, 10.0]", "[60.0, 50.0]"), r"markers overlap \(100 mm squares\): 3 at \[10.0, 10.0\] and 7 at \[60.0, 50.0\]"),
     (("id = 7", "id = 3"), r"marker ids 3 appear more than once"),
-    (("id = 7", "id = 50"), r"marker\[1\].id is 50 but DICT_4X4_50 has ids 0..49"),
+    (("id = 7", "id = 50"), r"marker\[1\].id is 50 but DICT_4X4_50 cannot hold it: it has ids 0..49; use DICT_4X4_100"),
     (("[130.0, 10.0]", "[130.0]"), r"marker\[1\].corner_mm is \[130.0\] but expected \[x_mm, y_mm\]"),
     (("marker_length_mm = 100.0", "marker_length_mm = -1.0"), r"'marker_length_mm' is -1 but expected > 0 and <= 5000"),
 ])
@@ -149,7 +149,7 @@ def load_board_text(text):
     (CHARUCO, ("squares_x = 5\nsquares_y = 4", "squares_x = 3\nsquares_y = 3"),
      r"3 x 3 squares have 4 inner corners, too few: a view needs >= 6"),
     (CHARUCO, ("squares_x = 5\nsquares_y = 4", "squares_x = 11\nsquares_y = 10"),
-     r"11 x 10 squares hold 55 markers \(ids 0..54\) but DICT_4X4_50 has only 50 ids"),
+     r"11 x 10 squares hold 55 markers \(ids 0..54\) but DICT_4X4_50 cannot hold them: it has only 50 ids"),
     (CHARUCO, ("type = \"charuco\"", "type = \"charuco\"\ninverted = \"yes\""), r"key 'inverted' is 'yes' \(str\) but expected true or false"),
     (CHARUCO, ("type = \"charuco\"", "type = \"charuco\"\ninner_corners_x = 4"),
      r"key 'inner_corners_x' does not fit a board of type 'charuco' \(it belongs to chessboard boards\)"),
