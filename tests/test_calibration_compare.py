@@ -211,3 +211,32 @@ def test_two_cameras_score_the_board_geometry_only(caliscope_scores):
     s = board_score(caliscope_scores["theirs"], caliscope_scores["points"][:2], names, caliscope_scores["board"])
     assert np.isnan(s.heldout_median_px) and s.n_heldout == 0 and s.offsets_from == "none (2 cameras)"
     assert 0.0 < s.board_geometry_median_mm < 2.0
+
+
+def test_cli_compare_on_caliscopes_recording(caliscope_scores, tmp_path, capsys):
+    """The real recording through the command: our calibration (its frame offsets in its metadata) against
+    caliscope's camera_array.toml, scored on sportspose's detections of the four videos."""
+    ours = tmp_path / "ours.toml"
+    group = caliscope_scores["ours"].cameras
+    offsets = dict(zip(group.names, caliscope_scores["ours"].frame_offsets))
+    CameraGroup(group.cameras, {**group.metadata, "frame_offsets": offsets}).to_toml(ours)
+    out = tmp_path / "cmp"
+    code = main(["calibration", "compare", str(ours), str(DATA / "camera_array.toml"), "--board-corners",
+                 str(DATA / "corners_sportspose.npz"), "--board", str(DATA / "charuco.toml"), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert code == 0, text
+    rows = [r.split(",") for r in (out / "board_scores.csv").read_text().splitlines()[1:]]
+    assert [r[0] for r in rows] == ["ours.toml", "camera_array.toml"]
+    (o_mm, o_px), (c_mm, c_px) = [(float(r[1]), float(r[2])) for r in rows]
+    assert o_mm == pytest.approx(caliscope_scores["ours_score"].board_geometry_median_mm, abs=1e-3)
+    assert c_px == pytest.approx(caliscope_scores["theirs_score"].heldout_median_px, abs=1e-3)
+    assert o_mm < c_mm and o_px < c_px
+    assert "frame offsets metadata: cam_1 +1" in text and "frame offsets estimated: none" in text
+    lines = (out / "compare.csv").read_text().splitlines()
+    assert lines[0] == COLUMNS and [r.split(",")[0] for r in lines[1:]] == ["cam_0", "cam_1", "cam_2", "cam_3"]
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, points=np.zeros((4, 3, 5, 2)), names=np.array(["a", "b", "c", "d"]))
+    code = main(["calibration", "compare", str(ours), str(DATA / "camera_array.toml"), "--board-corners", str(bad),
+                 "--board", str(DATA / "charuco.toml"), "--out", str(tmp_path / "cmp2")])
+    assert code == 2
+    assert "key 'points' has shape (4, 3, 5, 2) but the board has 12 corners" in capsys.readouterr().err

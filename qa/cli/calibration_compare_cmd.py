@@ -34,6 +34,9 @@ def add_parser(sub: "Subparsers") -> None:
     c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
     c.add_argument("--board-footage", type=Path, nargs="+", default=None, metavar="INPUT",
                    help="board recordings, one video file or image folder per camera (as `calibrate` takes them)")
+    c.add_argument("--board-corners", type=Path, default=None, metavar="FILE.npz",
+                   help="board corners already detected, instead of --board-footage: an .npz with 'points' "
+                        "(n_cams, n_frames, n_points, 2) px, NaN where unseen, and 'names' (n_cams,) camera names")
     c.add_argument("--board", type=Path, default=None, metavar="BOARD.toml",
                    help="the board in the footage (default: the built-in six-marker ArUco board)")
     c.add_argument("--every", type=number(lo=1, hi=100_000, integer=True), default=1, metavar="K",
@@ -55,22 +58,28 @@ def run(args: argparse.Namespace) -> int:
     from sportspose.qa.validation.calibration_compare import summary_text, write_comparison
 
     footage = list(args.board_footage or [])
-    if args.board is not None and not footage:
+    corners = args.board_corners
+    if footage and corners is not None:
+        raise InputError("give --board-footage or --board-corners, not both")
+    if args.board is not None and not footage and corners is None:
         raise InputError("--board is given without --board-footage: the board scores need the footage")
-    inputs = [args.a, args.b, *footage] + ([args.board] if args.board is not None else [])
+    inputs = [args.a, args.b, *footage] + [p for p in (args.board, corners) if p is not None]
     out = check_output_dir(args.out, inputs)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} is a file; expected a folder")
     a, b = _load(args.a), _load(args.b)
     comparison = compare_calibrations(a, b)
     scores = None
-    if footage:
+    if footage or corners is not None:
         from sportspose.pipeline.calibration.board_detection import detect_inputs
         from sportspose.protocols.board import default_board, load_board
 
         board = load_board(args.board) if args.board is not None else default_board()
-        obs = detect_inputs(footage, board, every=args.every, progress=not args.no_progress)
-        names = list(obs.names)
+        if corners is not None:
+            points, names = read_corners(corners, board.n_points)
+        else:
+            obs = detect_inputs(footage, board, every=args.every, progress=not args.no_progress)
+            points, names = obs.points, list(obs.names)
         scores = {}
         for label, group in ((args.a.name, a), (args.b.name, b)):
             if label in scores:
@@ -78,10 +87,32 @@ def run(args: argparse.Namespace) -> int:
             offsets = metadata_offsets(group)
             if offsets is not None and args.every != 1:
                 offsets = {k: v / args.every for k, v in offsets.items()}
-            scores[label] = board_score(group, obs.points, names, board, offsets=offsets,
+            scores[label] = board_score(group, points, names, board, offsets=offsets,
                                         max_offset=args.max_frame_offset)
     out.mkdir(parents=True, exist_ok=True)
     paths = write_comparison(out, comparison, (str(args.a), str(args.b)), scores)
     print(summary_text(comparison, (str(args.a), str(args.b)), scores), end="")
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def read_corners(path: Path, n_points: int) -> tuple[Any, list[str]]:
+    """``points`` (n_cams, n_frames, n_points, 2) and ``names`` of a corners .npz, checked (never unpickled)."""
+    import numpy as np
+
+    from sportspose.pipeline.io.npz import TEXT, NpzReader
+
+    with NpzReader(path, "board corners file") as npz:
+        shape, _ = npz.header("points")
+        if len(shape) != 4 or shape[2:] != (n_points, 2):
+            raise InputError(f"{path}: key 'points' has shape {shape} but the board has {n_points} corners: "
+                             f"expected (n_cams, n_frames, {n_points}, 2)")
+        points = np.asarray(npz.read("points"), dtype=float)
+        names = [str(n) for n in npz.read("names", TEXT).ravel()]
+    if len(names) != shape[0]:
+        raise InputError(f"{path}: key 'names' has {len(names)} names but 'points' has {shape[0]} cameras")
+    if np.isinf(points).any() or (np.abs(points[np.isfinite(points)]) > 1e5).any():
+        raise InputError(f"{path}: key 'points' holds an infinite value or one beyond 100000 px")
+    if len(set(names)) != len(names):
+        raise InputError(f"{path}: key 'names' names a camera twice ({', '.join(names)})")
+    return points, names
