@@ -345,9 +345,9 @@ def chessboard_order(grey: GreyImage, corners: NDArray[np.float64], board: Chess
         g = corners[order.ravel()].reshape(ny, nx, 2)
         dx, dy = g[0, -1] - g[0, 0], g[-1, 0] - g[0, 0]
         handed = dx[0] * dy[1] - dx[1] * dy[0] > 0
-        # Turning the grid by 180 deg moves the top-left square to the bottom-right one, of the
-        # other colour when nx + ny is odd; mirroring in x moves it to the top-right (other colour
-        # when nx is odd... of the same colour when nx is even).
+        # The candidate's top-left square is the found grid's square (a0, b0): turned by 180 deg the
+        # bottom-right one (the other colour when nx + ny is odd), mirrored in x the top-right one
+        # (the other colour when nx is odd), mirrored in y the bottom-left one (when ny is odd).
         a0, b0 = {"as found": (0, 0), "turned 180 deg": (nx, ny), "mirrored in x": (nx, 0),
                   "mirrored in y": (0, ny)}[name]
         top_left_white = white_first == ((a0 + b0) % 2 == 0)
