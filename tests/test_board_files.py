@@ -64,3 +64,14 @@ def test_type_is_inferred_when_the_keys_fit_one_type():
 def test_a_dictionary_that_cannot_hold_the_ids_is_named(table, message):
     with pytest.raises(InputError, match=message):
         board_from_table(table, source="b.toml")
+
+
+def test_board_command_warns_of_a_symmetric_chessboard(tmp_path, capsys):
+    from sportspose.qa.cli import main
+
+    for nx, ny, warned in ((8, 6, True), (7, 7, True), (9, 6, False)):
+        src = tmp_path / f"c{nx}{ny}.toml"
+        src.write_text(f'type = "chessboard"\ninner_corners_x = {nx}\ninner_corners_y = {ny}\nsquare_length_mm = 20.0\n')
+        assert main(["board", "--board", str(src), "--out", str(tmp_path / f"c{nx}{ny}.png"), "--dpi", "20"]) == 0
+        err = capsys.readouterr().err
+        assert ("looks the same turned by 180 deg" in err and "asymmetric board" in err) == warned

@@ -1,5 +1,6 @@
 """``sportspose board``: render the calibration board for printing."""
 import argparse
+import sys
 import os
 import time
 from pathlib import Path
@@ -59,4 +60,8 @@ def run(args: argparse.Namespace) -> int:
     h, w = img.shape
     print(f"wrote {args.out}: {w} x {h} px at {args.dpi:g} dpi = {board.size_mm[0]:g} x {board.size_mm[1]:g} mm; "
           f"{board.describe()}")
+    if board.half_turn_symmetric:
+        print(f"warning: this {board.describe()} looks the same turned by 180 deg (inner corners even x even or odd "
+              "x odd): fine for one camera's intrinsics, but a rig cannot be calibrated with it; an asymmetric "
+              "board (one odd and one even count, e.g. 9 x 6) or a ChArUco board avoids it", file=sys.stderr)
     return 0
