@@ -201,7 +201,10 @@ class ChessboardDetector:
        each, the exhaustive one all 14 in 0.3 s each; at full size it takes
        up to 16 s a photo);
     2. the classic ``cv2.findChessboardCorners`` (adaptive threshold,
-       normalised image) on the full image.
+       normalised image, fast check) on the full image.
+
+    A frame without the board costs about 0.2 s at 1920 x 1080 (the plain
+    search, the quick look and the classic detector's fast check).
 
     Each corner is then refined on the full image by ``cornerSubPix`` in a
     window under a third of the smallest corner spacing (a saddle point is
@@ -256,13 +259,17 @@ class ChessboardDetector:
         """Corners (n_points, 2) in full-image pixels and the detector that found them, or None."""
         scale = min(1.0, self.search_px / max(grey.shape))
         small = grey if scale == 1.0 else cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        # The plain search first (a third of the time); the exhaustive one where it fails.
+        # The plain search first (a third of the time); the exhaustive one where it fails and OpenCV's
+        # quick look (checkChessboard, 0.02 s) sees a chessboard: a video's frames without the board
+        # would take seven times as long in it.
         for flags in (0, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
+            if flags and not cv2.checkChessboard(small, self.pattern):
+                break
             ok, corners = cv2.findChessboardCornersSB(small, self.pattern, flags=flags)
             if ok:
                 return (np.asarray(corners, np.float64).reshape(-1, 2) + 0.5) / scale - 0.5, CHESS_SB  # pixel centres at integers
-        ok, corners = cv2.findChessboardCorners(grey, self.pattern,
-                                                flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        ok, corners = cv2.findChessboardCorners(grey, self.pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
+                                                | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK)
         if ok:
             return np.asarray(corners, np.float64).reshape(-1, 2), CHESS_CLASSIC
         return None
