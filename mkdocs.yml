@@ -27,6 +27,7 @@ nav:
   - Calibration boards: boards.md
   - Comparing calibrations: calibration_compare.md
   - Scene points: scene_points.md
+  - QA results and reports: qa-results.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sportspose.protocols.csvfile import csv_text
 from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 
 if TYPE_CHECKING:
@@ -19,24 +20,16 @@ COMPARE_COLUMNS = ("camera", "focal_diff_pct", "principal_point_diff_px", "disto
 SCORE_COLUMNS = ("calibration", "board_geometry_median_mm", "heldout_median_px")
 
 
-def _num(v: float) -> str:
-    return "" if not np.isfinite(v) else f"{v:.4f}"
-
-
 def compare_csv(comparison: "Comparison") -> str:
-    """compare.csv: one row per camera, :data:`COMPARE_COLUMNS`."""
-    rows = [",".join(COMPARE_COLUMNS)]
-    for c in comparison.cameras:
-        rows.append(",".join([c.name] + [_num(getattr(c, k)) for k in COMPARE_COLUMNS[1:]]))
-    return "\n".join(rows) + "\n"
+    """compare.csv: one row per camera, :data:`COMPARE_COLUMNS` (the CSV convention of protocols.csvfile)."""
+    return csv_text(COMPARE_COLUMNS, [[c.name] + [getattr(c, k) for k in COMPARE_COLUMNS[1:]]
+                                      for c in comparison.cameras])
 
 
 def scores_csv(scores: Mapping[str, "BoardScore"]) -> str:
     """board_scores.csv: one row per calibration (its label), :data:`SCORE_COLUMNS`."""
-    rows = [",".join(SCORE_COLUMNS)]
-    for label, s in scores.items():
-        rows.append(",".join([label, _num(s.board_geometry_median_mm), _num(s.heldout_median_px)]))
-    return "\n".join(rows) + "\n"
+    return csv_text(SCORE_COLUMNS, [[label, s.board_geometry_median_mm, s.heldout_median_px]
+                                    for label, s in scores.items()])
 
 
 def summary_text(comparison: "Comparison", labels: tuple[str, str],
