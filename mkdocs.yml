@@ -28,7 +28,9 @@ nav:
   - Comparing calibrations: calibration_compare.md
   - Scene points: scene_points.md
   - QA results and reports: qa-results.md
+  - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
+  - Shared steps: shared-steps.md
   - API reference:
       - api/index.md
       - Protocols: api/protocols.md

@@ -96,6 +96,7 @@ def print_result(result: "QAResult", *, stream: TextIO | None = None) -> None:
     if check is not None:
         flagged = ", ".join(check.flagged) or "none"
         print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
+        print(f"rig check: {check.verdict}", file=stream)
     elif result.camera_check_skipped and not result.skipped:
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)
     print(f"report: {result.files['report']}", file=stream)
