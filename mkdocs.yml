@@ -24,7 +24,10 @@ nav:
   - Tutorial: tutorial.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - Calibration boards: boards.md
+  - Comparing calibrations: calibration_compare.md
   - Refining a calibration: calibration_refine.md
+  - Scene points: scene_points.md
   - QA results and reports: qa-results.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
