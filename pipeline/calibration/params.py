@@ -7,9 +7,8 @@ OpenCV and scipy.
 from dataclasses import dataclass
 from typing import Literal, get_args
 
-import numpy as np
-
-from sportspose.protocols.errors import InputError, check_choice
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.settings import check_settings, setting
 
 # Each setting's choices: a Literal type for the annotations, its tuple (or dict) for the checks.
 WorldFrame = Literal["camera", "floor"]
@@ -40,105 +39,92 @@ DEFAULT_REFINE: CornerRefinement = "edges"
 class CalibrationParams:
     """Every setting of the rig calibration, with its default (the one place defaults live).
 
-    Attributes
-    ----------
-    world : {"camera", "floor"}
-        "camera": world = ``reference_camera``'s frame (default the first).
-        "floor": the board lies on the floor in ``floor_frame``; world Z up.
-    reference_camera : str or None
-        Camera fixed in the bundle adjustment and world for ``world="camera"``.
-    floor_frame : int or None
-        Row of the observations (after ``every``, not the source frame number)
-        where the board lies on the floor; required for ``world="floor"``.
-    intrinsics : {"refine", "fixed"}
-        Refine the intrinsics in the bundle adjustment or keep Zhang's
-        (intrinsics taken from a file are always kept).
-    distortion_model : {"k1k2p1p2k3", "k1k2p1p2", "rational", "fisheye"}
-        Lens model of the intrinsics estimated from the views.
-    loss : {"huber", "soft_l1", "cauchy", "arctan", "linear"}
-        Robust loss of the bundle adjustment.
-    loss_scale_px : float
-        Residual (px) at which the robust loss turns from quadratic.
-    solver : {"schur", "scipy"}
-        See :func:`~sportspose.pipeline.calibration.bundle_adjust.bundle_adjust`.
-    max_iterations : int
-        Levenberg-Marquardt iterations per bundle adjustment.
-    min_views : int
-        Usable views a camera needs for its intrinsics.
-    min_corners : int or None
-        Corners a view needs to count (default the board's: 2 markers of an
-        ArUco board, 6 ChArUco corners, every chessboard corner).
-    views : {"cover", "all"}
-        "cover": the frames that cover each camera's image and board poses, up
-        to ``max_views``; "all": every frame with a usable view.
-    max_views : int
-        Most frames kept by ``views="cover"``.
-    reject_view_factor : float or None
-        After the first adjustment, drop a camera's view whose RMS
-        reprojection error exceeds this many times the median view's (and
-        ``1 px``); None keeps every view.
-    outlier_px : float or None
-        After the adjustments, drop corners with residuals above this and
-        adjust again; None keeps them all (the robust loss down-weights them).
-    sync : {"auto", "check", "none"}
-        Frame offsets between cameras
-        (:func:`~sportspose.pipeline.calibration.sync.estimate_frame_offsets`):
-        "auto" shifts a camera whose corners fit the others' board poses
-        clearly better a few frames on (and says so), "check" only warns,
-        "none" takes frames as simultaneous by index without a look.
-    max_frame_offset : int
-        Offsets up to this many frames either way are tried.
-    every : int
-        Detect the board in every k-th frame of the inputs.
-    corner_refinement : {"edges", "subpix", "contour", "apriltag", "none"}
-        ArUco boards only: how marker corners are refined (ChArUco and
-        chessboard corners are refined by OpenCV).
+    Each field's range, unit, one-line help and full explanation are its
+    :class:`~sportspose.protocols.settings.Setting` (``docs/options.md`` lists
+    them); ``calibrate``'s options are built from them. ``floor_frame`` is a
+    row of the observations (after ``every``), not a source frame number.
     """
 
-    world: WorldFrame = "camera"
-    reference_camera: str | None = None
-    floor_frame: int | None = None
-    intrinsics: IntrinsicsMode = "refine"
-    distortion_model: DistortionModel = "k1k2p1p2k3"
-    loss: Loss = "huber"
-    loss_scale_px: float = 1.0
-    solver: Solver = "schur"
-    max_iterations: int = 100
-    min_views: int = 6
-    min_corners: int | None = None
-    views: ViewMethod = "cover"
-    max_views: int = 200
-    reject_view_factor: float | None = 3.0
-    outlier_px: float | None = None
-    sync: SyncMode = "auto"
-    max_frame_offset: int = 2
-    every: int = 1
-    corner_refinement: CornerRefinement = DEFAULT_REFINE
+    world: WorldFrame = setting(
+        "camera", choices=WORLD_FRAMES, help="world frame: the reference camera's, or the floor (Z up)",
+        doc="'camera': the world is --reference-camera's frame (default: the first INPUT). 'floor': the board "
+            "lies on the floor in --floor-frame; world Z up, floor z = 0.")
+    reference_camera: str | None = setting(
+        None, optional=True, metavar="NAME", help="camera fixed as the world for --world camera (default: the first)",
+        doc="The camera held fixed in the bundle adjustment, and the world frame for --world camera; default "
+            "the first INPUT.")
+    floor_frame: int | None = setting(
+        None, optional=True, integer=True, lo=0, metavar="I",
+        help="--world floor: frame (after --every) with the board on the floor",
+        doc="For --world floor (required there): index of the frame in which the board lies on the floor, "
+            "counted after --every (a row of the observations, not the source frame number).")
+    intrinsics: IntrinsicsMode = setting(
+        "refine", choices=INTRINSICS, flag="--intrinsics-mode",
+        help="refine intrinsics in the adjustment, or keep Zhang's",
+        doc="'refine': the intrinsics estimated from the views are refined in the bundle adjustment; "
+            "'fixed': Zhang's estimate is kept. Intrinsics taken from a file (--intrinsics) are always kept.")
+    distortion_model: DistortionModel = setting(
+        "k1k2p1p2k3", choices=tuple(DISTORTION_MODELS), flag="--distortion",
+        help="lens model of intrinsics estimated from the views",
+        doc="'k1k2p1p2k3': OpenCV's 5 coefficients, with k3 held at 0 for a camera whose lens it folds back "
+            "inside the image when its corners fit as well. 'k1k2p1p2': 4 (k3 = 0). 'rational': OpenCV's 8. "
+            "'fisheye': OpenCV's fisheye model, 4.")
+    loss: Loss = setting("huber", choices=LOSSES, help="robust loss of the bundle adjustment",
+                         doc="The robust loss of the bundle adjustment (scipy's names); 'linear' is plain least "
+                             "squares.")
+    loss_scale_px: float = setting(
+        1.0, lo=0, lo_open=True, hi=1e4, unit="px", flag="--loss-scale", metavar="PX",
+        help="residual at which the robust loss turns from quadratic",
+        doc="The residual, px, at which the robust loss turns from quadratic to its robust branch.")
+    solver: Solver = setting(
+        "schur", choices=SOLVERS, help="bundle adjustment solver: schur (sparse) or scipy",
+        doc="'schur': our Levenberg-Marquardt with the Schur complement over the board poses (sparse, fast on "
+            "many views). 'scipy': scipy.optimize.least_squares, the reference implementation.")
+    max_iterations: int = setting(
+        100, integer=True, lo=1, hi=10_000, metavar="N", help="Levenberg-Marquardt iterations per bundle adjustment",
+        doc="The most Levenberg-Marquardt iterations of each bundle adjustment.")
+    min_views: int = setting(
+        6, integer=True, lo=3, hi=100_000, metavar="N", help="usable board views a camera needs for its intrinsics",
+        doc="Usable board views a camera needs for its intrinsics (Zhang's method needs at least 3).")
+    min_corners: int | None = setting(
+        None, optional=True, integer=True, lo=4, hi=100_000, metavar="N",
+        help="corners a view needs to count (default: the board's)",
+        doc="Corners a view needs to count. Default: the board's: 2 markers of an ArUco board, 6 ChArUco "
+            "corners, every chessboard corner.")
+    views: ViewMethod = setting(
+        "cover", choices=VIEW_METHODS, help="which frames are used: cover (up to --max-views) or all",
+        doc="'cover': keep the frames that cover each camera's image and board poses, up to --max-views. "
+            "'all': every frame with a usable view.")
+    max_views: int = setting(200, integer=True, lo=2, hi=100_000, metavar="N",
+                             help="most frames kept by --views cover",
+                             doc="The most frames --views cover keeps.")
+    reject_view_factor: float | None = setting(
+        3.0, optional=True, lo=1, lo_open=True, hi=1e3, metavar="F",
+        help="drop a view whose RMS error exceeds F times the median view's",
+        doc="After the first adjustment, drop a camera's view whose RMS reprojection error exceeds F times "
+            "the median view's (and 1 px), then adjust again. --no-view-rejection keeps every view.")
+    outlier_px: float | None = setting(
+        None, optional=True, lo=0, lo_open=True, hi=1e4, unit="px", metavar="PX",
+        help="drop corners with a residual above PX and adjust again (default: keep all)",
+        doc="After the adjustments, drop corners whose residual exceeds this and adjust again. Default: keep "
+            "them all (the robust loss down-weights them).")
+    sync: SyncMode = setting(
+        "auto", choices=SYNC_MODES, help="frame offsets between cameras: shift, warn or ignore",
+        doc="'auto': a camera whose corners fit the others' board poses clearly better a frame or two on is "
+            "shifted (and the shift is reported). 'check': only warns. 'none': frames are simultaneous by "
+            "index, unchecked.")
+    max_frame_offset: int = setting(
+        2, integer=True, lo=1, hi=100, unit="frames", metavar="N", help="largest frame offset --sync tries",
+        doc="Offsets up to this many frames either way are tried by --sync auto and check.")
+    every: int = setting(1, integer=True, lo=1, hi=100_000, metavar="K", help="detect the board in every K-th frame",
+                         doc="Detect the board in every K-th frame of each input.")
+    corner_refinement: CornerRefinement = setting(
+        DEFAULT_REFINE, choices=tuple(REFINEMENTS), help="ArUco boards: how marker corners are refined",
+        doc="ArUco boards only: 'edges' fits lines to the marker sides (ours); 'subpix', 'contour' and "
+            "'apriltag' are OpenCV's refinements; 'none' keeps the detected corners. ChArUco and chessboard "
+            "corners are refined by OpenCV.")
 
     def __post_init__(self) -> None:
-        check_choice("world", self.world, WORLD_FRAMES)
-        check_choice("intrinsics", self.intrinsics, INTRINSICS)
-        check_choice("distortion_model", self.distortion_model, DISTORTION_MODELS)
-        check_choice("loss", self.loss, LOSSES)
-        check_choice("solver", self.solver, SOLVERS)
-        check_choice("views", self.views, VIEW_METHODS)
-        check_choice("sync", self.sync, SYNC_MODES)
-        check_choice("corner_refinement", self.corner_refinement, REFINEMENTS)
-        for name, least in (("max_iterations", 1), ("min_views", 3), ("max_views", 2), ("every", 1),
-                            ("max_frame_offset", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-                raise InputError(f"{name} is {value!r} but must be an integer >= {least}")
-        for name in ("min_corners", "floor_frame"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer))
-                                      or value < (4 if name == "min_corners" else 0)):
-                raise InputError(f"{name} is {value!r} but must be an integer >= {4 if name == 'min_corners' else 0}")
-        if not (np.isfinite(self.loss_scale_px) and self.loss_scale_px > 0):
-            raise InputError(f"loss_scale_px is {self.loss_scale_px} but must be a positive number of px")
-        for name in ("reject_view_factor", "outlier_px"):
-            value = getattr(self, name)
-            if value is not None and not (np.isfinite(value) and value > (1.0 if name == "reject_view_factor" else 0)):
-                raise InputError(f"{name} is {value} but must be a number > {1 if name == 'reject_view_factor' else 0}")
+        check_settings(self)
         if self.world == "floor" and self.floor_frame is None:
             raise InputError("world='floor' needs floor_frame: the frame in which the board lies on the floor")

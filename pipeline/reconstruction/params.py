@@ -7,14 +7,12 @@ pipeline.
 import json
 from dataclasses import asdict, dataclass, fields
 
-import numpy as np
-
 from sportspose.pipeline.reconstruction.triangulation import (
     DEFAULT_MAX_CANDIDATES,
     EXHAUSTIVE_MAX_CAMERAS,
     GENERATORS,
 )
-from sportspose.protocols.errors import InputError
+from sportspose.protocols.settings import check_settings, setting
 
 __all__ = ["EXHAUSTIVE_MAX_CAMERAS", "METHODS", "PATH_COSTS", "ReconstructionParams"]
 
@@ -26,138 +24,113 @@ PATH_COSTS = ("robust", "distance", "distance+reprojection")
 class ReconstructionParams:
     """Every setting of the reconstruction, with its default (the one place defaults live).
 
-    Attributes
-    ----------
-    method : {"subsets", "all", "best-subset"}
-        "subsets": the paper's method (all camera subsets + temporal path).
-        "all": weighted DLT on every camera that saw the joint. "best-subset":
-        per point the subset with the lowest reprojection error.
-    candidates : {"auto", "exhaustive", "consensus"}
-        How the candidate points are formed (:mod:`.triangulation`): every
-        camera subset ("exhaustive"), or every camera pair and its RANSAC
-        consensus set ("consensus", N (N - 1) candidates for N cameras).
-        "auto" (default): exhaustive up to 8 cameras (247 subsets), consensus beyond.
-    max_candidates : int
-        The most candidates per joint and frame; a rig whose candidates would
-        exceed it is refused up front (InputError naming the count). Default
-        256: every subset of 8 cameras, or the consensus sets of 16.
-    path_cost : {"robust", "distance", "distance+reprojection"}
-        "robust" (default): Eq. 1 plus a node cost in the units of the data
-        (:mod:`.path_cost`): each active camera costs its squared residual at
-        the candidate point in units of sigma (the trial's detector noise,
-        estimated robustly), capped at tau^2 (tau: the outlier threshold at
-        ``outlier_significance``), scaled to mm by the trial's mm per px; the
-        chosen point is then re-solved over the cameras within tau sigma of
-        it, so a camera is left out only when its residual is an outlier.
-        "distance": the paper's Eq. 1 alone (minimise 3D movement between
-        frames; a path that only minimises movement lags fast joints).
-        "distance+reprojection": the former hand-set constants, each candidate
-        costing ``reprojection_weight`` mm per px of its mean reprojection
-        error and ``missing_view_cost`` mm per kept camera it leaves out.
-    path_beam : int
-        The temporal path keeps, per frame and joint, only this many candidates
-        of least node cost (a beam search, :mod:`.temporal_path`); 0: every
-        candidate (the exact shortest path). Default 32: of the 120 subsets of
-        7 cameras, the path's work per frame falls ~14x; on ten synthetic
-        trials the mean 3D error moves by +0.003 mm on average and +0.028 mm
-        at most (``benchmarks/bench_reconstruct.py --beams``). With no node
-        cost (``path_cost="distance"``) there is nothing to rank by, and every
-        candidate is kept.
-    confidence_threshold : float
-        Detector confidence below which a camera may be dropped before the
-        subsets are formed (the paper's Fig. 2 rule uses 0.5), in [0, 1].
-        Default 0: no camera is dropped for its confidence, the ``robust``
-        path cost leaves out the ones whose residual is an outlier.
-    max_dropped_cameras : int
-        At most this many cameras dropped per frame and joint (paper: 2).
-    min_cameras : int
-        Fewest cameras in a subset (and fewest kept after dropping).
-    cutoff_hz : float
-        Butterworth cutoff, Hz (paper: 6 Hz at 90 Hz).
-    filter_order : int
-        Overall order of the zero-lag filter (a 2nd-order design run forward and backward = 4).
-    smooth : bool
-        Apply the Butterworth filter.
-    refine : bool
-        Refine each chosen point non-linearly over its subset's cameras.
-    refine_iterations : int
-        Levenberg-Marquardt iterations of the refinement.
-    max_gap_frames : int
-        Interior gaps (frames without a point) of at most this many frames are
-        interpolated and smoothed over; longer gaps stay NaN.
-    outlier_significance : float
-        ``robust``: the probability, under 2D Gaussian detector noise, that an
-        inlier's residual exceeds the threshold beyond which leaving its
-        camera out pays (0.001: 3.72 sigma).
-    noise_px : float or None
-        ``robust``: the detector noise, px per axis; None estimates it from
-        the trial (the median absolute residual of its all-camera DLT).
-    reprojection_weight : float
-        mm of path cost per px of mean reprojection error (``distance+reprojection`` only).
-    missing_view_cost : float
-        mm of path cost per kept camera left out of a subset (``distance+reprojection`` only).
-    chunk_frames : int
-        Frames whose candidates are held at once (a memory bound, not a result
-        setting): the trial streams through the candidates and the path in
-        blocks of this many frames, fewer where a block of them would not fit
-        the working-set budget of :mod:`.reconstruct`.
+    Each field's range, unit, one-line help and full explanation are its
+    :class:`~sportspose.protocols.settings.Setting` (``docs/options.md`` lists
+    them); ``reconstruct``'s and ``batch``'s options are built from them.
+    Defaults: the paper's method with the robust node cost, refined and
+    filtered at 6 Hz.
     """
 
-    method: str = "subsets"
-    candidates: str = "auto"
-    max_candidates: int = DEFAULT_MAX_CANDIDATES
-    path_cost: str = "robust"
-    path_beam: int = 32
-    confidence_threshold: float = 0.0
-    max_dropped_cameras: int = 2
-    min_cameras: int = 2
-    cutoff_hz: float = 6.0
-    filter_order: int = 4
-    smooth: bool = True
-    refine: bool = True
-    refine_iterations: int = 3
-    max_gap_frames: int = 10
-    outlier_significance: float = 0.001
-    noise_px: float | None = None
-    reprojection_weight: float = 2.0
-    missing_view_cost: float = 5.0
-    chunk_frames: int = 256
+    method: str = setting(
+        "subsets", choices=METHODS, help="how each joint is triangulated (subsets: the paper's)",
+        doc="'subsets': the paper's method, every camera subset triangulated and one chosen per frame by a "
+            "temporal shortest path. 'all': weighted DLT of every camera that saw the joint. 'best-subset': "
+            "per point the subset of least reprojection error, no temporal path.")
+    candidates: str = setting(
+        "auto", choices=GENERATORS, help="how the candidate points are formed",
+        doc="'exhaustive': every camera subset of at least --min-cameras (120 for 7 cameras, about 2^N for N). "
+            "'consensus': every camera pair and its RANSAC consensus set, N (N - 1) candidates (240 for 16 "
+            f"cameras). 'auto': exhaustive up to {EXHAUSTIVE_MAX_CAMERAS} cameras (247 subsets), consensus "
+            "beyond.")
+    max_candidates: int = setting(
+        DEFAULT_MAX_CANDIDATES, integer=True, lo=1, hi=10**6, metavar="N",
+        help="most candidates per joint and frame; more is refused",
+        doc="The path's work and memory grow with the candidates per joint and frame; a rig whose candidates "
+            "would exceed this is refused before any work, with a message naming the count. The default, 256, "
+            "holds every subset of 8 cameras (247) or the consensus sets of 16 (240).")
+    path_cost: str = setting(
+        "robust", choices=PATH_COSTS, help="node cost of the temporal path",
+        doc="'robust': the paper's path cost (3D movement between frames, mm) plus a node cost in the units of "
+            "the data: each camera costs its squared residual at the candidate point in units of the trial's "
+            "detector noise sigma (estimated robustly), capped at tau^2 (tau: the outlier threshold at "
+            "--outlier-significance), scaled to mm by the trial's mm per px; the chosen point is then re-solved "
+            "over the cameras within tau sigma of it, so a camera is left out only when its residual is an "
+            "outlier. 'distance': the paper's movement cost alone (a path that only minimises movement lags "
+            "fast joints). 'distance+reprojection': the former hand-set constants, each candidate costing "
+            "--reprojection-weight mm per px of its mean reprojection error and --missing-view-cost mm per "
+            "kept camera it leaves out.")
+    path_beam: int = setting(
+        32, integer=True, lo=0, hi=10**6, metavar="K",
+        help="candidates the path keeps per frame and joint; 0: all",
+        doc="A beam search: the temporal path keeps, per frame and joint, only the K candidates of least node "
+            "cost, so its work falls from S^2 to K^2 per frame (for the 120 subsets of 7 cameras, about 14x). "
+            "On ten synthetic trials the mean 3D error moves by +0.003 mm on average and +0.028 mm at most "
+            "(benchmarks/bench_reconstruct.py --beams). 0: every candidate, the exact shortest path. With no "
+            "node cost (--path-cost distance) there is nothing to rank by, and every candidate is kept.")
+    confidence_threshold: float = setting(
+        0.0, lo=0, hi=1, metavar="C", help="confidence below which a camera may be dropped; 0: none",
+        doc="Detector confidence below which a camera may be dropped before the subsets are formed (the "
+            "paper's rule uses 0.5, dropping up to --max-dropped-cameras of the least confident). Default 0: "
+            "no camera is dropped for its confidence; the robust path cost leaves out the ones whose residual "
+            "is an outlier.")
+    max_dropped_cameras: int = setting(
+        2, integer=True, lo=0, hi=1000, metavar="N", help="most cameras dropped per frame and joint",
+        doc="At most this many cameras are dropped per frame and joint for a confidence below "
+            "--confidence-threshold (the paper: 2).")
+    min_cameras: int = setting(
+        2, integer=True, lo=2, hi=1000, metavar="N", help="fewest cameras in a subset",
+        doc="Fewest cameras in a triangulated subset, and fewest kept after dropping; triangulation needs 2.")
+    cutoff_hz: float = setting(
+        6.0, lo=0, lo_open=True, unit="Hz", metavar="HZ", help="Butterworth low-pass cutoff",
+        doc="Cutoff of the zero-lag Butterworth low-pass filter (the paper: 6 Hz at 90 Hz). It must lie below "
+            "the trial's Nyquist frequency (half its fps); a trial where it does not is refused.")
+    filter_order: int = setting(
+        4, integer=True, even=True, lo=2, hi=20, metavar="N", help="overall order of the zero-lag filter (even)",
+        doc="Overall order of the zero-lag filter: a design of half this order run forward and backward, so 4 "
+            "(the biomechanics convention) is a 2nd-order design run twice.")
+    smooth: bool = setting(True, negate="--no-smooth", help="skip the Butterworth filter",
+                           doc="Leave the chosen (and refined) points unfiltered.")
+    refine: bool = setting(True, negate="--no-refine", help="skip the non-linear refinement of the chosen points",
+                           doc="Keep each chosen point as triangulated, without the Levenberg-Marquardt "
+                               "refinement over its subset's cameras.")
+    refine_iterations: int = setting(
+        3, integer=True, lo=0, hi=1000, metavar="N", help="Levenberg-Marquardt iterations of the refinement",
+        doc="Iterations of the non-linear refinement of each chosen point over its subset's cameras.")
+    max_gap_frames: int = setting(
+        10, integer=True, lo=0, hi=10**7, unit="frames", metavar="N",
+        help="longest gap interpolated; longer ones stay NaN",
+        doc="Interior gaps (frames without a point) of at most this many frames are interpolated and smoothed "
+            "over; longer gaps, and the frames before the first and after the last point, stay NaN.")
+    outlier_significance: float = setting(
+        0.001, lo=0, lo_open=True, hi=0.5, metavar="ALPHA",
+        help="robust: chance that a right detection counts as an outlier",
+        doc="Robust path cost: the probability, under 2D Gaussian detector noise, that a right detection's "
+            "residual exceeds the outlier threshold tau = sqrt(-2 ln ALPHA) sigma beyond which leaving its "
+            "camera out pays. Default 0.001: 3.72 sigma. At most 0.5 (tau = 1.18 sigma, the median residual "
+            "of a right detection): beyond that most right detections would count as outliers.")
+    noise_px: float | None = setting(
+        None, optional=True, lo=0, lo_open=True, hi=1e4, unit="px", metavar="PX",
+        help="robust: detector noise per axis; default: estimated per trial",
+        doc="Robust path cost: the detector noise, px per axis. Default: estimated from each trial (the median "
+            "absolute residual of its all-camera DLT).")
+    reprojection_weight: float = setting(
+        2.0, lo=0, hi=1e6, unit="mm/px", metavar="MM_PER_PX",
+        help="cost per px of reprojection (distance+reprojection)",
+        doc="Path cost --path-cost distance+reprojection only: mm of cost per px of a candidate's mean "
+            "reprojection error.")
+    missing_view_cost: float = setting(
+        5.0, lo=0, hi=1e9, unit="mm", metavar="MM",
+        help="cost per camera left out (distance+reprojection)",
+        doc="Path cost --path-cost distance+reprojection only: mm of cost per kept camera a candidate's subset "
+            "leaves out.")
+    chunk_frames: int = setting(
+        256, integer=True, lo=1, hi=10**6, unit="frames", metavar="N",
+        help="frames held at once (memory, not results)",
+        doc="A memory bound, not a result setting: the trial streams through the candidates and the path in "
+            "blocks of this many frames, fewer where a block would exceed the working-set budget.")
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise InputError(f"method is {self.method!r} but expected one of {', '.join(METHODS)}")
-        if self.candidates not in GENERATORS:
-            raise InputError(f"candidates is {self.candidates!r} but expected one of {', '.join(GENERATORS)}")
-        if isinstance(self.max_candidates, bool) or not isinstance(self.max_candidates, (int, np.integer)) \
-                or self.max_candidates < 1:
-            raise InputError(f"max_candidates is {self.max_candidates} but must be a whole number >= 1 "
-                             "(candidates per joint and frame)")
-        if self.path_cost not in PATH_COSTS:
-            raise InputError(f"path_cost is {self.path_cost!r} but expected one of {', '.join(PATH_COSTS)}")
-        if isinstance(self.path_beam, bool) or not isinstance(self.path_beam, (int, np.integer)) \
-                or self.path_beam < 0:
-            raise InputError(f"path_beam is {self.path_beam} but must be a whole number >= 0 "
-                             "(candidates kept per joint and frame; 0: all)")
-        if not 0.0 <= self.confidence_threshold <= 1.0:
-            raise InputError(f"confidence_threshold is {self.confidence_threshold} but must lie in [0, 1]")
-        for name in ("max_dropped_cameras", "max_gap_frames", "refine_iterations"):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"{name} is {getattr(self, name)} but must be >= 0")
-        if self.min_cameras < 2:
-            raise InputError(f"min_cameras is {self.min_cameras} but triangulation needs at least 2")
-        if not 0 < self.cutoff_hz < float("inf"):
-            raise InputError(f"cutoff_hz is {self.cutoff_hz} but must be a positive number of Hz")
-        if self.filter_order < 2 or self.filter_order % 2:
-            raise InputError(f"filter_order is {self.filter_order} but must be even and >= 2 "
-                             "(the overall order of the forward-backward filter)")
-        if not 0.0 < self.outlier_significance < 1.0:
-            raise InputError(f"outlier_significance is {self.outlier_significance} but must lie in (0, 1)")
-        if self.noise_px is not None and not (np.isfinite(self.noise_px) and self.noise_px > 0):
-            raise InputError(f"noise_px is {self.noise_px} but must be a positive number of px (or None: estimated)")
-        if not (0 <= self.reprojection_weight < float("inf") and 0 <= self.missing_view_cost < float("inf")):
-            raise InputError("reprojection_weight and missing_view_cost must be finite and >= 0")
-        if self.chunk_frames < 1:
-            raise InputError(f"chunk_frames is {self.chunk_frames} but must be >= 1")
+        check_settings(self)
 
     def to_json(self) -> str:
         """The parameters as a JSON object string (stored in poses3d.npz as ``params``)."""

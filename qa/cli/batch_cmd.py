@@ -4,7 +4,8 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
-from sportspose.qa.cli.options import number
+from sportspose.pipeline.reconstruction.params import ReconstructionParams
+from sportspose.qa.cli.options import add_settings, explain, number, settings_from_args
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -26,12 +27,14 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
                     "DIR/batch_errors.csv and the others go on; the exit status is then 1.")
     p.add_argument("dataset", metavar="DATASET", help="folder of session folders, or a dataset.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside every session)")
-    p.add_argument("--steps", default=None, metavar="LIST",
-                   help=f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
+    explain(p.add_argument("--steps", default=None, metavar="LIST",
+                   help="comma-separated steps to run (default: all)"),
+            f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
     p.add_argument("--workers", type=number(lo=1, hi=4096, integer=True), default=None, metavar="N",
                    help=f"worker processes of the local Dask cluster (default: one per CPU, here {os.cpu_count()})")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
+    explain(p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786) instead of a local one"),
+            "a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
                         "must see DATASET and DIR at the same paths and have sportspose installed")
     p.add_argument("--force", action="store_true", help="redo every task, whatever the manifest says")
     p.add_argument("--model", metavar="PATH", help="detect: ONNX COCO-17 top-down model (default: BlazePose)")
@@ -42,6 +45,7 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     p.add_argument("--keep-prefix", action="store_true", help="qa: keep subject prefixes of C3D labels")
     p.add_argument("--no-ablation", action="store_true", help="check-cameras: skip the camera ablation")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_settings(p.add_argument_group("reconstruct options (as 'sportspose reconstruct')"), ReconstructionParams)
     p.set_defaults(func=run)
     return p
 
@@ -58,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     steps = parse_steps(args.steps, available_steps()) if args.steps is not None else available_steps()
     options = BatchOptions(model=args.model, max_frames=args.max_frames,
+                           reconstruction=settings_from_args(ReconstructionParams, args),
                            qa=qa_options(resample_markers=args.resample, strip_prefix=not args.keep_prefix),
                            check_cameras={"ablation": not args.no_ablation})
     result = run_batch(args.dataset, args.out, steps=steps, workers=args.workers, scheduler=args.scheduler,

@@ -5,7 +5,7 @@ from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
-from sportspose.qa.cli.options import number
+from sportspose.qa.cli.options import explain, number
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -20,21 +20,23 @@ def add_parser(subparsers: "Subparsers") -> None:
         "convert", help="convert a calibration into calibration.toml",
         description="Read IN (Qualisys QTM .qca.txt, SportsPose calib.pkl, OpenCV YAML/XML, caliscope "
                     "camera_array.toml or calibration.toml) and write OUT as calibration.toml (translations in "
-                    "metres). Conventions are in sportspose.pipeline.camera.qualisys (QTM, Pose2Sim's convention) "
-                    "and sportspose.pipeline.camera.importers (the others).")
+                    "metres). QTM files are read in Pose2Sim's convention (see --distortion-divisor).")
     c.add_argument("input", type=Path, metavar="IN", help="calibration file to read")
     c.add_argument("output", type=Path, metavar="OUT", help="calibration.toml to write")
     c.add_argument("--from", dest="format", choices=("auto", "toml", "caliscope", "qca", "pkl", "yaml"), default="auto",
                    help="input format (default: from the file name)")
-    c.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
-                   help="translation unit of calib.pkl / YAML (default auto: metres when every |T| < 100)")
+    explain(c.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
+                   help="translation unit of calib.pkl / YAML (default: from the values)"),
+            "translation unit of calib.pkl / YAML (default auto: metres when every |T| < 100)")
     c.add_argument("--subpixel", type=number(lo=0, lo_open=True, hi=1e6), default=64.0,
                    help="QTM sub-pixel units per pixel (default 64)")
-    c.add_argument("--distortion-divisor", type=number(lo=0, lo_open=True, hi=1e6), default=1.0, metavar="D",
-                   help="QTM: divide the distortion coefficients by D (default 1: as written; 64 reproduces "
+    explain(c.add_argument("--distortion-divisor", type=number(lo=0, lo_open=True, hi=1e6), default=1.0, metavar="D",
+                   help="QTM: divide the distortion coefficients by D"),
+            "QTM: divide the distortion coefficients by D (default 1: as written; 64 reproduces "
                         "Pose2Sim's conversion)")
-    c.add_argument("--view-rotation", choices=("apply", "ignore"), default="apply",
-                   help="QTM viewrotation / calib.pkl numtimesrot90clockwise: cameras of the upright (turned) "
+    explain(c.add_argument("--view-rotation", choices=("apply", "ignore"), default="apply",
+                   help="cameras of the upright video (apply) or the recorded frames"),
+            "QTM viewrotation / calib.pkl numtimesrot90clockwise: cameras of the upright (turned) "
                         "video (apply, default) or of the recorded frames (ignore)")
     c.add_argument("--image-size", type=number(lo=1, hi=100_000, unit="px"), nargs=2, default=(1920.0, 1200.0),
                    metavar=("W", "H"),

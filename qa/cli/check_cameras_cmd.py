@@ -3,7 +3,8 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from sportspose.qa.cli.options import number
+from sportspose.qa.cli.options import add_settings
+from sportspose.qa.validation.thresholds import RigCheckSettings
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -23,8 +24,7 @@ def add_parser(subparsers: "Subparsers") -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--trial", action="append", metavar="NAME",
                    help="check only this trial (repeatable; default: every trial with keypoints2d)")
-    p.add_argument("--min-confidence", type=number(lo=0, hi=1), default=0.5, metavar="C",
-                   help="detections of the held-out camera scored: confidence at least C, 0..1 (default 0.5)")
+    add_settings(p, RigCheckSettings)
     p.add_argument("--no-ablation", action="store_true", help="skip the camera ablation")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)

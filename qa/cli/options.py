@@ -1,56 +1,116 @@
-"""Option types for the command line: numbers checked as argparse parses them.
+"""Option types and option groups for the command line, built from the settings' metadata.
 
-``type=number(lo=0, lo_open=True, unit="px")`` refuses NaN, infinities,
-out-of-range values and non-numbers with one line that names the option and
-the range (argparse adds the option's name). Every numeric option of every
-subcommand uses one of these, so a bad value never reaches the maths.
+A params dataclass describes each tunable value once, in its fields'
+:class:`~sportspose.protocols.settings.Setting` (range, unit, one-line help,
+full explanation); :func:`add_settings` turns those fields into argparse
+options and :func:`settings_from_args` back into the dataclass, so a command
+checks a value with the same rule as the dataclass does. The few numeric
+options that are no dataclass field use :func:`number`, the same check.
+A bad value is refused by argparse as one line naming the option and the range.
 """
 import argparse
-import math
+import dataclasses
 import sys
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Literal, NoReturn, TypeAlias, overload
+import weakref
+from collections.abc import Collection, Mapping
+from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias, TypeVar
+
+from sportspose.protocols.errors import InputError
+from sportspose.protocols.settings import Setting, settings_of
 
 if TYPE_CHECKING:
     # What ``add_subparsers()`` returns; a generic only in typeshed, so named for annotations only.
     Subparsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
+_P = TypeVar("_P")
 
-@overload
-def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-           integer: Literal[True], unit: str = "") -> Callable[[str], int]: ...
+#: The full explanation of an option that is no dataclass field (``docs/options.md``), by argparse action.
+EXPLANATIONS: "weakref.WeakKeyDictionary[argparse.Action, str]" = weakref.WeakKeyDictionary()
+#: The :class:`Setting` each option of :func:`add_settings` was built from, by argparse action.
+SETTING_OF: "weakref.WeakKeyDictionary[argparse.Action, Setting]" = weakref.WeakKeyDictionary()
 
 
-@overload
-def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
-           integer: Literal[False] = False, unit: str = "") -> Callable[[str], float]: ...
+class SettingType:
+    """An argparse ``type``: the text as an int or a float, checked by a :class:`Setting`."""
+
+    def __init__(self, meta: Setting) -> None:
+        self.setting = meta
+        self.__name__ = "integer" if meta.integer else "number"     # argparse names the type in some messages
+
+    def __call__(self, text: str) -> int | float:
+        kind = "an integer" if self.setting.integer else "a number"
+        try:
+            value: float = int(text) if self.setting.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        try:
+            return self.setting.check("value", value)    # type: ignore[no-any-return]
+        except InputError:
+            unit = f" {self.setting.unit}" if self.setting.unit else ""
+            raise argparse.ArgumentTypeError(f"{text} is out of range; expected {self.setting.range_text()}{unit}") \
+                from None
 
 
 def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = False, integer: bool = False,
-           unit: str = "") -> Callable[[str], float]:
+           unit: str = "") -> SettingType:
     """An argparse ``type``: a finite float (or an int) in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
-    kind = "an integer" if integer else "a number"
-    fmt: Callable[[float], str] = (lambda v: str(int(v))) if integer else (lambda v: f"{v:g}")  # noqa: E731
-    bounds: list[str] = []
-    if lo is not None:
-        bounds.append(f"> {fmt(lo)}" if lo_open else f">= {fmt(lo)}")
-    if hi is not None:
-        bounds.append(f"<= {fmt(hi)}")
-    want = kind + (f" {' and '.join(bounds)}" if bounds else "") + (f" {unit}" if unit else "")
+    return SettingType(Setting(help="", lo=lo, hi=hi, lo_open=lo_open, integer=integer, unit=unit, number=True))
 
-    def parse(text: str) -> float:
-        try:
-            value: float = int(text) if integer else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
-        if not integer and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-        if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
-            raise argparse.ArgumentTypeError(f"{text} is out of range; expected {want}")
-        return value
 
-    parse.__name__ = "integer" if integer else "number"   # argparse names the type in some messages
-    return parse
+def explain(action: argparse.Action, text: str) -> argparse.Action:
+    """Record the full explanation of an option that is no dataclass field (for ``docs/options.md``)."""
+    EXPLANATIONS[action] = text
+    return action
+
+
+def flag_of(name: str, meta: Setting) -> str:
+    """The option of a setting: its ``flag``, its ``negate`` flag, or ``--`` + the field name with dashes."""
+    return meta.negate or meta.flag or "--" + name.replace("_", "-")
+
+
+def default_text(value: Any, meta: Setting) -> str:
+    """A default as ``--help`` and the docs show it: ``"6 Hz"``, ``"0.001"``, ``"robust"``."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return f"{value}{' ' + meta.unit if meta.unit else ''}"
+
+
+def add_settings(parser: "argparse._ActionsContainer", cls: type, *, skip: Collection[str] = (),
+                 defaults: Mapping[str, Any] | None = None) -> dict[str, argparse.Action]:
+    """One option per field of dataclass ``cls`` that has a :class:`Setting` (and ``cli``); the actions by field.
+
+    The option's destination is the field name; its default the field's (or
+    ``defaults[name]``), its check the setting's, its help the setting's one line.
+    """
+    actions: dict[str, argparse.Action] = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name, meta in settings_of(cls).items():
+        if not meta.cli or name in skip:
+            continue
+        default = (defaults or {}).get(name, fields[name].default)
+        if meta.negate is not None:
+            actions[name] = parser.add_argument(meta.negate, dest=name, action="store_false", default=default,
+                                                help=meta.help)
+            SETTING_OF[actions[name]] = meta
+            continue
+        kw: dict[str, Any] = {"dest": name, "default": default, "metavar": meta.metavar}
+        if meta.choices is not None:
+            kw["choices"] = meta.choices
+            kw.pop("metavar")
+        elif meta.numeric:
+            kw["type"] = SettingType(meta)
+        shown = "" if default is None else f" (default {default_text(default, meta)})"
+        actions[name] = parser.add_argument(flag_of(name, meta), help=meta.help + shown, **kw)
+        SETTING_OF[actions[name]] = meta
+    return actions
+
+
+def settings_from_args(cls: type[_P], args: argparse.Namespace, **overrides: Any) -> _P:
+    """``cls`` from the options :func:`add_settings` added (InputError on a bad combination)."""
+    values = {name: getattr(args, name) for name, meta in settings_of(cls).items()
+              if meta.cli and hasattr(args, name)}
+    values.update(overrides)
+    return cls(**values)
 
 
 class UsageError(SystemExit):

@@ -2,23 +2,19 @@
 import sys
 import warnings
 
-from sportspose.protocols.errors import InputError
-from sportspose.qa.cli.options import number
-
-_MM = number(lo=0, unit="mm")
+from sportspose.qa.cli.options import add_settings, explain, number, settings_from_args
 
 
 def add_parser(subparsers):
     from sportspose.qa.validation.thresholds import Thresholds
 
-    d = Thresholds()
     p = subparsers.add_parser(
         "qa", help="validate markerless 3D joints against a marker-based system (Table 2, report.html)",
         description="Section 5 of the SportsPose paper for one session: read the C3D markers of every "
                     "calibration and evaluation trial (mm, gaps as NaN), synchronise them with the "
                     "markerless joints (marker_frame_offset, same rate), fit the joint-protocol weights "
-                    "w of Eq. (5) over all calibration trials, map the evaluation markers to reference "
-                    "joints (Eq. 6) and score them (Eq. 7: mean error, hip-aligned MPJPE, PA-MPJPE). "
+                    "(three markers to each joint) over all calibration trials, map the evaluation markers to "
+                    "reference joints and score them (mean error, hip-aligned MPJPE, PA-MPJPE). "
                     "Trials without poses3d are reconstructed from keypoints2d first (into DIR/poses3d). "
                     "Writes per_activity.csv, per_joint.csv, protocol_fit.csv and report.html into DIR "
                     "and prints the Table-2 layout; where trials have keypoints2d, also the rig check and camera "
@@ -28,11 +24,13 @@ def add_parser(subparsers):
                     "The session folder is never modified; DIR may not be or hold its files.")
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--trial", action="append", metavar="NAME",
-                   help="score only this evaluation trial (repeatable; default: all). "
+    explain(p.add_argument("--trial", action="append", metavar="NAME",
+                   help="score only this evaluation trial (repeatable; default: all)"),
+            "score only this evaluation trial (repeatable; default: all). "
                         "Calibration trials are always all used for the fit")
-    p.add_argument("--resample", action="store_true",
-                   help="resample markers to the session fps (linear) when the C3D rate differs; "
+    explain(p.add_argument("--resample", action="store_true",
+                   help="resample markers to the session fps when the C3D rate differs"),
+            "resample markers to the session fps (linear) when the C3D rate differs; "
                         "default: a rate mismatch is an error")
     p.add_argument("--keep-prefix", action="store_true",
                    help="keep subject prefixes of C3D labels ('Derrick:LASI'); default: strip them")
@@ -40,35 +38,23 @@ def add_parser(subparsers):
                    help="where reconstructions of trials without poses3d go (default: OUT/poses3d)")
     p.add_argument("--max-lag", type=number(lo=1, hi=100_000, integer=True), default=10, metavar="FRAMES",
                    help="search range of the sync cross-correlation check, frames (default: 10)")
-    p.add_argument("--max-mean-error-mm", type=_MM, default=d.max_mean_error_mm, metavar="MM",
-                   help=f"pass/fail: largest Total mean error, mm (default: {d.max_mean_error_mm:g})")
-    p.add_argument("--max-mpjpe-mm", type=_MM, default=d.max_mpjpe_mm, metavar="MM",
-                   help=f"pass/fail: largest Total MPJPE, mm (default: {d.max_mpjpe_mm:g})")
-    p.add_argument("--max-pa-mpjpe-mm", type=_MM, default=d.max_pa_mpjpe_mm, metavar="MM",
-                   help=f"pass/fail: largest Total PA-MPJPE, mm (default: {d.max_pa_mpjpe_mm:g})")
-    p.add_argument("--max-fit-rms-mm", type=_MM, default=d.max_fit_rms_mm, metavar="MM",
-                   help=f"pass/fail: largest joint-protocol fit RMS, mm (default: {d.max_fit_rms_mm:g})")
-    p.add_argument("--max-sync-lag", type=number(lo=0, hi=100_000, integer=True), default=d.max_sync_lag_frames, metavar="FRAMES",
-                   help=f"pass/fail and warning: largest |lag| of the sync check, frames "
-                        f"(default: {d.max_sync_lag_frames})")
-    p.add_argument("--no-camera-check", action="store_true",
-                   help="skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
+    add_settings(p, Thresholds)
+    explain(p.add_argument("--no-camera-check", action="store_true",
+                   help="skip the rig check and camera ablation"),
+            "skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
                         "camera_check.csv, camera_check_joints.csv, camera_ablation.csv/.png and a report section)")
-    p.add_argument("--fail-exit-code", action="store_true",
-                   help="exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
+    explain(p.add_argument("--fail-exit-code", action="store_true",
+                   help="exit 1 when the verdict is FAIL or INCOMPLETE"),
+            "exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
     p.set_defaults(func=run)
     return p
 
 
 def thresholds_from_args(args):
+    """Thresholds from parsed options."""
     from sportspose.qa.validation.thresholds import Thresholds
 
-    try:
-        return Thresholds(max_mean_error_mm=args.max_mean_error_mm, max_mpjpe_mm=args.max_mpjpe_mm,
-                          max_pa_mpjpe_mm=args.max_pa_mpjpe_mm, max_fit_rms_mm=args.max_fit_rms_mm,
-                          max_sync_lag_frames=args.max_sync_lag)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
+    return settings_from_args(Thresholds, args)
 
 
 def print_result(result, *, stream=None):

@@ -5,7 +5,7 @@ import warnings
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.protocols.session import MAX_FPS
-from sportspose.qa.cli.options import number
+from sportspose.qa.cli.options import explain, number
 from sportspose.qa.stats.options import (
     DEFAULT_CUTOFF_HZ,
     DEFAULT_MAX_SIZE_RATIO,
@@ -28,30 +28,37 @@ def add_parser(subparsers):
                     "acceleration_cdf.png and local_movement.png into DIR.")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="dataset files or folders")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--name", action="append", metavar="NAME",
-                   help="dataset name in the tables, one per INPUT in order (default: file or folder name "
+    explain(p.add_argument("--name", action="append", metavar="NAME",
+                   help="dataset name, one per INPUT in order (default: the file name)"),
+            "dataset name in the tables, one per INPUT in order (default: file or folder name "
                         "without extension)")
-    p.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), metavar="HZ",
-                   help="frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
+    explain(p.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), metavar="HZ",
+                   help="frame rate of inputs that carry none"),
+            "frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
                         "no default")
     p.add_argument("--unit", choices=tuple(UNITS), default=None,
                    help="length unit of CSV and .npy inputs (default: mm for CSV, m for .npy)")
-    p.add_argument("--layout", choices=LAYOUTS, default="auto",
-                   help="joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
+    explain(p.add_argument("--layout", choices=LAYOUTS, default="auto",
+                   help="joint layout of .npy inputs (default: from the joint count)"),
+            "joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
     p.add_argument("--n-poses", type=number(lo=1, hi=10**8, integer=True), default=DEFAULT_N_POSES, metavar="N",
                    help=f"poses per dataset drawn for local movement (default {DEFAULT_N_POSES})")
     p.add_argument("--seed", type=number(lo=0, hi=2**63 - 1, integer=True), default=0, metavar="N", help="seed of the pose draw (default 0)")
-    p.add_argument("--no-subsample", action="store_true",
-                   help="use every pose for local movement; refused when datasets differ in size by more "
+    explain(p.add_argument("--no-subsample", action="store_true",
+                   help="use every pose for local movement"),
+            "use every pose for local movement; refused when datasets differ in size by more "
                         f"than {DEFAULT_MAX_SIZE_RATIO:g}x")
-    p.add_argument("--n-sides", type=number(lo=2, hi=10_000, integer=True), default=DEFAULT_N_SIDES, metavar="N",
-                   help=f"number of voxel sides, log-spaced from 1 to 1/1000 of the limb length "
+    explain(p.add_argument("--n-sides", type=number(lo=2, hi=10_000, integer=True), default=DEFAULT_N_SIDES, metavar="N",
+                   help="number of voxel sides for local movement"),
+            f"number of voxel sides, log-spaced from 1 to 1/1000 of the limb length "
                         f"(default {DEFAULT_N_SIDES})")
-    p.add_argument("--cutoff", type=number(lo=0, unit="Hz"), default=DEFAULT_CUTOFF_HZ, metavar="HZ",
-                   help=f"Butterworth cutoff in Hz before differentiation, 4th order zero-lag "
+    explain(p.add_argument("--cutoff", type=number(lo=0, unit="Hz"), default=DEFAULT_CUTOFF_HZ, metavar="HZ",
+                   help="Butterworth cutoff before differentiation; 0: none"),
+            f"Butterworth cutoff in Hz before differentiation, 4th order zero-lag "
                         f"(default {DEFAULT_CUTOFF_HZ:g}, as the pipeline); 0 disables smoothing")
-    p.add_argument("--per-sequence", action="store_true",
-                   help="also plot the local movement of every sequence of each dataset on its own "
+    explain(p.add_argument("--per-sequence", action="store_true",
+                   help="also plot each sequence's local movement on its own"),
+            "also plot the local movement of every sequence of each dataset on its own "
                         "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
     p.set_defaults(func=run)
 

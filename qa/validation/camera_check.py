@@ -40,6 +40,7 @@ from sportspose.pipeline.reconstruction.path_cost import outlier_threshold
 from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams, reconstruct_trial
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_NAMES
+from sportspose.qa.validation.thresholds import MIN_CONFIDENCE
 
 if TYPE_CHECKING:
     from sportspose.pipeline.camera.group import CameraGroup
@@ -49,7 +50,6 @@ Flag: TypeAlias = Literal["ok", "outlier"]
 CheckedTrial: TypeAlias = "tuple[str, _F, CameraGroup]"
 """A trial to check: name, keypoints (n_frames, n_cams, 17, 3) and its calibration."""
 
-MIN_CONFIDENCE = 0.5
 MIN_CAMERAS = 3
 OFFSET_RATIO = 2.0
 SIGNIFICANCE = 0.001
