@@ -290,6 +290,33 @@ def test_a_running_cluster_gets_the_same_graph(dataset, batch_out, client, tmp_p
     assert _files(mine / "sessions") == {k: v for k, v in _files(out / "sessions").items() if "/poses3d/" in k}
 
 
+def test_batch_takes_the_reconstruct_options_and_reruns_when_they_change(dataset, client, tmp_path, capsys):
+    from sportspose.pipeline.io.arrays import load_poses3d
+    from sportspose.pipeline.reconstruction.reconstruct import ReconstructionParams
+
+    mine, alone = tmp_path / "out", tmp_path / "alone"
+    options = ["--cutoff-hz", "5", "--path-beam", "8", "--no-refine"]
+    argv = ["batch", str(dataset), "--out", str(mine), "--steps", "reconstruct", "--scheduler",
+            client.scheduler.address, "--no-progress"]
+    assert main([*argv, *options]) == 0
+    want = ReconstructionParams(cutoff_hz=5.0, path_beam=8, refine=False)
+    written = sorted((mine / "sessions" / "S01").rglob("poses3d.npz"))
+    assert len(written) > len(ACTS)             # the calibration trials too
+    assert all(ReconstructionParams.from_json(str(load_poses3d(p).extras["params"])) == want for p in written)
+    # the same bytes as the reconstruct command with the same options
+    assert main(["reconstruct", str(dataset / "S01"), "--out", str(alone), "--no-progress", *options]) == 0
+    assert {p.parent.name: p.read_bytes() for p in written} == \
+        {p.parent.name: p.read_bytes() for p in sorted(alone.rglob("poses3d.npz"))}
+    # the manifest's parameters hold them: the same options skip, a changed one reruns every reconstruction
+    assert main([*argv, *options]) == 0
+    assert {r["action"] for r in _manifest(mine).values()} == {"skipped"}
+    assert main([*argv, "--cutoff-hz", "5", "--path-beam", "8"]) == 0
+    tasks = _manifest(mine)
+    assert {r["action"] for k, r in tasks.items() if k.startswith("reconstruct/")} == {"ran"}
+    assert all(r["params"]["reconstruction"]["refine"] is True for k, r in tasks.items() if k.startswith("reconstruct/"))
+    capsys.readouterr()
+
+
 def test_a_killed_run_is_finished_by_the_next(dataset, batch_out, client, tmp_path):
     out, first = batch_out
     mine = tmp_path / "out"
