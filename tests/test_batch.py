@@ -505,6 +505,22 @@ def test_a_detect_task_whose_trial_lost_its_videos_fails_with_a_message(dataset,
     assert f"trial {trial.name!r} has no 'videos' folder" in record["message"]
 
 
+@pytest.mark.parametrize("step, options, named", [
+    ("qa", {"qa": {"thresholds": {"max_mpjpe_mm": -1.0}}}, "max_mpjpe_mm is -1 mm but expected a number >= 0"),
+    ("reconstruct", {"reconstruct": {"outlier_significance": 0.9}}, "outlier_significance is 0.9 but expected"),
+])
+def test_a_bad_option_in_a_spec_is_a_failed_record_not_a_crash_to_retry(dataset, tmp_path, step, options, named):
+    # Thresholds raised a plain ValueError: Dask retried it as a crash. Every bad value is an InputError.
+    from sportspose.qa.batch.tasks import execute
+
+    spec = {"key": f"{step}/S01", "step": step, "session": "S01", "trial": "jump_01",
+            "session_path": str(dataset / "S01" / "session.toml"), "out": str(tmp_path / "out"), "roots": {},
+            "previous": None, "force": False, "files": {}, "options": options}
+    record = execute(spec)
+    assert record["status"] == "failed" and record["outputs"] == {}
+    assert named in record["message"]
+
+
 def test_dataset_report_shows_a_verdict_that_is_not_text_as_missing():
     # A skipped qa task's summary comes from the manifest on disk, which may hold anything.
     from sportspose.qa.batch.dataset_report import _verdict, _verdict_class

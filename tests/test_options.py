@@ -14,9 +14,10 @@ from sportspose.protocols.settings import Setting, settings_of
 from sportspose.qa import cli
 from sportspose.qa.cli.options import SETTING_OF, SettingType
 from sportspose.qa.cli.options_doc import commands, options_markdown, options_of
+from sportspose.qa.stats.options import StatsParams
 from sportspose.qa.validation.thresholds import RigCheckSettings, Thresholds
 
-PARAMS = (ReconstructionParams, CalibrationParams, Thresholds, RigCheckSettings)
+PARAMS = (ReconstructionParams, CalibrationParams, Thresholds, RigCheckSettings, StatsParams)
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "options.md"
 COLUMNS = 100
 
@@ -181,6 +182,8 @@ def test_defaults_of_the_options_are_the_dataclass_defaults():
     assert settings_from_args(Thresholds, args) == Thresholds()
     args = parser.parse_args(["check-cameras", "S", "--out", "O"])
     assert settings_from_args(RigCheckSettings, args) == RigCheckSettings()
+    args = parser.parse_args(["stats", "I", "--out", "O"])
+    assert settings_from_args(StatsParams, args) == StatsParams()
 
 
 def test_the_cli_check_is_the_dataclass_check():

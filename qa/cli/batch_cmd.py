@@ -5,7 +5,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from sportspose.pipeline.reconstruction.params import ReconstructionParams
-from sportspose.qa.cli.options import add_settings, explain, number, settings_from_args
+from sportspose.qa.cli.options import add_settings, number, option, settings_from_args
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -27,15 +27,14 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
                     "DIR/batch_errors.csv and the others go on; the exit status is then 1.")
     p.add_argument("dataset", metavar="DATASET", help="folder of session folders, or a dataset.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside every session)")
-    explain(p.add_argument("--steps", default=None, metavar="LIST",
-                   help="comma-separated steps to run (default: all)"),
-            f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
+    option(p, "--steps", default=None, metavar="LIST", help="comma-separated steps to run (default: all)",
+              doc=f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
     p.add_argument("--workers", type=number(lo=1, hi=4096, integer=True), default=None, metavar="N",
                    help=f"worker processes of the local Dask cluster (default: one per CPU, here {os.cpu_count()})")
-    explain(p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running Dask scheduler (tcp://host:8786) instead of a local one"),
-            "a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
-                        "must see DATASET and DIR at the same paths and have sportspose installed")
+    option(p, "--scheduler", metavar="ADDRESS",
+              help="a running Dask scheduler (tcp://host:8786) instead of a local one",
+              doc="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
+                  "must see DATASET and DIR at the same paths and have sportspose installed")
     p.add_argument("--force", action="store_true", help="redo every task, whatever the manifest says")
     p.add_argument("--model", metavar="PATH", help="detect: ONNX COCO-17 top-down model (default: BlazePose)")
     p.add_argument("--max-frames", type=number(lo=1, integer=True), metavar="N",

@@ -11,7 +11,7 @@ from sportspose.pipeline.calibration.params import CalibrationParams
 from sportspose.protocols.board import default_board, load_board
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
-from sportspose.qa.cli.options import add_settings, explain, settings_from_args
+from sportspose.qa.cli.options import add_settings, option, settings_from_args
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -31,10 +31,10 @@ def add_parser(subparsers: "Subparsers") -> None:
     p.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="video file or image folder, one per camera")
     p.add_argument("--board", type=Path, default=None, help="BOARD.toml (default: the built-in six-marker ArUco board)")
     p.add_argument("--out", type=Path, required=True, help="calibration.toml to write")
-    explain(p.add_argument("--intrinsics", dest="intrinsics_files", type=Path, action="append", default=None, metavar="FILE",
-                   help="take K and distortion from this calibration, fixed (repeatable)"),
-            "take K and distortion from this calibration (calibration.toml, or any file "
-                        "`calibration convert` reads) and keep them fixed; cameras matched by name; repeatable")
+    option(p, "--intrinsics", dest="intrinsics_files", type=Path, action="append", default=None, metavar="FILE",
+              help="take K and distortion from this calibration, fixed (repeatable)",
+              doc="take K and distortion from this calibration (calibration.toml, or any file "
+                  "`calibration convert` reads) and keep them fixed; cameras matched by name; repeatable")
     add_settings(p, CalibrationParams)
     p.add_argument("--no-view-rejection", action="store_true", help="keep every view in the bundle adjustment")
     p.add_argument("--no-report", action="store_true", help="write calibration.toml only")

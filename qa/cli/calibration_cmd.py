@@ -5,7 +5,7 @@ from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
-from sportspose.qa.cli.options import explain, number
+from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -25,19 +25,19 @@ def add_parser(subparsers: "Subparsers") -> None:
     c.add_argument("output", type=Path, metavar="OUT", help="calibration.toml to write")
     c.add_argument("--from", dest="format", choices=("auto", "toml", "caliscope", "qca", "pkl", "yaml"), default="auto",
                    help="input format (default: from the file name)")
-    explain(c.add_argument("--units", choices=("auto", "m", "mm"), default="auto",
-                   help="translation unit of calib.pkl / YAML (default: from the values)"),
-            "translation unit of calib.pkl / YAML (default auto: metres when every |T| < 100)")
+    option(c, "--units", choices=("auto", "m", "mm"), default="auto",
+              help="translation unit of calib.pkl / YAML (default: from the values)",
+              doc="translation unit of calib.pkl / YAML (default auto: metres when every |T| < 100)")
     c.add_argument("--subpixel", type=number(lo=0, lo_open=True, hi=1e6), default=64.0,
                    help="QTM sub-pixel units per pixel (default 64)")
-    explain(c.add_argument("--distortion-divisor", type=number(lo=0, lo_open=True, hi=1e6), default=1.0, metavar="D",
-                   help="QTM: divide the distortion coefficients by D"),
-            "QTM: divide the distortion coefficients by D (default 1: as written; 64 reproduces "
-                        "Pose2Sim's conversion)")
-    explain(c.add_argument("--view-rotation", choices=("apply", "ignore"), default="apply",
-                   help="cameras of the upright video (apply) or the recorded frames"),
-            "QTM viewrotation / calib.pkl numtimesrot90clockwise: cameras of the upright (turned) "
-                        "video (apply, default) or of the recorded frames (ignore)")
+    option(c, "--distortion-divisor", type=number(lo=0, lo_open=True, hi=1e6), default=1.0, metavar="D",
+              help="QTM: divide the distortion coefficients by D",
+              doc="QTM: divide the distortion coefficients by D (default 1: as written; 64 reproduces "
+                  "Pose2Sim's conversion)")
+    option(c, "--view-rotation", choices=("apply", "ignore"), default="apply",
+              help="cameras of the upright video (apply) or the recorded frames",
+              doc="QTM viewrotation / calib.pkl numtimesrot90clockwise: cameras of the upright (turned) "
+                  "video (apply, default) or of the recorded frames (ignore)")
     c.add_argument("--image-size", type=number(lo=1, hi=100_000, unit="px"), nargs=2, default=(1920.0, 1200.0),
                    metavar=("W", "H"),
                    help="image size for calib.pkl files without one, px (default 1920 1200)")

@@ -12,7 +12,7 @@ import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 
-from sportspose.qa.cli.options import explain, number
+from sportspose.qa.cli.options import number, option
 
 #: Where to look for the sample session instead of the source tree and the working folder.
 SAMPLES_ENV = "SPORTSPOSE_DATA_SAMPLES"
@@ -47,14 +47,13 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
                     "'pip install', which has no data_samples/ - a synthetic session written into a temporary "
                     f"folder for the run ('sportspose synth --seed {DEMO_SEED} --frames {DEMO_FRAMES}', the "
                     "sample session itself) and removed afterwards. The session folder is not modified.")
-    explain(p.add_argument("--session", metavar="DIR",
-                   help="session folder (default: data_samples/, else a synthetic one)"),
-            "session folder (default: data_samples/, else a synthetic session written for the run)")
+    option(p, "--session", metavar="DIR", help="session folder (default: data_samples/, else a synthetic one)",
+              doc="session folder (default: data_samples/, else a synthetic session written for the run)")
     p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default: ./demo_out)")
-    explain(p.add_argument("--frames", type=number(lo=30, hi=100_000, integer=True), default=DEMO_FRAMES, metavar="N",
-                   help="frames per trial of a synthetic session the demo writes"),
-            f"frames per trial of the synthetic session, when the demo writes one "
-                        f"(default: {DEMO_FRAMES}, as data_samples/)")
+    option(p, "--frames", type=number(lo=30, hi=100_000, integer=True), default=DEMO_FRAMES, metavar="N",
+              help="frames per trial of a synthetic session the demo writes",
+              doc=f"frames per trial of the synthetic session, when the demo writes one "
+                  f"(default: {DEMO_FRAMES}, as data_samples/)")
     p.set_defaults(func=run)
     return p
 

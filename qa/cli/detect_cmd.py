@@ -2,7 +2,7 @@
 import argparse
 from typing import TYPE_CHECKING
 
-from sportspose.qa.cli.options import explain, number
+from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -20,11 +20,10 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside SESSION)")
     p.add_argument("--trial", metavar="NAME", help="only this trial (default: every trial with videos)")
-    explain(p.add_argument("--model", metavar="PATH",
-                   help="ONNX COCO-17 top-down model (default: BlazePose)"),
-            "ONNX COCO-17 top-down model: input (N, 3, H, W) RGB with ImageNet normalisation, "
-                        "output heatmaps (N, 17, h, w) (HRNet) or SimCC (N, 17, W*k), (N, 17, H*k) "
-                        "(RTMPose). Default: BlazePose (pip install --no-deps mediapipe==0.10.21)")
+    option(p, "--model", metavar="PATH", help="ONNX COCO-17 top-down model (default: BlazePose)",
+              doc="ONNX COCO-17 top-down model: input (N, 3, H, W) RGB with ImageNet normalisation, "
+                  "output heatmaps (N, 17, h, w) (HRNet) or SimCC (N, 17, W*k), (N, 17, H*k) "
+                  "(RTMPose). Default: BlazePose (pip install --no-deps mediapipe==0.10.21)")
     p.add_argument("--max-frames", type=number(lo=1, integer=True), metavar="N",
                    help="only the first N frames of each trial")
     p.set_defaults(func=run)

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.protocols.session import MAX_FPS
-from sportspose.qa.cli.options import explain, number
+from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -31,14 +31,14 @@ def add_parser(subparsers: "Subparsers") -> None:
                     "--person N the N-th of each file (JSON associated across cameras, as Pose2Sim's).")
     imp.add_argument("inputs", nargs="+", metavar="CAMERA=PATH", help="one per camera, in the order wanted")
     imp.add_argument("--from", dest="fmt", choices=_FORMATS, required=True, help="input format")
-    explain(imp.add_argument("--layout", choices=("BODY_25", "BODY_25B", "COCO", "COCO-17"), default=None,
-                     help="keypoint layout of the model (default: inferred, or COCO-17)"),
-            "keypoint layout of the model (OpenPose: needed for 25-point files, inferred "
-                          "for 18 and 17; COCO results: default COCO-17)")
-    explain(imp.add_argument("--person", type=number(lo=0, integer=True), default=None, metavar="N",
-                     help="OpenPose: keep the N-th person of each file (default: most confident)"),
-            "OpenPose: keep the N-th person (0-based) of each file's 'people', for JSON "
-                          "associated across cameras (default: the most confident person)")
+    option(imp, "--layout", choices=("BODY_25", "BODY_25B", "COCO", "COCO-17"), default=None,
+                help="keypoint layout of the model (default: inferred, or COCO-17)",
+                doc="keypoint layout of the model (OpenPose: needed for 25-point files, inferred "
+                    "for 18 and 17; COCO results: default COCO-17)")
+    option(imp, "--person", type=number(lo=0, integer=True), default=None, metavar="N",
+                help="OpenPose: keep the N-th person of each file (default: most confident)",
+                doc="OpenPose: keep the N-th person (0-based) of each file's 'people', for JSON "
+                    "associated across cameras (default: the most confident person)")
     imp.add_argument("--first-image-id", type=number(lo=0, integer=True), default=0, metavar="N",
                      help="COCO results: image id of frame 0 (default 0)")
     imp.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), default=None, metavar="HZ",

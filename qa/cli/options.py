@@ -57,9 +57,13 @@ def number(*, lo: float | None = None, hi: float | None = None, lo_open: bool = 
     return SettingType(Setting(help="", lo=lo, hi=hi, lo_open=lo_open, integer=integer, unit=unit, number=True))
 
 
-def explain(action: argparse.Action, text: str) -> argparse.Action:
-    """Record the full explanation of an option that is no dataclass field (for ``docs/options.md``)."""
-    EXPLANATIONS[action] = text
+def option(parser: "argparse._ActionsContainer", *flags: str, doc: str, **kw: Any) -> argparse.Action:
+    """``parser.add_argument(*flags, **kw)`` for an option that is no dataclass field, with its full explanation.
+
+    ``help`` stays one line for ``--help``; ``doc`` is the explanation ``docs/options.md`` gives.
+    """
+    action = parser.add_argument(*flags, **kw)
+    EXPLANATIONS[action] = doc
     return action
 
 

@@ -14,7 +14,7 @@ HEADER = """# Command-line options
 Every option of every `sportspose` command: its unit, the values it accepts, its default and what it
 does. `sportspose COMMAND --help` gives the same options one line each. The ranges, units and
 explanations of the tunable values are written once, in the settings of the parameter dataclasses
-(`ReconstructionParams`, `CalibrationParams`, `Thresholds`, `RigCheckSettings`); the options, their
+(`ReconstructionParams`, `CalibrationParams`, `Thresholds`, `RigCheckSettings`, `StatsParams`); the options, their
 checks and this page are built from them. A value outside its range is refused with one line naming
 the option (exit status 2). This page is generated: `python -m sportspose.qa.cli.options_doc >
 docs/options.md`.

@@ -2,7 +2,7 @@
 import sys
 import warnings
 
-from sportspose.qa.cli.options import add_settings, explain, number, settings_from_args
+from sportspose.qa.cli.options import add_settings, number, option, settings_from_args
 
 
 def add_parser(subparsers):
@@ -24,14 +24,14 @@ def add_parser(subparsers):
                     "The session folder is never modified; DIR may not be or hold its files.")
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    explain(p.add_argument("--trial", action="append", metavar="NAME",
-                   help="score only this evaluation trial (repeatable; default: all)"),
-            "score only this evaluation trial (repeatable; default: all). "
-                        "Calibration trials are always all used for the fit")
-    explain(p.add_argument("--resample", action="store_true",
-                   help="resample markers to the session fps when the C3D rate differs"),
-            "resample markers to the session fps (linear) when the C3D rate differs; "
-                        "default: a rate mismatch is an error")
+    option(p, "--trial", action="append", metavar="NAME",
+              help="score only this evaluation trial (repeatable; default: all)",
+              doc="score only this evaluation trial (repeatable; default: all). "
+                  "Calibration trials are always all used for the fit")
+    option(p, "--resample", action="store_true",
+              help="resample markers to the session fps when the C3D rate differs",
+              doc="resample markers to the session fps (linear) when the C3D rate differs; "
+                  "default: a rate mismatch is an error")
     p.add_argument("--keep-prefix", action="store_true",
                    help="keep subject prefixes of C3D labels ('Derrick:LASI'); default: strip them")
     p.add_argument("--poses3d-dir", metavar="DIR",
@@ -39,13 +39,11 @@ def add_parser(subparsers):
     p.add_argument("--max-lag", type=number(lo=1, hi=100_000, integer=True), default=10, metavar="FRAMES",
                    help="search range of the sync cross-correlation check, frames (default: 10)")
     add_settings(p, Thresholds)
-    explain(p.add_argument("--no-camera-check", action="store_true",
-                   help="skip the rig check and camera ablation"),
-            "skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
-                        "camera_check.csv, camera_check_joints.csv, camera_ablation.csv/.png and a report section)")
-    explain(p.add_argument("--fail-exit-code", action="store_true",
-                   help="exit 1 when the verdict is FAIL or INCOMPLETE"),
-            "exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
+    option(p, "--no-camera-check", action="store_true", help="skip the rig check and camera ablation",
+              doc="skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
+                  "camera_check.csv, camera_check_joints.csv, camera_ablation.csv/.png and a report section)")
+    option(p, "--fail-exit-code", action="store_true", help="exit 1 when the verdict is FAIL or INCOMPLETE",
+              doc="exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
     p.set_defaults(func=run)
     return p
 

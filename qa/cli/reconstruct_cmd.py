@@ -5,7 +5,7 @@ from pathlib import Path
 
 from sportspose.pipeline.io.exports import EXPORTERS
 from sportspose.pipeline.reconstruction.params import ReconstructionParams
-from sportspose.qa.cli.options import add_settings, explain, settings_from_args
+from sportspose.qa.cli.options import add_settings, option, settings_from_args
 
 
 def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -20,14 +20,14 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
                     "cost of the path leaves out a camera only when its residual is an outlier.")
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder; DIR/<trial>/poses3d.npz is written")
-    explain(p.add_argument("--trial", action="append", metavar="NAME", default=None,
-                   help="reconstruct only this trial (repeatable; default: every trial)"),
-            "reconstruct only this trial (repeatable); default: every trial with keypoints2d")
+    option(p, "--trial", action="append", metavar="NAME", default=None,
+              help="reconstruct only this trial (repeatable; default: every trial)",
+              doc="reconstruct only this trial (repeatable); default: every trial with keypoints2d")
     add_settings(p, ReconstructionParams)
-    explain(p.add_argument("--export", action="append", choices=sorted(EXPORTERS), default=[],
-                   help="also write DIR/<trial>/poses3d.<fmt> (repeatable)"),
-            "also write DIR/<trial>/poses3d.<fmt> (C3D and CSV in the world frame, mm; TRC for "
-                        "OpenSim, Y up, mm); repeatable")
+    option(p, "--export", action="append", choices=sorted(EXPORTERS), default=[],
+              help="also write DIR/<trial>/poses3d.<fmt> (repeatable)",
+              doc="also write DIR/<trial>/poses3d.<fmt> (C3D and CSV in the world frame, mm; TRC for "
+                  "OpenSim, Y up, mm); repeatable")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 

@@ -5,15 +5,8 @@ import warnings
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
 from sportspose.protocols.session import MAX_FPS
-from sportspose.qa.cli.options import explain, number
-from sportspose.qa.stats.options import (
-    DEFAULT_CUTOFF_HZ,
-    DEFAULT_MAX_SIZE_RATIO,
-    DEFAULT_N_POSES,
-    DEFAULT_N_SIDES,
-    LAYOUTS,
-    UNITS,
-)
+from sportspose.qa.cli.options import add_settings, number, option, settings_from_args
+from sportspose.qa.stats.options import LAYOUTS, UNITS, StatsParams
 
 
 def add_parser(subparsers):
@@ -28,38 +21,23 @@ def add_parser(subparsers):
                     "acceleration_cdf.png and local_movement.png into DIR.")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="dataset files or folders")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    explain(p.add_argument("--name", action="append", metavar="NAME",
-                   help="dataset name, one per INPUT in order (default: the file name)"),
-            "dataset name in the tables, one per INPUT in order (default: file or folder name "
-                        "without extension)")
-    explain(p.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), metavar="HZ",
-                   help="frame rate of inputs that carry none"),
-            "frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
-                        "no default")
+    option(p, "--name", action="append", metavar="NAME",
+              help="dataset name, one per INPUT in order (default: the file name)",
+              doc="dataset name in the tables, one per INPUT in order (default: file or folder name "
+                  "without extension)")
+    option(p, "--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), metavar="HZ",
+              help="frame rate of inputs that carry none",
+              doc="frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
+                  "no default")
     p.add_argument("--unit", choices=tuple(UNITS), default=None,
                    help="length unit of CSV and .npy inputs (default: mm for CSV, m for .npy)")
-    explain(p.add_argument("--layout", choices=LAYOUTS, default="auto",
-                   help="joint layout of .npy inputs (default: from the joint count)"),
-            "joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
-    p.add_argument("--n-poses", type=number(lo=1, hi=10**8, integer=True), default=DEFAULT_N_POSES, metavar="N",
-                   help=f"poses per dataset drawn for local movement (default {DEFAULT_N_POSES})")
-    p.add_argument("--seed", type=number(lo=0, hi=2**63 - 1, integer=True), default=0, metavar="N", help="seed of the pose draw (default 0)")
-    explain(p.add_argument("--no-subsample", action="store_true",
-                   help="use every pose for local movement"),
-            "use every pose for local movement; refused when datasets differ in size by more "
-                        f"than {DEFAULT_MAX_SIZE_RATIO:g}x")
-    explain(p.add_argument("--n-sides", type=number(lo=2, hi=10_000, integer=True), default=DEFAULT_N_SIDES, metavar="N",
-                   help="number of voxel sides for local movement"),
-            f"number of voxel sides, log-spaced from 1 to 1/1000 of the limb length "
-                        f"(default {DEFAULT_N_SIDES})")
-    explain(p.add_argument("--cutoff", type=number(lo=0, unit="Hz"), default=DEFAULT_CUTOFF_HZ, metavar="HZ",
-                   help="Butterworth cutoff before differentiation; 0: none"),
-            f"Butterworth cutoff in Hz before differentiation, 4th order zero-lag "
-                        f"(default {DEFAULT_CUTOFF_HZ:g}, as the pipeline); 0 disables smoothing")
-    explain(p.add_argument("--per-sequence", action="store_true",
-                   help="also plot each sequence's local movement on its own"),
-            "also plot the local movement of every sequence of each dataset on its own "
-                        "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
+    option(p, "--layout", choices=LAYOUTS, default="auto",
+              help="joint layout of .npy inputs (default: from the joint count)",
+              doc="joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
+    add_settings(p, StatsParams)
+    option(p, "--per-sequence", action="store_true", help="also plot each sequence's local movement on its own",
+              doc="also plot the local movement of every sequence of each dataset on its own "
+                  "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
     p.set_defaults(func=run)
 
 
@@ -92,8 +70,9 @@ def run(args):
         datasets = [load_dataset(path, name=names[i] if names else None, fps=args.fps, unit=args.unit,
                                  layout=args.layout)
                     for i, path in enumerate(args.inputs)]
-        result = compute_stats(datasets, n_poses=args.n_poses, seed=args.seed, subsample=not args.no_subsample,
-                               n_sides=args.n_sides, cutoff_hz=args.cutoff or None, progress=True)
+        params = settings_from_args(StatsParams, args)
+        result = compute_stats(datasets, n_poses=params.n_poses, seed=params.seed, subsample=params.subsample,
+                               n_sides=params.n_sides, cutoff_hz=params.cutoff_hz or None, progress=True)
     for w in caught:
         print(f"sportspose stats: warning: {w.message}", file=sys.stderr)
     for path in write_stats(result, args.out):

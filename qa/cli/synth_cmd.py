@@ -4,7 +4,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sportspose.protocols.activities import ACTIVITIES, CALIBRATION_ACTIVITIES
-from sportspose.qa.cli.options import explain, number
+from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
     from sportspose.qa.synth import DetectorErrors
@@ -26,40 +26,38 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
     p.add_argument("out", metavar="OUT", type=Path, help="session folder to create (must be empty or absent)")
     p.add_argument("--seed", type=number(lo=0, hi=2**63 - 1, integer=True), default=0, help="random seed; the same seed writes the same session "
                                                        "(default: 0)")
-    explain(p.add_argument("--frames", type=number(lo=10, hi=1_000_000, integer=True), default=None, metavar="N",
-                   help="markerless frames per trial at 90 Hz (default: each activity's)"),
-            "markerless frames per trial at 90 Hz (default: each activity's natural length, "
-                        "about 2-3 s; range of motion 10 s)")
+    option(p, "--frames", type=number(lo=10, hi=1_000_000, integer=True), default=None, metavar="N",
+              help="markerless frames per trial at 90 Hz (default: each activity's)",
+              doc="markerless frames per trial at 90 Hz (default: each activity's natural length, "
+                  "about 2-3 s; range of motion 10 s)")
     p.add_argument("--reps", type=number(lo=1, hi=100, integer=True), default=1, metavar="N", help="repetitions of each activity (default: 1)")
-    explain(p.add_argument("--cameras", type=number(lo=MIN_CAMERAS, hi=MAX_CAMERAS, integer=True), default=7, metavar="N",
-                   help="cameras of the rig, 4 to 16 (default: 7, the paper's lab)"),
-            f"cameras of the rig, {MIN_CAMERAS} to {MAX_CAMERAS} (default: 7, the paper's lab; other counts are "
-                        "spread around the volume on its pattern, alternately at chest height and on the ceiling)")
-    explain(p.add_argument("--activities", nargs="+", default=list(ACTIVITIES), metavar="ACTIVITY",
-                   choices=list(ACTIVITIES + CALIBRATION_ACTIVITIES),
-                   help="evaluation activities (default: all)"),
-            f"evaluation activities (default: all of {', '.join(ACTIVITIES)})")
-    explain(p.add_argument("--detector", choices=("real", "harsh"), default="real",
-                   help="detector error profile: real (default) or harsh"),
-            "detector error profile: 'real' (default: measured on real OpenPose detections) "
-                        "or 'harsh' (2 px noise, 2% confident swaps, 1% strays "
-                        "anywhere in the image)")
-    explain(p.add_argument("--no-errors", action="store_true",
-                   help="detections with Gaussian pixel noise only"),
-            "detections with Gaussian pixel noise only: no offsets, swaps, outliers, occlusion errors "
-                        "or misses")
-    explain(p.add_argument("--pixel-sigma", type=number(lo=0, hi=1000, unit="px"), default=None, metavar="PX",
-                   help="SD of the 2D pixel jitter per axis (default: the profile's)"),
-            "SD of the 2D pixel jitter, px per axis (default: the profile's, 4.8 real / 2.0 harsh "
-                        "and --no-errors)")
-    explain(p.add_argument("--subject-prefix", default=None, metavar="S",
-                   help="prefix C3D marker labels as S:LABEL (default: none)"),
-            "prefix C3D marker labels as S:LABEL, as Qualisys and Vicon do (default: none)")
-    explain(p.add_argument("--subjects", type=number(lo=1, hi=999, integer=True), default=None, metavar="N",
-                   help="write a dataset of N subject sessions and its dataset.toml"),
-            "write a dataset instead: OUT/S01 ... OUT/SNN, one session per subject with its own seed, "
-                        "body and activities (a subset of --activities), one rig, and OUT/dataset.toml listing "
-                        "them (for `sportspose batch`)")
+    option(p, "--cameras", type=number(lo=MIN_CAMERAS, hi=MAX_CAMERAS, integer=True), default=7, metavar="N",
+              help="cameras of the rig, 4 to 16 (default: 7, the paper's lab)",
+              doc=f"cameras of the rig, {MIN_CAMERAS} to {MAX_CAMERAS} (default: 7, the paper's lab; other counts are "
+                  "spread around the volume on its pattern, alternately at chest height and on the ceiling)")
+    option(p, "--activities", nargs="+", default=list(ACTIVITIES), metavar="ACTIVITY",
+              choices=list(ACTIVITIES + CALIBRATION_ACTIVITIES), help="evaluation activities (default: all)",
+              doc=f"evaluation activities (default: all of {', '.join(ACTIVITIES)})")
+    option(p, "--detector", choices=("real", "harsh"), default="real",
+              help="detector error profile: real (default) or harsh",
+              doc="detector error profile: 'real' (default: measured on real OpenPose detections) "
+                  "or 'harsh' (2 px noise, 2% confident swaps, 1% strays "
+                  "anywhere in the image)")
+    option(p, "--no-errors", action="store_true", help="detections with Gaussian pixel noise only",
+              doc="detections with Gaussian pixel noise only: no offsets, swaps, outliers, occlusion errors "
+                  "or misses")
+    option(p, "--pixel-sigma", type=number(lo=0, hi=1000, unit="px"), default=None, metavar="PX",
+              help="SD of the 2D pixel jitter per axis (default: the profile's)",
+              doc="SD of the 2D pixel jitter, px per axis (default: the profile's, 4.8 real / 2.0 harsh "
+                  "and --no-errors)")
+    option(p, "--subject-prefix", default=None, metavar="S",
+              help="prefix C3D marker labels as S:LABEL (default: none)",
+              doc="prefix C3D marker labels as S:LABEL, as Qualisys and Vicon do (default: none)")
+    option(p, "--subjects", type=number(lo=1, hi=999, integer=True), default=None, metavar="N",
+              help="write a dataset of N subject sessions and its dataset.toml",
+              doc="write a dataset instead: OUT/S01 ... OUT/SNN, one session per subject with its own seed, "
+                  "body and activities (a subset of --activities), one rig, and OUT/dataset.toml listing "
+                  "them (for `sportspose batch`)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty OUT")
     p.set_defaults(func=run)
 

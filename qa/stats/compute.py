@@ -38,7 +38,7 @@ from sportspose.qa.stats.local_movement import (
     Part,
     local_movement,
 )
-from sportspose.qa.stats.options import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES
+from sportspose.qa.stats.options import DEFAULT_MAX_SIZE_RATIO, DEFAULT_N_POSES, StatsParams
 from sportspose.qa.stats.speed import (
     CDF_LEVELS,
     DEFAULT_CUTOFF_HZ,
@@ -209,8 +209,8 @@ def compute_stats(datasets: Sequence["Dataset"], *, n_poses: int = DEFAULT_N_POS
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise InputError(f"dataset name {dupes[0]!r} is given twice; name the inputs apart (--name)")
-    if int(n_poses) != n_poses or n_poses < 1:
-        raise InputError(f"n_poses must be a positive integer, got {n_poses}")
+    StatsParams(n_poses=n_poses, seed=seed, subsample=subsample, n_sides=n_sides,     # InputError naming a bad one
+                cutoff_hz=0.0 if cutoff_hz is None else cutoff_hz)
     if not max_size_ratio >= 1:
         raise InputError(f"max_size_ratio must be >= 1, got {max_size_ratio}")
 
