@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_qa import make_scene_session
 
+from sportspose.protocols.errors import InputError
 from sportspose.qa.validation.report import evaluate_thresholds
 from sportspose.qa.validation.thresholds import Thresholds
 from sportspose.qa.validation.workbench import run_qa
@@ -55,7 +56,7 @@ def test_thresholds_decide_the_verdict(report):
     assert not strict.passed and strict.line() == "FAIL: Total pa_mpjpe_mm"
     tight_fit = evaluate_thresholds(result.per_activity, result.fit, syncs, Thresholds(max_fit_rms_mm=0.1))
     assert "protocol fit RMS" in tight_fit.line()
-    with pytest.raises(ValueError, match="threshold max_mean_error_mm is -1"):
+    with pytest.raises(InputError, match="max_mean_error_mm is -1 mm but expected a number >= 0"):
         Thresholds(max_mean_error_mm=-1)
 
 
