@@ -28,13 +28,13 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     p.add_argument("dataset", metavar="DATASET", help="folder of session folders, or a dataset.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside every session)")
     option(p, "--steps", default=None, metavar="LIST", help="comma-separated steps to run (default: all)",
-              doc=f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
+           doc=f"comma-separated steps to run, of {_STEPS} (default: all that this installation has)")
     p.add_argument("--workers", type=number(lo=1, hi=4096, integer=True), default=None, metavar="N",
                    help=f"worker processes of the local Dask cluster (default: one per CPU, here {os.cpu_count()})")
     option(p, "--scheduler", metavar="ADDRESS",
-              help="a running Dask scheduler (tcp://host:8786) instead of a local one",
-              doc="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
-                  "must see DATASET and DIR at the same paths and have sportspose installed")
+           help="a running Dask scheduler (tcp://host:8786) instead of a local one",
+           doc="a running Dask scheduler (tcp://host:8786) instead of a local cluster; its workers "
+               "must see DATASET and DIR at the same paths and have sportspose installed")
     p.add_argument("--force", action="store_true", help="redo every task, whatever the manifest says")
     p.add_argument("--model", metavar="PATH", help="detect: ONNX COCO-17 top-down model (default: BlazePose)")
     p.add_argument("--max-frames", type=number(lo=1, integer=True), metavar="N",

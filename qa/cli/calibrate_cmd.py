@@ -32,9 +32,9 @@ def add_parser(subparsers: "Subparsers") -> None:
     p.add_argument("--board", type=Path, default=None, help="BOARD.toml (default: the built-in six-marker ArUco board)")
     p.add_argument("--out", type=Path, required=True, help="calibration.toml to write")
     option(p, "--intrinsics", dest="intrinsics_files", type=Path, action="append", default=None, metavar="FILE",
-              help="take K and distortion from this calibration, fixed (repeatable)",
-              doc="take K and distortion from this calibration (calibration.toml, or any file "
-                  "`calibration convert` reads) and keep them fixed; cameras matched by name; repeatable")
+           help="take K and distortion from this calibration, fixed (repeatable)",
+           doc="take K and distortion from this calibration (calibration.toml, or any file "
+               "`calibration convert` reads) and keep them fixed; cameras matched by name; repeatable")
     add_settings(p, CalibrationParams)
     p.add_argument("--no-view-rejection", action="store_true", help="keep every view in the bundle adjustment")
     p.add_argument("--no-report", action="store_true", help="write calibration.toml only")

@@ -48,12 +48,12 @@ def add_parser(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]"
                     f"folder for the run ('sportspose synth --seed {DEMO_SEED} --frames {DEMO_FRAMES}', the "
                     "sample session itself) and removed afterwards. The session folder is not modified.")
     option(p, "--session", metavar="DIR", help="session folder (default: data_samples/, else a synthetic one)",
-              doc="session folder (default: data_samples/, else a synthetic session written for the run)")
+           doc="session folder (default: data_samples/, else a synthetic session written for the run)")
     p.add_argument("--out", default="demo_out", metavar="DIR", help="output folder (default: ./demo_out)")
     option(p, "--frames", type=number(lo=30, hi=100_000, integer=True), default=DEMO_FRAMES, metavar="N",
-              help="frames per trial of a synthetic session the demo writes",
-              doc=f"frames per trial of the synthetic session, when the demo writes one "
-                  f"(default: {DEMO_FRAMES}, as data_samples/)")
+           help="frames per trial of a synthetic session the demo writes",
+           doc=f"frames per trial of the synthetic session, when the demo writes one "
+               f"(default: {DEMO_FRAMES}, as data_samples/)")
     p.set_defaults(func=run)
     return p
 

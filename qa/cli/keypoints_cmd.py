@@ -34,11 +34,11 @@ def add_parser(subparsers: "Subparsers") -> None:
     option(imp, "--layout", choices=("BODY_25", "BODY_25B", "COCO", "COCO-17"), default=None,
                 help="keypoint layout of the model (default: inferred, or COCO-17)",
                 doc="keypoint layout of the model (OpenPose: needed for 25-point files, inferred "
-                    "for 18 and 17; COCO results: default COCO-17)")
+                 "for 18 and 17; COCO results: default COCO-17)")
     option(imp, "--person", type=number(lo=0, integer=True), default=None, metavar="N",
                 help="OpenPose: keep the N-th person of each file (default: most confident)",
                 doc="OpenPose: keep the N-th person (0-based) of each file's 'people', for JSON "
-                    "associated across cameras (default: the most confident person)")
+                 "associated across cameras (default: the most confident person)")
     imp.add_argument("--first-image-id", type=number(lo=0, integer=True), default=0, metavar="N",
                      help="COCO results: image id of frame 0 (default 0)")
     imp.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), default=None, metavar="HZ",

@@ -25,25 +25,28 @@ def add_parser(subparsers):
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     option(p, "--trial", action="append", metavar="NAME",
-              help="score only this evaluation trial (repeatable; default: all)",
-              doc="score only this evaluation trial (repeatable; default: all). "
-                  "Calibration trials are always all used for the fit")
+           help="score only this evaluation trial (repeatable; default: all)",
+           doc="score only this evaluation trial (repeatable; default: all). "
+               "Calibration trials are always all used for the fit")
     option(p, "--resample", action="store_true",
-              help="resample markers to the session fps when the C3D rate differs",
-              doc="resample markers to the session fps (linear) when the C3D rate differs; "
-                  "default: a rate mismatch is an error")
+           help="resample markers to the session fps when the C3D rate differs",
+           doc="resample markers to the session fps (linear) when the C3D rate differs; "
+               "default: a rate mismatch is an error")
     p.add_argument("--keep-prefix", action="store_true",
                    help="keep subject prefixes of C3D labels ('Derrick:LASI'); default: strip them")
+    option(p, "--keypoints", metavar="DIR", help="read DIR/<trial>/keypoints2d.npz (detect's output) instead",
+           doc="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+               "session's keypoints2d")
     p.add_argument("--poses3d-dir", metavar="DIR",
                    help="where reconstructions of trials without poses3d go (default: OUT/poses3d)")
     p.add_argument("--max-lag", type=number(lo=1, hi=100_000, integer=True), default=10, metavar="FRAMES",
                    help="search range of the sync cross-correlation check, frames (default: 10)")
     add_settings(p, Thresholds)
     option(p, "--no-camera-check", action="store_true", help="skip the rig check and camera ablation",
-              doc="skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
-                  "camera_check.csv, camera_check_joints.csv, camera_ablation.csv/.png and a report section)")
+           doc="skip the rig check and camera ablation on trials with keypoints2d (default: run them; "
+               "camera_check.csv, camera_check_joints.csv, camera_ablation.csv/.png and a report section)")
     option(p, "--fail-exit-code", action="store_true", help="exit 1 when the verdict is FAIL or INCOMPLETE",
-              doc="exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
+           doc="exit with status 1 when the verdict is FAIL or INCOMPLETE (default: 0 whenever QA ran)")
     p.set_defaults(func=run)
     return p
 
@@ -76,12 +79,13 @@ def print_result(result, *, stream=None):
 
 
 def run(args):
+    from sportspose.qa.cli.keypoints_dir import session_from_args
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
     thresholds = thresholds_from_args(args)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SyncWarning)  # printed below as notes
-        result = run_qa(args.session, args.out, thresholds=thresholds, progress=True, trials=args.trial,
+        result = run_qa(session_from_args(args, "qa"), args.out, thresholds=thresholds, progress=True, trials=args.trial,
                         resample_markers=args.resample, strip_prefix=not args.keep_prefix,
                         poses3d_dir=args.poses3d_dir, max_lag=args.max_lag,
                         camera_check=not args.no_camera_check)

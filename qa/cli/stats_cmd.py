@@ -22,22 +22,22 @@ def add_parser(subparsers):
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="dataset files or folders")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     option(p, "--name", action="append", metavar="NAME",
-              help="dataset name, one per INPUT in order (default: the file name)",
-              doc="dataset name in the tables, one per INPUT in order (default: file or folder name "
-                  "without extension)")
+           help="dataset name, one per INPUT in order (default: the file name)",
+           doc="dataset name in the tables, one per INPUT in order (default: file or folder name "
+               "without extension)")
     option(p, "--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), metavar="HZ",
-              help="frame rate of inputs that carry none",
-              doc="frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
-                  "no default")
+           help="frame rate of inputs that carry none",
+           doc="frame rate in Hz for inputs that carry none (CSV, .npy, poses3d.npz without fps); "
+               "no default")
     p.add_argument("--unit", choices=tuple(UNITS), default=None,
                    help="length unit of CSV and .npy inputs (default: mm for CSV, m for .npy)")
     option(p, "--layout", choices=LAYOUTS, default="auto",
-              help="joint layout of .npy inputs (default: from the joint count)",
-              doc="joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
+           help="joint layout of .npy inputs (default: from the joint count)",
+           doc="joint layout of .npy inputs (default auto: 32 joints = Human3.6M, 17 = COCO-17)")
     add_settings(p, StatsParams)
     option(p, "--per-sequence", action="store_true", help="also plot each sequence's local movement on its own",
-              doc="also plot the local movement of every sequence of each dataset on its own "
-                  "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
+           doc="also plot the local movement of every sequence of each dataset on its own "
+               "(paper Fig. 6): DIR/local_movement_sequences_<dataset>.png")
     p.set_defaults(func=run)
 
 
