@@ -63,19 +63,22 @@ def _where(source: _Source) -> str:
 
 @overload
 def check_number(what: str, value: object, *, lo: float | None = None, hi: float | None = None,
-                 integer: Literal[False] = False, lo_open: bool = False, source: _Source = None) -> float: ...
+                 integer: Literal[False] = False, lo_open: bool = False, source: _Source = None,
+                 unit: str = "") -> float: ...
 @overload
 def check_number(what: str, value: object, *, lo: float | None = None, hi: float | None = None,
-                 integer: Literal[True], lo_open: bool = False, source: _Source = None) -> int: ...
+                 integer: Literal[True], lo_open: bool = False, source: _Source = None, unit: str = "") -> int: ...
 @overload
 def check_number(what: str, value: object, *, lo: float | None = None, hi: float | None = None,
-                 integer: bool, lo_open: bool = False, source: _Source = None) -> int | float: ...
+                 integer: bool, lo_open: bool = False, source: _Source = None, unit: str = "") -> int | float: ...
 def check_number(what: str, value: object, *, lo: float | None = None, hi: float | None = None,
-                 integer: bool = False, lo_open: bool = False, source: _Source = None) -> float:
+                 integer: bool = False, lo_open: bool = False, source: _Source = None, unit: str = "") -> float:
     """``value`` as a float (or int) if it is a finite number in ``[lo, hi]``; else InputError.
 
     Booleans and strings are refused (TOML ``"1.0"`` or ``true`` is not a number),
     as are NaN and infinities. ``lo_open`` makes the lower bound strict (``> lo``).
+    ``unit`` follows the value and the range in the message. The one number check of
+    the project: the settings of :mod:`.settings` use it too.
     """
     if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
             or (integer and isinstance(value, (float, np.floating)))):
@@ -87,7 +90,9 @@ def check_number(what: str, value: object, *, lo: float | None = None, hi: float
     if low_bad or (hi is not None and value > hi):
         lo_txt = "" if lo is None else (f"> {lo:g}" if lo_open else f">= {lo:g}")
         hi_txt = "" if hi is None else f"<= {hi:g}"
-        raise InputError(f"{_where(source)}{what} is {value:g} but expected {' and '.join(t for t in (lo_txt, hi_txt) if t)}")
+        unit = f" {unit}" if unit else ""
+        raise InputError(f"{_where(source)}{what} is {value:g}{unit} but expected "
+                         f"{' and '.join(t for t in (lo_txt, hi_txt) if t)}{unit}")
     return int(value) if integer else float(value)
 
 

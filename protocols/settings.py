@@ -14,14 +14,13 @@ explains it live in one place::
             check_settings(self)
 """
 import dataclasses
-import math
 from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from sportspose.protocols.errors import InputError
+from sportspose.protocols.errors import InputError, check_number
 
 __all__ = ["Setting", "check_settings", "setting", "settings_of"]
 
@@ -42,8 +41,8 @@ class Setting:
         "px", "mm", "Hz", "frames", "" (a count or a ratio).
     lo, hi : float or None
         Bounds; None: unbounded on that side.
-    lo_open, hi_open : bool
-        The bound itself is refused (``> lo``, ``< hi``).
+    lo_open : bool
+        The lower bound itself is refused (``> lo``).
     integer : bool
         A whole number (floats and booleans refused).
     even : bool
@@ -70,7 +69,6 @@ class Setting:
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
-    hi_open: bool = False
     integer: bool = False
     even: bool = False
     choices: tuple[str, ...] | None = None
@@ -98,7 +96,7 @@ class Setting:
         if self.lo is not None:
             bounds.append(f"{'>' if self.lo_open else '>='} {_fmt(self.lo)}")
         if self.hi is not None:
-            bounds.append(f"{'<' if self.hi_open else '<='} {_fmt(self.hi)}")
+            bounds.append(f"<= {_fmt(self.hi)}")
         return kind + (" " + " and ".join(bounds) if bounds else "")
 
     def check(self, what: str, value: Any, *, source: str | None = None) -> Any:
@@ -121,17 +119,11 @@ class Setting:
             return bool(value)
         if not self.numeric:
             return value
-        if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
-                or (self.integer and isinstance(value, (float, np.floating)))):
-            raise InputError(f"{where}{what} is {value!r} ({type(value).__name__}) but expected {self.range_text()}")
-        if not math.isfinite(value):
-            raise InputError(f"{where}{what} is {value} but expected a finite number ({self.range_text()})")
-        low_bad = self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo)
-        high_bad = self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi)
-        if low_bad or high_bad or (self.even and value % 2):
-            unit = f" {self.unit}" if self.unit else ""
-            raise InputError(f"{where}{what} is {_fmt(float(value))}{unit} but expected {self.range_text()}{unit}")
-        return int(value) if self.integer else float(value)
+        number = check_number(what, value, lo=self.lo, hi=self.hi, lo_open=self.lo_open, integer=self.integer,
+                              source=source, unit=self.unit)
+        if self.even and number % 2:
+            raise InputError(f"{where}{what} is {number} but expected an even integer")
+        return number
 
 
 def _fmt(value: float) -> str:

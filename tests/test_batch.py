@@ -506,7 +506,7 @@ def test_a_detect_task_whose_trial_lost_its_videos_fails_with_a_message(dataset,
 
 
 @pytest.mark.parametrize("step, options, named", [
-    ("qa", {"qa": {"thresholds": {"max_mpjpe_mm": -1.0}}}, "max_mpjpe_mm is -1 mm but expected a number >= 0"),
+    ("qa", {"qa": {"thresholds": {"max_mpjpe_mm": -1.0}}}, "max_mpjpe_mm is -1 mm but expected >= 0 mm"),
     ("reconstruct", {"reconstruct": {"outlier_significance": 0.9}}, "outlier_significance is 0.9 but expected"),
 ])
 def test_a_bad_option_in_a_spec_is_a_failed_record_not_a_crash_to_retry(dataset, tmp_path, step, options, named):

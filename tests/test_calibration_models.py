@@ -305,13 +305,13 @@ def test_a_camera_one_frame_late_is_found_and_shifted():
 @pytest.mark.parametrize("kw, match", [
     (dict(distortion_model="k1k2"), r"distortion_model is 'k1k2' but expected one of 'k1k2p1p2k3', 'k1k2p1p2', 'rational', 'fisheye'"),
     (dict(views="some"), r"views is 'some'"),
-    (dict(max_views=1), r"max_views is 1 but expected an integer >= 2 and <= 100000"),
-    (dict(every=0), r"every is 0 but expected an integer >= 1"),
-    (dict(loss_scale_px=float("nan")), r"loss_scale_px is nan but expected a finite number \(a number > 0"),
-    (dict(outlier_px=-1.0), r"outlier_px is -1 px but expected a number > 0 and <= 10000 px"),
-    (dict(reject_view_factor=0.5), r"reject_view_factor is 0.5 but expected a number > 1"),
+    (dict(max_views=1), r"max_views is 1 but expected >= 2 and <= 100000"),
+    (dict(every=0), r"every is 0 but expected >= 1 and <= 100000"),
+    (dict(loss_scale_px=float("nan")), r"loss_scale_px is nan but expected a finite number"),
+    (dict(outlier_px=-1.0), r"outlier_px is -1 px but expected > 0 and <= 10000 px"),
+    (dict(reject_view_factor=0.5), r"reject_view_factor is 0.5 but expected > 1 and <= 1000"),
     (dict(sync="maybe"), r"sync is 'maybe'"),
-    (dict(min_corners=3), r"min_corners is 3 but expected an integer >= 4"),
+    (dict(min_corners=3), r"min_corners is 3 but expected >= 4 and <= 100000"),
     (dict(corner_refinement="blur"), r"corner_refinement is 'blur'"),
 ])
 def test_params_are_validated(kw, match):

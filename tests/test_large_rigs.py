@@ -111,7 +111,7 @@ def test_sixteen_cameras_reconstruct_within_the_default_cap():
 
 def test_max_candidates_must_be_positive():
     for bad in (0, -3, 2.5, True):
-        with pytest.raises(InputError, match="max_candidates is .* but expected an integer >= 1"):
+        with pytest.raises(InputError, match="max_candidates is .* but expected (an integer|>= 1)"):
             ReconstructionParams(max_candidates=bad)
 
 
@@ -134,7 +134,7 @@ def test_cli_path_beam_not_a_count_exits_2(value, ten_camera_session, tmp_path, 
                  "--no-progress"]) == 2
     _one_line_exit_2(capsys, "--path-beam")
     for bad in (-1, 2.5, True):
-        with pytest.raises(InputError, match="path_beam is .* but expected an integer >= 0"):
+        with pytest.raises(InputError, match="path_beam is .* but expected (an integer|>= 0)"):
             ReconstructionParams(path_beam=bad)
 
 

@@ -56,7 +56,7 @@ def test_thresholds_decide_the_verdict(report):
     assert not strict.passed and strict.line() == "FAIL: Total pa_mpjpe_mm"
     tight_fit = evaluate_thresholds(result.per_activity, result.fit, syncs, Thresholds(max_fit_rms_mm=0.1))
     assert "protocol fit RMS" in tight_fit.line()
-    with pytest.raises(InputError, match="max_mean_error_mm is -1 mm but expected a number >= 0"):
+    with pytest.raises(InputError, match="max_mean_error_mm is -1 mm but expected >= 0 mm"):
         Thresholds(max_mean_error_mm=-1)
 
 
