@@ -18,6 +18,13 @@ explanations of the tunable values are written once, in the settings of the para
 checks and this page are built from them. A value outside its range is refused with one line naming
 the option (exit status 2). This page is generated: `python -m sportspose.qa.cli.options_doc >
 docs/options.md`.
+
+A tunable value is added in one place: a field of its dataclass declared with
+`sportspose.protocols.settings.setting(default, help=..., doc=..., unit=..., lo=..., hi=...)`. Its
+`__post_init__` (`check_settings(self)`), the command's option (`add_settings(parser, Params)`), the
+option's check and this page follow; the tests drive the new option out of range and look for it here.
+Options that are no field of a dataclass (files, folders, switches of one command) are added with
+`option(parser, ..., help=..., doc=...)`: `help` one line for `--help`, `doc` the explanation here.
 """
 
 
