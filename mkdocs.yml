@@ -22,6 +22,7 @@ markdown_extensions:
 nav:
   - Home: index.md
   - Tutorial: tutorial.md
+  - Command-line options: options.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
   - Architecture: architecture.md
