@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sportspose.protocols.errors import InputError, check_number
+from sportspose.protocols.errors import InputError, check_number, check_text
 
 __all__ = ["Setting", "check_settings", "setting", "settings_of"]
 
@@ -117,8 +117,8 @@ class Setting:
             if not isinstance(value, (bool, np.bool_)):
                 raise InputError(f"{where}{what} is {value!r} ({type(value).__name__}) but expected True or False")
             return bool(value)
-        if not self.numeric:
-            return value
+        if not self.numeric:        # a name (a camera's): text without control characters
+            return check_text(what, value, source=source, max_length=128)
         number = check_number(what, value, lo=self.lo, hi=self.hi, lo_open=self.lo_open, integer=self.integer,
                               source=source, unit=self.unit)
         if self.even and number % 2:

@@ -125,7 +125,7 @@ def test_out_of_range_fields_raise_input_error_naming_the_field(cls):
     checked = 0
     for name, meta in settings_of(cls).items():
         for bad in _field_bad_values(meta):
-            with pytest.raises(InputError, match=rf"^{name} is "):
+            with pytest.raises(InputError, match=rf"^{name}\b"):
                 cls(**{**_asdict(default), name: bad})
             checked += 1
     assert checked >= len(settings_of(cls))
@@ -140,8 +140,8 @@ def _field_bad_values(meta: Setting):
         return ["no-such-choice", 1]
     if meta.negate is not None:
         return ["yes", 1]
-    if not meta.numeric:
-        return []
+    if not meta.numeric:                # a name
+        return [5, "cam\n01"]
     bad: list[object] = [float("nan"), float("inf"), "1", True]
     if meta.lo is not None:
         bad.append(meta.lo if meta.lo_open else meta.lo - 1)
