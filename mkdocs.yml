@@ -25,6 +25,7 @@ nav:
   - Command-line options: options.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - QA results and reports: qa-results.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md
