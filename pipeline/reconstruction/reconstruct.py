@@ -36,6 +36,7 @@ no dropping, no path); ``method="best-subset"`` takes, per point, the subset of
 the seen cameras with the lowest reprojection error (as aniposelib's
 ``triangulate_ransac``). Both then share steps 5 and 6.
 """
+import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -68,16 +69,24 @@ from sportspose.pipeline.reconstruction.triangulation import (
     subset_bitmasks,
     triangulate_masked,
 )
+from sportspose.pipeline.reconstruction.time_offsets import (
+    SYNC_MODES,
+    AppliedOffsets,
+    apply_offsets,
+    check_offsets_fit,
+    session_offsets,
+)
 from sportspose.pipeline.threads import in_background, ordered_map, thread_budget
-from sportspose.protocols.errors import InputError
+from sportspose.protocols.errors import InputError, check_choice
 from sportspose.protocols.files import StrPath, check_output_dir, output_path
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
 
 if TYPE_CHECKING:
-    from sportspose.protocols.session import Session
+    from sportspose.protocols.session import Session, Trial
 
-__all__ = ["METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams", "memory_estimate",
-           "observations", "path_noise", "path_vertices", "reconstruct_session", "reconstruct_trial", "smooth_points"]
+__all__ = ["CONSENSUS_ROUNDS", "METHODS", "PATH_COSTS", "NoiseEstimate", "Reconstruction", "ReconstructionParams",
+           "active_cameras", "focal_lengths", "memory_estimate", "observations", "path_noise", "path_vertices",
+           "reconstruct_session", "reconstruct_trial", "resolve_chosen", "smooth_points"]
 
 @dataclass(frozen=True, eq=False)
 class Reconstruction:
@@ -151,7 +160,8 @@ def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params
     return keypoints
 
 
-def _focal(cameras: CameraGroup) -> NDArray[np.float64]:
+def focal_lengths(cameras: CameraGroup) -> NDArray[np.float64]:
+    """Each camera's focal length, px, the mean of fx and fy: (n_cams,) (ideal-image px of the residuals)."""
     return np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])
 
 
@@ -162,7 +172,9 @@ BLOCK_BYTES = 96 * 2**20
 # trial): its median of >= 2048 x 17 x 2 x (cameras) residual components has a relative standard
 # error below 0.5 %, and time and memory stop growing with the trial.
 NOISE_FRAMES = 2048
-_CONSENSUS_ROUNDS = 5
+# The chosen points' consensus (:func:`resolve_chosen`) is re-solved until its cameras stop changing,
+# at most this many times.
+CONSENSUS_ROUNDS = 5
 
 
 def block_frames(n_joints: int, n_cams: int, n_candidates: int, kind: str, params: ReconstructionParams) -> int:
@@ -272,7 +284,7 @@ def path_noise(xy: NDArray[np.float64], conf: NDArray[np.float64], active: NDArr
     if idx.size < xy.shape[0]:
         xy, conf, active = xy[idx], conf[idx], active[idx]
         terms = None if terms is None else terms[idx]
-    noise = estimate_noise(xy, conf, active, cameras.extrinsics, _focal(cameras),
+    noise = estimate_noise(xy, conf, active, cameras.extrinsics, focal_lengths(cameras),
                            significance=params.outlier_significance, terms=terms)
     if params.noise_px is not None:
         noise = NoiseEstimate(float(params.noise_px), noise.mm_per_px, noise.n_residuals)
@@ -322,7 +334,7 @@ class _Trial:
 
     def __init__(self, keypoints: NDArray[np.float64], cameras: CameraGroup, params: ReconstructionParams) -> None:
         self.keypoints, self.cameras, self.params = keypoints, cameras, params
-        self.P, self.focal = cameras.extrinsics, _focal(cameras)
+        self.P, self.focal = cameras.extrinsics, focal_lengths(cameras)
         self.n_frames, self.n_cams = keypoints.shape[:2]
         # A trial no longer than the noise sample is observed once, for the noise and both passes:
         # that is the noise sample's memory (memory_estimate counts it), and two undistortions and
@@ -351,10 +363,7 @@ class _Trial:
 
     def _observe(self, frames: slice | NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
         conf, seen, pixels, xy = observations(self.keypoints[frames], self.cameras)
-        p = self.params
-        active = seen if p.method != "subsets" else select_cameras(
-            conf, seen, threshold=p.confidence_threshold, max_dropped=p.max_dropped_cameras,
-            min_cameras=p.min_cameras)
+        active = active_cameras(conf, seen, self.params)
         out = (conf, seen, pixels, xy, active)
         for a in out:
             a.flags.writeable = False
@@ -422,21 +431,104 @@ def _chosen(trial: _Trial, gen: CandidateGenerator | None, choice: NDArray[np.in
     if terms is None:
         terms = normal_terms(xy, np.where(active, conf, 0.0), P)
     used = gen.cameras_of(choice, terms, xy, active, P)
+    seen_terms = terms if active is seen or not _agreeing_cameras(params) else \
+        normal_terms(xy, np.where(seen, conf, 0.0), P)
+    return resolve_chosen(terms, used, xy, seen, P, trial.focal, params, noise, seen_terms=seen_terms)
+
+
+def active_cameras(conf: NDArray[np.float64], seen: NDArray[np.bool_],
+                   params: ReconstructionParams) -> NDArray[np.bool_]:
+    """Step 2: the cameras kept per point, (..., n_cams) bool.
+
+    For ``method="subsets"``, the seen cameras less up to ``max_dropped_cameras`` whose confidence is
+    lowest and below ``confidence_threshold`` (:func:`~.triangulation.select_cameras`; none with the
+    default threshold 0); every seen camera for the baselines. ``conf`` and ``seen`` (..., n_cams)
+    as :func:`observations` gives them.
+    """
+    if params.method != "subsets":
+        return seen
+    return select_cameras(conf, seen, threshold=params.confidence_threshold, max_dropped=params.max_dropped_cameras,
+                          min_cameras=params.min_cameras)
+
+
+def _agreeing_cameras(params: ReconstructionParams) -> bool:
+    """Whether the chosen points are re-solved over the cameras that agree with them (step 5)."""
+    return params.method == "subsets" and params.path_cost == "robust"
+
+
+def resolve_chosen(terms: NDArray[np.float64], used: NDArray[np.bool_], xy: NDArray[np.float64],
+                   seen: NDArray[np.bool_], extrinsics: NDArray[np.float64], focal: NDArray[np.float64],
+                   params: ReconstructionParams, noise: NoiseEstimate | None, *,
+                   seen_terms: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Step 5 before the refinement: the chosen candidates' points, re-solved.
+
+    Each point is the weighted DLT over the cameras of its chosen candidate; for the ``robust``
+    path cost it is then re-solved over the cameras that agree with it
+    (:func:`~.path_cost.consensus`: seen and within tau sigma; dropped ones taken back) until those
+    no longer change, at most :data:`CONSENSUS_ROUNDS` times. The reconstruction calls it on each
+    block of frames, the camera ablation on a block's rigs x joints with ``seen`` limited to each
+    rig's cameras: one choice step for both.
+
+    Parameters
+    ----------
+    terms : ndarray, shape (..., n_cams, 10)
+        :func:`~.triangulation.normal_terms` with the active cameras' confidences; the leading
+        axes broadcast against those of ``used`` (``(n, 1, J, C, 10)`` for rigs ``(n, R, J, C)``).
+    used : ndarray of bool, shape (..., n_cams)
+        The chosen candidates' cameras (none where no candidate was chosen).
+    xy : ndarray, shape (..., n_cams, 2)
+        Normalised coordinates (broadcast as ``terms``).
+    seen : ndarray of bool, shape (..., n_cams)
+        The cameras that may agree: those with a detection (of a rig: its cameras only).
+    extrinsics : ndarray, shape (n_cams, 3, 4)
+    focal : ndarray, shape (n_cams,)
+    params : ReconstructionParams
+    noise : NoiseEstimate or None
+        The trial's (:func:`path_noise`); needed for the ``robust`` path cost.
+    seen_terms : ndarray, shape (..., n_cams, 10), optional
+        ``normal_terms`` with every seen camera's confidence (default ``terms``: the same where no
+        camera was dropped).
+
+    Returns
+    -------
+    points : ndarray, shape (..., 3)
+        mm; NaN where no candidate was chosen or its cameras give no point.
+    used : ndarray of bool, shape (..., n_cams)
+        The cameras each point was solved over (for the robust cost: none where it is NaN).
+    """
     pts = _solve(terms, used)
-    if params.method == "subsets" and params.path_cost == "robust":
-        # Each point is re-solved over the cameras within tau sigma of it (dropped ones taken back),
-        # until those cameras no longer change (at most _CONSENSUS_ROUNDS times).
-        assert noise is not None                        # estimated for the robust cost
-        tau = outlier_threshold(params.outlier_significance)
-        seen_terms = terms if active is seen else normal_terms(xy, np.where(seen, conf, 0.0), P)
-        for _ in range(_CONSENSUS_ROUNDS):
-            agree = consensus(pts, xy, seen, P, trial.focal, noise, tau, fallback=used)
-            if np.array_equal(agree, used):
-                break
-            used = agree
-            pts = _solve(seen_terms, used)
-        used = used & np.isfinite(pts).all(axis=-1, keepdims=True)
-    return pts, used
+    if not _agreeing_cameras(params):
+        return pts, used
+    if noise is None:
+        raise ValueError("path_cost='robust' needs the trial's NoiseEstimate (path_noise)")
+    tau = outlier_threshold(params.outlier_significance)
+    seen_terms = terms if seen_terms is None else seen_terms
+    lead = pts.shape[:-1]
+    n_cams = used.shape[-1]
+    pts, used = pts.reshape(-1, 3), np.broadcast_to(used, lead + (n_cams,)).reshape(-1, n_cams).copy()
+    seen_terms = np.broadcast_to(seen_terms, lead + seen_terms.shape[-2:]).reshape(-1, n_cams, seen_terms.shape[-1])
+    xy = np.broadcast_to(xy, lead + xy.shape[-2:]).reshape(-1, n_cams, 2)
+    seen = np.broadcast_to(seen, lead + (n_cams,)).reshape(-1, n_cams)
+    # Each round takes up only the points whose cameras changed in the one before: the others are at
+    # their fixed point already (the same result as re-checking every point each round). Nor can the
+    # consensus change a point without a position, or one only two cameras saw that uses both.
+    n_seen = seen.sum(axis=-1)
+    todo = np.flatnonzero(np.isfinite(pts).all(axis=-1) & ((n_seen > 2) | ((n_seen == 2) & (used != seen).any(axis=-1))))
+    for _ in range(CONSENSUS_ROUNDS):
+        # A single point of several is checked as two: numpy's matmul of one row takes BLAS's gemv, other bits.
+        if todo.size == 0:
+            break
+        rows = np.repeat(todo, 2) if todo.size == 1 < pts.shape[0] else todo
+        agree = consensus(pts[rows], xy[rows], seen[rows], extrinsics, focal, noise, tau,
+                          fallback=used[rows])[:todo.size]
+        moved = (agree != used[todo]).any(axis=-1)
+        if not moved.any():
+            break
+        todo = todo[moved]
+        used[todo] = agree[moved]
+        pts[todo] = _solve(seen_terms[todo], used[todo])
+    pts, used = pts.reshape(lead + (3,)), used.reshape(lead + (n_cams,))
+    return pts, used & np.isfinite(pts).all(axis=-1, keepdims=True)
 
 
 def _solve(terms: NDArray[np.float64], used: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -644,7 +736,7 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
 
 def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trials: Sequence[str] | None = None,
                         params: ReconstructionParams | None = None, progress: bool = True,
-                        log: Callable[[str], object] | None = None) -> dict[str, Path]:
+                        log: Callable[[str], object] | None = None, sync: str = "session") -> dict[str, Path]:
     """Reconstruct every trial of a session that has keypoints2d.
 
     Parameters
@@ -661,6 +753,13 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         A progress bar per trial (stderr).
     log : callable, optional
         Called with each finding as ``log("trial: message")``.
+    sync : str
+        Camera time offsets (:mod:`.time_offsets`): ``session`` applies the
+        trial's ``camera_frame_offsets``, else the calibration's
+        ``frame_offsets``; ``auto`` starts from those and estimates each
+        camera's offset in the trial from its 2D (:mod:`.sync_estimate`);
+        ``off`` applies none. What was applied is in poses3d.npz:
+        ``frame_offsets`` (n_cams,), ``frame_offsets_source``, and in ``params``.
 
     Returns
     -------
@@ -670,6 +769,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
     from sportspose.protocols.session import Session, load_session
     if not isinstance(session, Session):
         session = load_session(session)
+    check_choice("sync", sync, SYNC_MODES)
     params = params or ReconstructionParams()
     out_dir = check_output_dir(out_dir, session.inputs)
     if trials:
@@ -698,17 +798,55 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         assert trial.keypoints2d is not None
         kp = load_keypoints2d(trial.keypoints2d)
         cams = calibration.subset(kp.cameras, source=trial.keypoints2d)
-        rec = reconstruct_trial(kp.keypoints, cams, fps=session.fps, params=params, progress=progress,
+        keypoints, applied, estimated = _synced(kp.keypoints, cams, trial, calibration, sync, fps=session.fps,
+                                                params=params)
+        rec = reconstruct_trial(keypoints, cams, fps=session.fps, params=params, progress=progress,
                                 source=trial.keypoints2d, desc=trial.name)
         findings = list(rec.log)
+        if applied.describe():
+            findings.insert(0, str(applied.describe()))
+        findings[:0] = estimated
         if kp.fps is not None and abs(kp.fps - session.fps) > 1e-6:
             findings.insert(0, f"keypoints2d says fps {kp.fps} but the session's {session.fps} Hz is used")
         path = output_path(out_dir, trial.name, "poses3d.npz")
         extras = rec.npz_extras()
         extras["log"] = np.array(findings, dtype=str)
+        extras["frame_offsets"] = applied.offsets
+        extras["frame_offsets_source"] = np.array(applied.source)
+        record = json.loads(str(extras["params"]))
+        record["sync"] = sync
+        record["frame_offsets"] = {n: float(k) for n, k in zip(applied.cameras, applied.offsets)}
+        extras["params"] = np.array(json.dumps(record, sort_keys=True))
         save_poses3d(path, rec.joints, fps=session.fps, within=out_dir, **extras)
         if log is not None:
             for line in findings:
                 log(f"{trial.name}: {line}")
         written[trial.name] = path
     return written
+
+
+def _synced(keypoints: NDArray[np.float64], cameras: CameraGroup, trial: "Trial", calibration: CameraGroup,
+            sync: str, *, fps: float, params: ReconstructionParams,
+            ) -> tuple[NDArray[np.float64], AppliedOffsets, list[str]]:
+    """A trial's keypoints on the common clock by ``sync`` (:func:`reconstruct_session`), the record, findings."""
+    names = cameras.names
+    if sync == "off":
+        return apply_offsets(keypoints, names, np.zeros(len(names)), "none") + ([],)
+    offsets, origin = session_offsets(trial, calibration, names)
+    if sync == "auto":
+        from sportspose.pipeline.reconstruction.sync_estimate import estimate_trial_offsets
+        if len(names) < 3:
+            raise InputError(f"trial {trial.name}: --sync auto holds each camera out against the others and needs "
+                             f"at least 3 cameras, but the trial has {len(names)} ({', '.join(names)})")
+        check_offsets_fit(offsets, names, keypoints.shape[0], source=f"trial {trial.name}")
+        start = offsets
+        offsets, estimates = estimate_trial_offsets(keypoints, cameras, start, fps=fps, params=params)
+        notes = [f"camera {n}: time offset estimated {k:+.2f} frames (started from {s0:+g}); remaining "
+                 f"{e.offset:+.2f} +- {e.se:.2f}" if e.known else
+                 f"camera {n}: time offset {k:+g} frames kept (the motion is too slow to estimate it)"
+                 for n, k, s0, e in zip(names, offsets, start, estimates)]
+        origin = "estimated" if not np.array_equal(offsets, start) else origin
+        kp, applied = apply_offsets(keypoints, names, offsets, origin, source=f"trial {trial.name}")
+        return kp, applied, notes
+    kp, applied = apply_offsets(keypoints, names, offsets, origin, source=f"trial {trial.name}")
+    return kp, applied, []
