@@ -20,26 +20,23 @@ def add_parser(sub: "Subparsers") -> None:
                     "so that the world frame and scale stay the original's. Writes FILE (calibration.toml) and "
                     "<FILE stem>_refine.csv: per camera the rotation and centre change and the held-out error "
                     "before and after, on the trials not refined on (all of them where every trial was). The "
-                    "session folder is not modified.")
+                    "session folder is not modified. --intrinsics free warns where the keypoints cannot pin "
+                    "the lens; --prior DEG MM is the SD of each camera's turn (deg) and centre move (mm) from "
+                    "the calibration, holding what the keypoints cannot pin (turning against sideways travel). "
+                    "See docs/calibration_refine.md.")
     r.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     r.add_argument("--out", required=True, type=Path, metavar="FILE", help="refined calibration.toml to write")
     r.add_argument("--trial", action="append", metavar="NAME",
-                   help="refine on this trial (repeatable; default every trial with keypoints2d); the others "
-                        "judge the result")
+                   help="refine on this trial (repeatable; default all); others judge")
     r.add_argument("--keypoints", metavar="DIR",
-                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
-                        "session's keypoints2d")
+                   help="read detect's DIR/<trial>/keypoints2d.npz instead")
     r.add_argument("--intrinsics", choices=("held", "free"), default="held",
-                   help="held (default): only the extrinsics move; free: also each camera's focal lengths, "
-                        "principal point, k1 and k2 (warned where the keypoints cannot pin them)")
+                   help="free: also focal lengths, principal point, k1, k2 (default held)")
     r.add_argument("--max-move", type=number(lo=0, lo_open=True, hi=1e6), nargs=2, default=(0.3, 5.0),
                    metavar=("M", "DEG"),
-                   help="a camera whose centre would move more than M metres or which would turn more than DEG "
-                        "degrees stops the refine (default 0.3 5)")
+                   help="stop if a camera would move over M metres or turn over DEG (default 0.3 5)")
     r.add_argument("--prior", type=number(lo=0, hi=1e6), nargs=2, default=(0.25, 10.0), metavar=("DEG", "MM"),
-                   help="how far each camera is expected to be from the calibration: SD of its turn (deg) and of "
-                        "its centre's move (mm), a prior that holds what the keypoints cannot pin (turning "
-                        "against sideways travel); default 0.25 10; 0 0: none (a plain adjustment)")
+                   help="pose prior: SD of each camera's turn and move (default 0.25 10; 0 0: none)")
     r.add_argument("--force", action="store_true", help="write the result even beyond --max-move")
     r.set_defaults(func=run)
 
