@@ -9,6 +9,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -710,3 +711,95 @@ def test_image_decoder_chatter_is_silenced(tmp_path):
                           env={**os.environ, "SPORTSPOSE_VERBOSE": "1"})
     assert "libpng" in loud.stderr
     assert camera_frames                          # the module the child imports exists here too
+
+
+# -- never PASS on less than was asked (issue 26) -------------------------------------
+
+def _drop_markers_key(session_dir, trial):
+    _replace(session_dir / "session.toml", f'markers = "trials/{trial}/markers.c3d"\n', "")
+
+
+def _cut_c3d(path, keep):
+    from test_qa import write_c3d
+
+    from sportspose.qa.validation.c3d import Markers
+    m = Markers.from_c3d(path)
+    write_c3d(path, m.positions[:keep], m.labels)
+
+
+def test_an_activity_without_markers_is_a_row_that_says_so_and_incomplete(scene_copy, tmp_path, capsys):
+    import pandas as pd
+
+    _drop_markers_key(scene_copy, "tennis_01")
+    code, out, html = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0
+    assert (f"warning: not scored: evaluation trial tennis_01 (tennis): not scored at all, {scene_copy / 'session.toml'} "
+            "gives it no 'markers' (frames 0..159 have no reference)") in out
+    assert "Total averages 1 of 2 activities: tennis scored on no frame" in out
+    verdict = out.split("All errors in mm.")[1]
+    assert "PASS" not in verdict and "INCOMPLETE: every check within its threshold, but 2 finding(s)" in verdict
+    table = pd.read_csv(tmp_path / "out" / "per_activity.csv")
+    tennis = table[table["activity"] == "tennis"].iloc[0]
+    assert tennis["n_trials"] == 0 and tennis["n_frames"] == 0 and np.isnan(tennis["mean_error_mm"])
+    jump = table[table["activity"] == "jump"].iloc[0]
+    total = table[table["activity"] == "Total"].iloc[0]
+    assert total["mean_error_mm"] == pytest.approx(jump["mean_error_mm"])     # Total of the one scored row
+    # the Table-2 text and the report both carry the row and say it is not scored
+    assert re.search(r"Tennis\s+not scored\s+not scored\s+not scored", out)
+    assert re.search(r"<tr class=\"bad\"><td>Tennis</td><td>0</td><td>0</td><td>not scored</td>", html)
+    assert 'class="verdict incomplete"' in html
+
+
+def test_markers_that_end_early_are_partly_scored_and_incomplete(scene_copy, tmp_path, capsys):
+    # 160 markerless frames at marker_frame_offset 3 need marker frames 3..162; the C3D keeps 0..99
+    _cut_c3d(scene_copy / "trials" / "jump_01" / "markers.c3d", 100)
+    code, out, html = _qa(scene_copy, tmp_path / "out", capsys)
+    c3d = scene_copy / "trials" / "jump_01" / "markers.c3d"
+    line = (f"warning: partly scored: evaluation trial jump_01: {c3d} (100 frames, marker_frame_offset 3) covers 97 "
+            "of its 160 markerless frames; frames 97..159 (63) have no markers and are not scored")
+    assert code == 0 and line in out.splitlines()
+    assert "INCOMPLETE: every check within its threshold, but 1 finding(s)" in out and "PASS" not in out
+    assert "warning: partly scored: evaluation trial jump_01" in html and 'class="verdict incomplete"' in html
+
+
+def test_markers_that_start_late_name_the_frames_before_them(scene_copy, tmp_path, capsys):
+    _replace(scene_copy / "session.toml", 'markers = "trials/rom_01/markers.c3d"\nmarker_frame_offset = 3',
+             'markers = "trials/rom_01/markers.c3d"\nmarker_frame_offset = -20')
+    code, out, _ = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0 and "PASS" not in out
+    assert ("warning: partly scored: calibration trial rom_01: " in out and
+            "covers 140 of its 160 markerless frames; frames 0..19 (20) have no markers and are not used by the "
+            "joint-protocol fit" in out)
+
+
+def test_coverage_ranges_are_exact():
+    from sportspose.qa.validation.coverage import _ranges, overlap_gaps
+
+    assert _ranges(np.array([0, 1, 2, 5, 7, 8])) == "0..2, 5, 7..8"
+    assert overlap_gaps("t", "evaluation", 10, n_marker_frames=10, offset=0, source="m.c3d") == []
+    assert overlap_gaps("t", "evaluation", 10, n_marker_frames=5, offset=20, source="m.c3d") == []   # no overlap
+    (msg,) = overlap_gaps("t", "evaluation", 10, n_marker_frames=6, offset=-2, source="m.c3d")
+    assert "covers 6 of its 10 markerless frames; frames 0..1, 8..9 (4)" in msg
+
+
+def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    lab = tmp_path / "lab"
+    for name in ("S01", "S02"):
+        shutil.copytree(scene, lab / name)
+    _replace(lab / "S01" / "session.toml", 'subject = "T1"', 'subject = "S01"')
+    _replace(lab / "S02" / "session.toml", 'subject = "T1"', 'subject = "S02"')
+    _drop_markers_key(lab / "S01", "tennis_01")
+    _cut_c3d(lab / "S02" / "trials" / "jump_01" / "markers.c3d", 100)
+    out = tmp_path / "out"
+    code = main(["batch", str(lab), "--out", str(out), "--steps", "qa", "--workers", "1", "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 0 and "Traceback" not in captured.err
+    tasks = json.loads((out / "batch_manifest.json").read_text())["tasks"]
+    summaries = {r["summary"]["subject"]: r["summary"] for r in tasks.values() if r.get("summary", {}).get("verdict")}
+    assert {s: v["verdict"] for s, v in summaries.items()} == {"S01": "INCOMPLETE", "S02": "INCOMPLETE"}
+    assert any("evaluation trial tennis_01 (tennis): not scored at all" in w for w in summaries["S01"]["not_scored"])
+    assert any(w.startswith("partly scored: evaluation trial jump_01") and "frames 97..159 (63)" in w
+               for w in summaries["S02"]["not_scored"])
+    report = (out / "dataset_report.html").read_text(encoding="utf-8")
+    assert "partly scored: evaluation trial jump_01" in report and "tennis_01 (tennis): not scored at all" in report

@@ -76,8 +76,10 @@ def print_result(result, *, stream=None):
     stream = stream or sys.stdout
     print(result.table2, file=stream)
     print(f"\n{result.verdict.line()}", file=stream)
+    from sportspose.qa.validation.coverage import warning_line
+
     for warning in result.verdict.not_scored:
-        print(f"warning: not scored: {warning}", file=stream)
+        print(warning_line(warning), file=stream)
     for note in result.warnings:
         print(f"note: {note}", file=stream)
     for part in getattr(result, "skipped", ()):

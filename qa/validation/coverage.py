@@ -26,6 +26,25 @@ if TYPE_CHECKING:
 
 _F = NDArray[np.float64]  # shapes are in the docstrings
 
+# A finding that starts with this is printed as "warning: partly scored: ..."; the others
+# (nothing of a trial, joint or activity scored) as "warning: not scored: ...".
+PARTLY = "partly scored: "
+
+
+def warning_line(finding: str) -> str:
+    """The line a finding is printed as: ``warning: partly scored: ...`` or ``warning: not scored: ...``."""
+    return f"warning: {finding}" if finding.startswith(PARTLY) else f"warning: not scored: {finding}"
+
+
+def _ranges(frames: NDArray[np.int64]) -> str:
+    """Sorted frame indices as ``a..b, c, d..e``."""
+    if frames.size == 0:
+        return ""
+    breaks = np.flatnonzero(np.diff(frames) != 1)
+    starts = np.concatenate([frames[:1], frames[breaks + 1]])
+    ends = np.concatenate([frames[breaks], frames[-1:]])
+    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in zip(starts.tolist(), ends.tolist()))
+
 
 def _overlap_reason(n_frames: int, n_marker_frames: int, offset: int) -> str | None:
     """Why no marker frame lands on a markerless frame, or None if some do."""
@@ -36,6 +55,53 @@ def _overlap_reason(n_frames: int, n_marker_frames: int, offset: int) -> str | N
         return (f"marker_frame_offset {offset} puts markerless frames 0..{n_frames - 1} on marker frames "
                 f"{first}..{last}, but the C3D has frames 0..{n_marker_frames - 1}")
     return None
+
+
+def unmarked_gaps(name: str, activity: str, n_frames: int | None, source: object) -> list[str]:
+    """The warning for an evaluation trial that gives no ``markers``: none of its frames has a reference.
+
+    Parameters
+    ----------
+    n_frames : int or None
+        Its markerless frames, where known without reconstructing it.
+    source : path
+        The session file that lists the trial.
+    """
+    frames = f"frames 0..{n_frames - 1}" if n_frames else "all its frames"
+    return [f"evaluation trial {name} ({activity}): not scored at all, {source} gives it no 'markers' "
+            f"({frames} have no reference); its activity row and Total leave it out"]
+
+
+def overlap_gaps(name: str, kind: str, n_frames: int, *, n_marker_frames: int, offset: int,
+                 source: object) -> list[str]:
+    """The warning for a trial whose markers cover only some of its markerless frames.
+
+    Markerless frame ``i`` is marker frame ``i + offset``; frames whose marker
+    frame lies outside the C3D have no reference. A trial with no overlap at
+    all is reported by :func:`calibration_gaps` / :func:`evaluation_gaps`.
+
+    Parameters
+    ----------
+    n_frames : int
+        Markerless frames of the trial.
+    n_marker_frames, offset : int
+        Frames of the C3D and ``marker_frame_offset`` (after resampling).
+    source : path
+        The C3D file.
+
+    Returns
+    -------
+    list of str
+        Empty, or one finding that starts with :data:`PARTLY`.
+    """
+    frames = np.arange(n_frames)
+    outside = frames[(frames + offset < 0) | (frames + offset >= n_marker_frames)]
+    if outside.size == 0 or outside.size == n_frames:
+        return []
+    what = "scored" if kind == "evaluation" else "used by the joint-protocol fit"
+    return [f"{PARTLY}{kind} trial {name}: {source} ({n_marker_frames} frames, marker_frame_offset {offset}) "
+            f"covers {n_frames - outside.size} of its {n_frames} markerless frames; frames {_ranges(outside)} "
+            f"({outside.size}) have no markers and are not {what}"]
 
 
 def calibration_gaps(name: str, synced: _F, prediction: _F, *, n_marker_frames: int,

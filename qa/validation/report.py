@@ -150,8 +150,10 @@ def build_html(result):
     rows, classes = [], []
     for rec in result.per_activity.itertuples(index=False):
         label = TOTAL if rec.activity == TOTAL else activity_label(rec.activity)
-        rows.append((label, rec.n_trials, rec.n_frames, *(_f(getattr(rec, c)) for c in METRICS)))
-        classes.append("total" if rec.activity == TOTAL else "")
+        unscored = rec.activity != TOTAL and rec.n_frames == 0
+        rows.append((label, rec.n_trials, rec.n_frames,
+                     *(("not scored" if unscored else _f(getattr(rec, c))) for c in METRICS)))
+        classes.append("total" if rec.activity == TOTAL else "bad" if unscored else "")
     parts.append("<h2>Quality assessment (Table 2 layout)</h2>")
     parts.append(_table(("Sequence", "trials", "frames", "Mean error", "MPJPE", "PA-MPJPE"), rows, classes=classes))
     parts.append('<p class="note">Per frame over the joints present in both skeletons, then averaged over the '

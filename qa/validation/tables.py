@@ -45,12 +45,16 @@ def activity_order(activities: Iterable[str]) -> list[str]:
     return known + [a for a in seen if a not in ACTIVITIES]
 
 
-def per_activity_table(trials: Sequence[TrialErrors]) -> pd.DataFrame:
+def per_activity_table(trials: Sequence[TrialErrors], *, unscored: Iterable[str] = ()) -> pd.DataFrame:
     """Table 2: one row per activity (frames of its trials pooled), then ``Total``.
 
     Parameters
     ----------
     trials : sequence of TrialErrors
+    unscored : iterable of str, keyword-only
+        Activities of evaluation trials that could not be scored at all (no
+        markers): each is a row of 0 trials, 0 frames and NaN errors, so that the
+        table shows it and ``Total`` visibly averages fewer rows.
 
     Returns
     -------
@@ -58,11 +62,11 @@ def per_activity_table(trials: Sequence[TrialErrors]) -> pd.DataFrame:
         Columns :data:`PER_ACTIVITY_COLUMNS`.
     """
     rows = []
-    for activity in activity_order([t.activity for t in trials]):
+    for activity in activity_order([t.activity for t in trials] + list(unscored)):
         group = [t for t in trials if t.activity == activity]
         row = {"activity": activity, "n_trials": len(group)}
         for a in ALIGNMENTS:
-            per_frame = np.concatenate([frame_means(t.errors[a]) for t in group])
+            per_frame = np.concatenate([frame_means(t.errors[a]) for t in group] or [np.empty(0)])
             row[METRIC_COLUMNS[a]] = nan_mean(per_frame)
             if a == "none":
                 row["n_frames"] = int(np.isfinite(per_frame).sum())
@@ -122,7 +126,8 @@ def format_table2(per_activity: pd.DataFrame) -> str:
     rows = []
     for rec in per_activity.itertuples(index=False):
         label = TOTAL if rec.activity == TOTAL else activity_label(rec.activity)
-        rows.append((label,) + tuple(_fmt(getattr(rec, c)) for c in METRICS))
+        unscored = rec.activity != TOTAL and rec.n_frames == 0
+        rows.append((label,) + tuple("not scored" if unscored else _fmt(getattr(rec, c)) for c in METRICS))
     width = max(len(head[0]), *(len(r[0]) for r in rows)) if rows else len(head[0])
     cols = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i]) for i in range(1, 4)]
     line = lambda r: "  ".join([r[0].ljust(width)] + [r[i].rjust(cols[i - 1]) for i in range(1, 4)])  # noqa: E731

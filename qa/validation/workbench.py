@@ -148,8 +148,10 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
         wrong = [t.name for t in evaluation if t.kind != "evaluation" or t.markers is None]
         if wrong:
             raise InputError(f"{session.source}: trial {', '.join(wrong)} is not an evaluation trial with markers")
+        unmarked = []
     else:
         evaluation = [t for t in session.trials_of_kind("evaluation") if t.markers is not None]
+        unmarked = [t for t in session.trials_of_kind("evaluation") if t.markers is None]
     if not evaluation:
         raise InputError(f"{session.source}: no evaluation trials with markers to score")
 
@@ -174,6 +176,12 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
             raise InputError(f"{trial.markers}: marker {jf.missing_marker!r} of the {jf.joint} triplet "
                              f"({', '.join(jf.triplet)}, {markerset.source}) is not in the file")
     not_scored = coverage.fit_gaps(fit)
+    for t in unmarked:
+        not_scored += coverage.unmarked_gaps(t.name, t.activity, _frames_of(t), session.source)
+    for t in needed:
+        info = loaded[t.name]
+        not_scored += coverage.overlap_gaps(t.name, t.kind, len(predictions[t.name]), source=t.markers,
+                                            n_marker_frames=len(info["positions"]), offset=info["offset"])
     for t in calib:
         info = loaded[t.name]
         not_scored += coverage.calibration_gaps(t.name, info["synced"], predictions[t.name],
@@ -202,7 +210,7 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
     eval_qa = tuple(eval_qa)
 
     errs = [tables.TrialErrors(t.name, t.activity, t.errors) for t in eval_qa]
-    per_activity = tables.per_activity_table(errs)
+    per_activity = tables.per_activity_table(errs, unscored=[t.activity for t in unmarked])
     per_joint = tables.per_joint_table(errs)
     protocol_table = tables.protocol_fit_table(fit)
     not_scored += coverage.total_gaps(per_activity, tables.TOTAL)
@@ -273,6 +281,19 @@ def _markerless(session, trials, poses3d_dir, *, progress, params):
         for name in missing:
             out[name] = _load_poses(paths[name], session.fps)
     return out
+
+
+def _frames_of(trial):
+    """Markerless frames of a trial that is not scored, read from its poses3d or keypoints2d (None if neither reads)."""
+    from sportspose.pipeline.io.arrays import load_keypoints2d
+
+    for path, load, key in ((trial.poses3d, load_poses3d, "joints"), (trial.keypoints2d, load_keypoints2d, "keypoints")):
+        if path is not None:
+            try:
+                return len(getattr(load(path), key))
+            except InputError:
+                return None
+    return None
 
 
 def _load_poses(path, fps):
