@@ -11,6 +11,7 @@ that would land outside it, and :func:`check_output_dir` refuses an output
 folder that is, holds or lies inside a declared input.
 """
 import contextlib
+import contextvars
 import glob
 import os
 import stat
@@ -40,12 +41,63 @@ def _is_within(path: Path, root: Path) -> bool:
     return path == root or root in path.parents
 
 
+def _real_target(path: StrPath) -> Path:
+    """Where a write to ``path`` lands: its folder resolved, and the last component too if it is a link to a folder."""
+    path = Path(path)
+    real = _real(path.parent) / path.name
+    return _real(real) if real.is_dir() else real
+
+
 def _check_within(path: StrPath, root: StrPath, what: str = "output") -> None:
     real_root = _real(root)
-    real = _real(Path(path).parent) / Path(path).name
+    real = _real_target(path)
     if not _is_within(real, real_root) or real == real_root:
         raise InputError(f"{what} {path} resolves to {real}, outside the output folder {real_root}; "
                          "refusing to write there")
+
+
+# Folders of the operating system's devices and kernel views: never an output, whatever the name.
+_SYSTEM_FOLDERS = tuple(Path(p) for p in ("/dev", "/proc", "/sys"))
+
+# The output folders of the running command (set by the CLI around each command, :func:`output_roots`).
+_ROOTS: contextvars.ContextVar[tuple[Path, ...]] = contextvars.ContextVar("sportspose_output_roots", default=())
+
+
+def _check_not_system(path: StrPath, what: str) -> None:
+    real = _real_target(path)
+    for folder in _SYSTEM_FOLDERS:
+        if _is_within(real, folder):
+            raise InputError(f"{what} {path} resolves to {real}, inside {folder} (devices and kernel files); "
+                             "outputs go to ordinary folders")
+
+
+@contextlib.contextmanager
+def output_roots(*roots: StrPath) -> Iterator[None]:
+    """Within the block, every atomic write must land inside one of ``roots`` once links are resolved.
+
+    The CLI sets a command's ``--out`` (a folder, or the folder of an output
+    file) here, so that a link anywhere on an output path (a subfolder of
+    ``--out`` that points elsewhere, ``OUT/poses3d`` -> another folder) is
+    refused at the write, for every command and every file it writes.
+    Nested calls add roots (``sportspose demo``'s temporary session).
+    """
+    token = _ROOTS.set(_ROOTS.get() + tuple(_real(r) for r in roots))
+    try:
+        yield
+    finally:
+        _ROOTS.reset(token)
+
+
+def check_output_root(path: StrPath) -> None:
+    """InputError unless ``path`` lands inside the active :func:`output_roots` (none active: anywhere) and off /dev."""
+    _check_not_system(path, "output")
+    roots = _ROOTS.get()
+    if not roots:
+        return
+    real = _real_target(path)
+    if not any(_is_within(real, r) and real != r for r in roots):
+        raise InputError(f"output {path} resolves to {real}, outside the output folder "
+                         f"{' / '.join(map(str, roots))} (a link on the way?); refusing to write there")
 
 
 def output_path(root: StrPath, *parts: str, what: str = "output") -> Path:
@@ -74,6 +126,7 @@ def check_output_dir(out: StrPath, inputs: Iterable[StrPath | None], *, what: st
         Every input the command reads: files, and folders (a session folder)
         that must not receive output either.
     """
+    _check_not_system(out, what)
     real_out = _real(out)
     for inp in inputs:
         if inp is None:
@@ -87,6 +140,24 @@ def check_output_dir(out: StrPath, inputs: Iterable[StrPath | None], *, what: st
             raise InputError(f"{what} {out} lies inside the input folder {inp}; inputs are never written to, "
                              "choose an output folder outside it")
     return Path(out)
+
+
+def check_writable_dir(folder: StrPath, *, what: str = "--out") -> Path:
+    """Create ``folder`` (and its parents) and prove that a file can be made in it, before any work is done.
+
+    A read-only or full ``--out`` is then refused in a second, not after the
+    work of minutes; the probe file is removed.
+    """
+    folder = Path(folder)
+    check_output_root(folder / ".probe")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=".sportspose-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise InputError(f"{what} {folder} is not writable ({exc.strerror}); nothing was done") from None
+    return folder
 
 
 def _check_target(path: StrPath) -> None:
@@ -158,6 +229,7 @@ def atomic_path(path: StrPath, *, within: StrPath | None = None) -> Iterator[Pat
     path = Path(path)
     if within is not None:
         _check_within(path, within)
+    check_output_root(path)
     _check_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale(path)
@@ -167,7 +239,12 @@ def atomic_path(path: StrPath, *, within: StrPath | None = None) -> Iterator[Pat
         _lock(fd)
         # mkstemp makes the file 0600; give it the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_umask())
-        yield tmp
+        try:
+            yield tmp
+        except OSError as exc:
+            if exc.filename is None:       # ENOSPC, EDQUOT ... raised by write(): name the file
+                raise OSError(exc.errno, exc.strerror, str(path)) from exc
+            raise
         strays = list(tmp.parent.glob(glob.escape(tmp.name) + ".*"))
         if strays:  # e.g. numpy's savez given a name without .npz: it writes <name>.npz instead
             for stray in strays:
@@ -200,6 +277,42 @@ def write_bytes_atomic(path: StrPath, data: bytes, *, within: StrPath | None = N
         tmp.write_bytes(data)
 
 
+def check_input_file(path: StrPath, what: str) -> Path:
+    """``path`` if it is a regular file (links followed); else InputError saying what it is.
+
+    A FIFO, a device (``/dev/zero``), a socket or a folder given as an input
+    file is named as such instead of "not found", and never read (a FIFO
+    blocks, ``/dev/zero`` never ends).
+    """
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{what} not found: {path}") from None
+    except OSError as exc:
+        raise InputError(f"{what} {path} cannot be read: {exc.strerror}") from None
+    if stat.S_ISREG(st.st_mode):
+        return path
+    kind = ("a folder" if stat.S_ISDIR(st.st_mode)
+            else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+            else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+            else "not a regular file")
+    raise InputError(f"{what} {path} is {kind}, not a regular file")
+
+
+def read_input_bytes(path: StrPath, what: str, *, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; InputError names it otherwise (nothing larger is read)."""
+    path = check_input_file(path, what)
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise InputError(f"{path}: {size:,} bytes, more than the {max_bytes:,} a {what} may have")
+    with open(path, "rb") as f:
+        raw = f.read(max_bytes + 1)
+    if len(raw) > max_bytes:
+        raise InputError(f"{path}: grew beyond the {max_bytes:,} bytes a {what} may have while it was read")
+    return raw
+
+
 def read_utf8(path: StrPath, what: str, *, max_bytes: int, kind: str) -> str:
     """The text of a UTF-8 file (a BOM is dropped); InputError names it if missing, too big or not UTF-8.
 
@@ -212,9 +325,7 @@ def read_utf8(path: StrPath, what: str, *, max_bytes: int, kind: str) -> str:
     kind : str
         The format ("TOML", "JSON"), for the messages.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{what} not found: {path}")
+    path = check_input_file(path, what)
     size = path.stat().st_size
     if size > max_bytes:
         raise InputError(f"{path}: {size / 1e6:.1f} MB, more than the {max_bytes // 2**20} MiB a {what} may have")

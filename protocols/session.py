@@ -77,6 +77,11 @@ class Session:
             paths += [t.keypoints2d, t.poses3d, t.markers, t.videos]
         return tuple(dict.fromkeys(p for p in paths if p is not None))
 
+    @property
+    def protected(self) -> tuple[Path, ...]:
+        """The session folder, then :attr:`inputs`: no output folder may be, hold or lie inside any of them."""
+        return tuple(dict.fromkeys((self.root, *self.inputs)))
+
     def with_trial_files(self, **files: Mapping[str, "str | Path"]) -> "Session":
         """A copy whose trials read other files, e.g. ``with_trial_files(poses3d={"tennis_01": path})``.
 

@@ -149,16 +149,16 @@ def test_out_may_not_be_or_hold_an_input(session, command, where, capsys):
     assert tree_hashes(session) == before
 
 
-def test_out_inside_the_session_folder(session, capsys):
-    # detect never writes into the session folder; reconstruct may add a new folder there, beside the inputs
-    code, err = run_cli(["detect", session, "--out", session / "kp2d"], capsys)
-    assert code == 2 and "lies inside the input folder" in err[0]
+@pytest.mark.parametrize("command", ["detect", "reconstruct", "qa", "check-cameras", "stats"])
+@pytest.mark.parametrize("where", ["derived", "trials/new", "link/sub"])
+def test_out_inside_the_session_folder_is_refused_by_every_command(session, tmp_path, command, where, capsys):
+    # issue 26: no command writes into a session it reads, however the path gets there (a link to it included)
+    (tmp_path / "link").symlink_to(session, target_is_directory=True)
+    out = (tmp_path if where.startswith("link") else session) / where
     before = tree_hashes(session)
-    code, _ = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", session / "derived", "--no-progress"],
-                      capsys)
-    assert code == 0 and (session / "derived" / "jump_01" / "poses3d.npz").is_file()
-    after = tree_hashes(session)
-    assert {k: v for k, v in after.items() if k.parts[0] != "derived"} == before
+    code, err = run_cli([command, session, "--out", out], capsys)
+    assert code == 2 and len(err) == 1 and "lies inside the input folder" in err[0] and str(session) in err[0], err
+    assert tree_hashes(session) == before and not (session / "derived").exists()
 
 
 def test_decoder_log_level_is_set_for_the_command_only(monkeypatch, tmp_path):
@@ -803,3 +803,287 @@ def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
                for w in summaries["S02"]["not_scored"])
     report = (out / "dataset_report.html").read_text(encoding="utf-8")
     assert "partly scored: evaluation trial jump_01" in report and "tennis_01 (tennis): not scored at all" in report
+
+
+# -- bounded work for any file (issue 26) ---------------------------------------------
+
+def bounded_run(argv, *, cwd, memory_mib=2048, cpu_s=60):
+    """(exit code, stderr, peak RSS MiB, CPU s) of the CLI in a child held by resource limits.
+
+    The child's address space and CPU time are capped (a blow-up ends there instead of in the machine's
+    memory); peak RSS and CPU time come from wait4's rusage, not from a wall clock on a loaded machine.
+    """
+    import resource
+
+    def limits():
+        resource.setrlimit(resource.RLIMIT_AS, (memory_mib * 2**20,) * 2)
+        resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s))
+
+    proc = subprocess.Popen([sys.executable, "-m", "sportspose.qa", *map(str, argv)], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=limits,
+                            env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
+    err = proc.stderr.read().decode()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, err, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
+
+
+def _pkl_shared_nest(levels=60):
+    import pickle
+    x = [1.0]
+    for _ in range(levels):
+        x = [x, x]                     # one list referenced twice per level: 2^60 elements to walk
+    return pickle.dumps({"cam_01": {"f": x, "c": [960.0, 600.0], "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 3.0]}},
+                        protocol=4)
+
+
+def _pkl_huge_memo():
+    import pickle
+    # EMPTY_LIST, LONG_BINPUT 2^32 - 2 (CPython's unpickler grows its memo to that many slots), STOP
+    return pickle.PROTO + b"\x04" + pickle.EMPTY_LIST + pickle.LONG_BINPUT + struct_le(2**32 - 2) + pickle.STOP
+
+
+def struct_le(n):
+    import struct
+    return struct.pack("<I", n)
+
+
+def _pkl_deep(levels=400):
+    import pickle
+    return pickle.PROTO + b"\x02" + pickle.EMPTY_LIST * levels + pickle.APPEND * (levels - 1) + pickle.STOP
+
+
+_YAML_HEAD = "%YAML:1.0\n---\n"
+BOMBS = {
+    "calib_shared.pkl": (_pkl_shared_nest, r"shared references expand it to more than [\d,]+ elements"),
+    "calib_memo.pkl": (_pkl_huge_memo, r"memo index 4,294,967,294 beyond the \d+ opcodes read"),
+    "calib_deep.pkl": (_pkl_deep, r"containers nest 33 deep"),
+    "rows.yml": (lambda: (_YAML_HEAD + "camera_matrix: !!opencv-matrix\n   rows: 1000000000\n   cols: 1000\n"
+                          "   dt: d\n   data: [ 1., 0., 0. ]\nimage_width: 10\nimage_height: 10\n").encode(),
+                 r"line 4: matrix rows is '1000000000' but expected an integer from 1 to 10000"),
+    "product.yml": (lambda: (_YAML_HEAD + "K: !!opencv-matrix\n   rows: 10000\n   cols: 10000\n   dt: d\n"
+                             "   data: [ 1. ]\n").encode(), r"a matrix claims 10000 rows x 10000 cols"),
+    "sizes.yml": (lambda: (_YAML_HEAD + "K: !!opencv-nd-matrix\n   sizes: [ 5000, 5000, 5000 ]\n   dt: d\n"
+                           "   data: [ 1. ]\n").encode(), r"matrix sizes claim 125,000,000,000 elements"),
+    "channels.yml": (lambda: (_YAML_HEAD + "K: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: \"100000000d\"\n"
+                              "   data: [ 1. ]\n").encode(), r"dt '100000000d' claims 100000000 channels"),
+    "rows.xml": (lambda: ('<?xml version="1.0"?>\n<opencv_storage>\n<K type_id="opencv-matrix"><rows>3</rows>'
+                          "<cols>999999999</cols><dt>d</dt><data>1.</data></K>\n</opencv_storage>\n").encode(),
+                 r"matrix cols is '999999999' but expected an integer from 1 to 10000"),
+    "deep.yml": (lambda: (_YAML_HEAD + "K: " + "[" * 400 + "]" * 400 + "\n").encode(), r"nested 17 deep on line 3"),
+    "deep.xml": (lambda: ('<?xml version="1.0"?>\n<opencv_storage>' + "<a>" * 100 + "</a>" * 100
+                          + "</opencv_storage>\n").encode(), r"nested 17 deep on line 2"),
+    "garbage.yml": (lambda: bytes(range(256)) * 3, r"byte 0x80 at offset 128 is not UTF-8 text"),
+    "nul.yml": (lambda: (_YAML_HEAD + "K: [1, 2]\x00\x01\n").encode(), r"control byte 0x00 on line 3"),
+    "laughs.qca.txt": (lambda: ('<?xml version="1.0"?>\n<!DOCTYPE c [<!ENTITY a "aaaaaaaaaa">'
+                                + "".join(f'<!ENTITY {chr(98 + i)} "{("&" + chr(97 + i) + ";") * 10}">'
+                                          for i in range(9))
+                                + ']>\n<calibration><cameras><camera serial="&j;"/></cameras></calibration>\n'
+                                ).encode(), r"holds a <!DOCTYPE> or <!ENTITY> declaration"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BOMBS))
+def test_a_tiny_calibration_file_that_claims_gigabytes_is_refused_in_bounded_memory(tmp_path, name):
+    make, message = BOMBS[name]
+    data = make()
+    assert len(data) < 1024
+    (tmp_path / name).write_bytes(data)
+    code, err, rss_mib, cpu_s = bounded_run(["calibration", "convert", name, "out.toml"], cwd=tmp_path)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    assert name in lines[0] and re.search(message, lines[0]), lines[0]
+    assert rss_mib < 500 and cpu_s < 5, (rss_mib, cpu_s)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
+def test_the_pickle_bounds_keep_an_ordinary_calibration(tmp_path):
+    import pickle
+
+    from sportspose.pipeline.camera.importers import from_calib_pkl
+    from sportspose.pipeline.camera.pickle_guard import check_pickle
+
+    shared = np.arange(3.0)
+    cams = {f"cam_{i}": {"f": np.array([1000.0, 1000.0]), "c": np.array([960.0, 600.0]), "k": np.zeros(8),
+                         "R": np.eye(3), "T": shared, "size": [1920, 1200]} for i in range(7)}
+    for protocol in range(0, pickle.HIGHEST_PROTOCOL + 1):
+        data = pickle.dumps(cams, protocol=protocol)
+        check_pickle(data, "x.pkl")                     # the same array under 7 cameras is a bounded share
+        (tmp_path / "c.pkl").write_bytes(data)
+        group = from_calib_pkl(tmp_path / "c.pkl")
+        assert [c.name for c in group] == list(cams)
+    with pytest.raises(InputError, match=r"x.pkl: refused before unpickling: a container holds itself"):
+        loop = []
+        loop.append(loop)
+        check_pickle(pickle.dumps(loop), "x.pkl")
+    with pytest.raises(InputError, match=r"shared references expand"):
+        check_pickle(pickle.dumps([[shared] * 1000] * 1000, protocol=4), "x.pkl", max_elements=100_000)
+
+
+def test_fifo_and_device_inputs_say_what_they_are(tmp_path, capsys):
+    os.mkfifo(tmp_path / "calib.pkl")
+    code, err = run_cli(["calibration", "convert", tmp_path / "calib.pkl", tmp_path / "c.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: calibration file {tmp_path / 'calib.pkl'} is a FIFO "
+                                 "(named pipe), not a regular file"]
+    code, err = run_cli(["calibration", "convert", "/dev/zero", tmp_path / "c.toml", "--from", "yaml"], capsys)
+    assert code == 2 and "calibration file /dev/zero is a device, not a regular file" in err[0]
+    (tmp_path / "s").mkdir()
+    os.mkfifo(tmp_path / "s" / "session.toml")
+    code, err = run_cli(["reconstruct", tmp_path / "s", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "is a FIFO (named pipe), not a regular file" in err[0]
+
+
+# -- writes only inside --out (issue 26) ------------------------------------------------
+
+def _link_cases(session, tmp_path):
+    """(argv, the link inside --out that the command would write through) for every command."""
+    res = tmp_path / "res.json"
+    res.write_text(json.dumps([{"image_id": i, "keypoints": [10.0, 20.0, 0.9] * 17, "score": 1.0} for i in range(4)]))
+    out = tmp_path / "out"
+    from sportspose.pipeline.io.arrays import save_poses3d
+    poses3d = tmp_path / "walk.npz"
+    t = np.linspace(0, 2, 180)[:, None, None]
+    save_poses3d(poses3d, np.random.default_rng(0).normal(0, 50, (1, 17, 3)) + 1000 * np.sin(t) + [0, 0, 1000],
+                 fps=90.0)
+    return {
+        "reconstruct": (["reconstruct", session, "--trial", "jump_01", "--out", out, "--no-progress"], out / "jump_01"),
+        "qa": (["qa", session, "--out", out, "--no-camera-check"], out / "poses3d"),
+        "stats": (["stats", poses3d, "--out", out], out / "kinematics.csv"),
+        "board": (["board", "--out", out / "b.png", "--dpi", "20"], out / "b.png"),
+        "calibration": (["calibration", "convert", session / "calibration.toml", out / "c.toml"], out / "c.toml"),
+        "keypoints": (["keypoints", "import", "--from", "coco", f"cam_01={res}", "--out", out / "k.npz"],
+                      out / "k.npz"),
+        "batch": (["batch", tmp_path / "lab", "--out", out, "--steps", "reconstruct", "--workers", "1",
+                   "--no-progress"], out / "sessions"),
+    }
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "qa", "stats", "board", "calibration", "keypoints", "batch"])
+def test_no_command_writes_through_a_link_that_leaves_out(session, tmp_path, command, capsys):
+    if command == "batch":
+        pytest.importorskip("distributed")
+        (tmp_path / "lab").mkdir()
+        (tmp_path / "lab" / "S01").symlink_to(session, target_is_directory=True)
+    argv, link = _link_cases(session, tmp_path)[command]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    link.parent.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(elsewhere / link.name if link.suffix else elsewhere, target_is_directory=not link.suffix)
+    before = tree_hashes(session)
+    code, err = run_cli(argv, capsys)
+    assert code == 2 and len(err) == 1, err
+    assert "outside the output folder" in err[0] or "is a symbolic link" in err[0], err[0]
+    assert list(elsewhere.iterdir()) == [] and tree_hashes(session) == before
+
+
+def test_the_output_roots_guard_every_atomic_write(tmp_path):
+    from sportspose.protocols.files import output_roots
+
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    elsewhere.mkdir()
+    (out / "sub").symlink_to(elsewhere, target_is_directory=True)
+    with output_roots(out):
+        write_text_atomic(out / "a" / "b.txt", "ok")                  # a new folder inside is fine
+        for target in (out / "sub" / "x.txt", out / "sub" / "deeper" / "x.txt", tmp_path / "x.txt"):
+            with pytest.raises(InputError, match=r"outside the output folder .*refusing to write there"):
+                write_text_atomic(target, "no")
+        with output_roots(elsewhere):                                 # a nested root (demo's temporary session)
+            write_text_atomic(out / "sub" / "x.txt", "yes")
+    assert (out / "a" / "b.txt").read_text() == "ok" and (elsewhere / "x.txt").read_text() == "yes"
+    assert not (elsewhere / "deeper").exists() and not (tmp_path / "x.txt").exists()
+    write_text_atomic(tmp_path / "free.txt", "no roots: anywhere")    # outside the CLI, the caller decides
+
+
+@pytest.mark.parametrize("target", ["/dev/null.png", "/dev/shm/../null.png", "/proc/self/x.png"])
+def test_device_folders_are_never_outputs(target, capsys):
+    code, err = run_cli(["board", "--out", target, "--dpi", "20"], capsys)
+    assert code == 2 and len(err) == 1 and "devices and kernel files" in err[0], err
+    assert not Path("/dev/null.png").exists()
+
+
+def test_check_cameras_with_a_read_only_out_fails_before_its_work(session, tmp_path, capsys):
+    import time
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        start = time.process_time()
+        code, err = run_cli(["check-cameras", session, "--out", out / "check", "--no-progress"], capsys)
+        assert code == 2 and "is not writable (Permission denied); nothing was done" in err[0]
+        assert time.process_time() - start < 5
+    finally:
+        out.chmod(0o755)
+
+
+def test_a_full_disk_names_the_file(tmp_path):
+    from sportspose.protocols.files import atomic_path
+
+    with pytest.raises(OSError) as info:
+        with atomic_path(tmp_path / "table.csv"):
+            raise OSError(28, "No space left on device")             # as write() raises it: no filename
+    assert info.value.filename == str(tmp_path / "table.csv") and info.value.strerror == "No space left on device"
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- filter and solver bounds (issue 26) ------------------------------------------------
+
+def test_a_cutoff_the_trial_cannot_realise_is_refused_naming_the_floor(session, tmp_path, capsys):
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "r", "--cutoff-hz", "1e-8",
+                         "--no-progress"], capsys)
+    kp = session / "trials" / "jump_01" / "keypoints2d.npz"
+    assert code == 2 and err == [f"sportspose reconstruct: error: trial jump_01 ({kp}): --cutoff-hz 1e-08 is below "
+                                 "0.5357 Hz, the lowest frequency its 150 frames at 90 Hz hold (one cycle over them "
+                                 "and the filter's padding); give at least 0.5357 Hz"]   # 90 Hz / (150 + 2 x 9)
+    assert not (tmp_path / "r").exists()
+    assert run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "r", "--cutoff-hz", "0.536",
+                    "--no-progress"], capsys)[0] == 0                # the floor itself is realised
+    poses = tmp_path / "r" / "jump_01" / "poses3d.npz"
+    code, err = run_cli(["stats", poses, "--out", tmp_path / "s", "--cutoff", "1e-8"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "dataset 'poses3d', sequence 'jump_01': cutoff 1e-08 Hz is below 0.5357 Hz, the lowest frequency a " \
+           "150-frame series at 90 Hz holds" in err[0]
+
+
+def test_the_filter_floor_against_scipy():
+    from scipy.signal import butter, sosfiltfilt
+
+    from sportspose.pipeline.reconstruction.filtering import butterworth_filter
+
+    x = np.random.default_rng(1).normal(size=(200, 3))
+    np.testing.assert_allclose(butterworth_filter(x, 0.45, fs=90.0),
+                               sosfiltfilt(butter(2, 0.45, fs=90.0, output="sos"), x, axis=0), atol=1e-12)
+    with pytest.raises(InputError, match=r"cutoff 0.4 Hz is below 0.4128 Hz, the lowest frequency a 200-frame"):
+        butterworth_filter(x, 0.4, fs=90.0)
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--loss-scale", "1e-300", "loss_scale_px is 1e-300 px but must be at least 0.01 px"),
+    ("--outlier-px", "1e-3", "outlier_px is 0.001 px but must be at least 0.1 px"),
+])
+def test_tiny_loss_scales_and_outlier_thresholds_are_refused_with_the_reason(tmp_path, option, value, message,
+                                                                             capsys):
+    code, err = run_cli(["calibrate", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "c.toml", option, value],
+                        capsys)
+    assert code == 2 and len(err) == 1 and message in err[0] and "0.03" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_loss_scale_floor_still_converges():
+    from test_calibrate import _corner_problem
+
+    from sportspose.pipeline.calibration.bundle_adjust import bundle_adjust, reprojection_residuals
+    from sportspose.pipeline.calibration.params import MIN_LOSS_SCALE_PX
+
+    rig, board, R, T, px, seen, noise = _corner_problem()
+    ci, vi, pi = np.nonzero(seen)
+    obs = px[ci, vi, pi] + noise[ci, vi, pi]
+    cams = np.array([np.r_[c.rotation, c.translation, c.matrix[0, 0], c.matrix[1, 1], c.matrix[0, 2], c.matrix[1, 2],
+                           c.distortion, np.zeros(8 - c.distortion.size)] for c in rig])
+    start = cams.copy()
+    start[1:, 3:6] += 15.0
+    c, b, info = bundle_adjust(start, np.c_[R, T], board.points_3d, ci, vi, pi, obs, f_scale_px=MIN_LOSS_SCALE_PX)
+    err = np.linalg.norm(reprojection_residuals(c, b, board.points_3d, ci, vi, pi, obs), axis=1)
+    assert info.success and err.mean() < 0.3

@@ -36,6 +36,11 @@ REFINEMENTS: dict[CornerRefinement, str] = {
 DEFAULT_REFINE: CornerRefinement = "edges"
 
 
+
+# Floors of the robust loss scale and the corner outlier threshold, px (see CalibrationParams' check).
+MIN_LOSS_SCALE_PX = 0.01
+MIN_OUTLIER_PX = 0.1
+
 @dataclass(frozen=True)
 class CalibrationParams:
     """Every setting of the rig calibration, with its default (the one place defaults live).
@@ -136,9 +141,17 @@ class CalibrationParams:
                 raise InputError(f"{name} is {value!r} but must be an integer >= {4 if name == 'min_corners' else 0}")
         if not (np.isfinite(self.loss_scale_px) and self.loss_scale_px > 0):
             raise InputError(f"loss_scale_px is {self.loss_scale_px} but must be a positive number of px")
+        if self.loss_scale_px < MIN_LOSS_SCALE_PX:
+            raise InputError(f"loss_scale_px is {self.loss_scale_px:g} px but must be at least {MIN_LOSS_SCALE_PX:g} px: "
+                             "corners are found to about 0.03 px, so a smaller scale makes every residual an outlier "
+                             "whose weight underflows and leaves the normal equations singular")
         for name in ("reject_view_factor", "outlier_px"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > (1.0 if name == "reject_view_factor" else 0)):
                 raise InputError(f"{name} is {value} but must be a number > {1 if name == 'reject_view_factor' else 0}")
+        if self.outlier_px is not None and self.outlier_px < MIN_OUTLIER_PX:
+            raise InputError(f"outlier_px is {self.outlier_px:g} px but must be at least {MIN_OUTLIER_PX:g} px: the "
+                             "corner detector's own noise (0.03-0.3 px) exceeds a smaller threshold, which would drop "
+                             "nearly every corner and leave the cameras without data")
         if self.world == "floor" and self.floor_frame is None:
             raise InputError("world='floor' needs floor_frame: the frame in which the board lies on the floor")

@@ -59,6 +59,7 @@ OpenCV YAML / XML (``cv2.FileStorage``)
     | ``T`` | ``translation``, world -> camera, unit as ``calib.pkl`` (auto: m
     when |t| < 100). Without them the camera sits at the world origin.
 """
+import io
 import operator
 import pickle
 from collections.abc import Mapping, Sequence
@@ -70,18 +71,20 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
+from sportspose.pipeline.camera.filestorage_guard import check_filestorage
 from sportspose.pipeline.camera.model import Camera
+from sportspose.pipeline.camera.pickle_guard import check_pickle
 from sportspose.pipeline.camera.qualisys import VIEW_ROTATIONS, ViewRotation, from_qca, qca_text
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 from sportspose.pipeline.camera.view_rotation import quarter_turns, rotate_view
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath
+from sportspose.protocols.files import StrPath, check_input_file, read_input_bytes
 from sportspose.protocols.tomlfile import read_toml
 
 FORMATS = ("auto", "toml", "caliscope", "qca", "pkl", "yaml")
 CalibrationFormat = Literal["auto", "toml", "caliscope", "qca", "pkl", "yaml"]
 Units = Literal["auto", "m", "mm"]
-__all__ = ["FORMATS", "from_caliscope", "from_calib_pkl", "from_opencv_yaml", "from_qca", "load_calibration", "qca_text"]
+__all__ = ["FORMATS", "calibration_format", "from_caliscope", "from_calib_pkl", "from_opencv_yaml", "from_qca", "load_calibration", "qca_text"]
 
 
 def load_calibration(path: StrPath, *, format: CalibrationFormat = "auto", **options: Any) -> CameraGroup:
@@ -101,27 +104,34 @@ def load_calibration(path: StrPath, *, format: CalibrationFormat = "auto", **opt
     path = Path(path)
     if format not in FORMATS:
         raise InputError(f"format is {format!r} but expected one of {', '.join(FORMATS)}")
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(2, "No such file or directory", str(path))
+    check_input_file(path, "calibration file")        # a FIFO or a device is named, never read
     if format == "auto":
-        name = path.name.lower()
-        if name.endswith(".toml"):
-            format = "caliscope" if _is_caliscope(read_toml(path, "calibration file")) else "toml"
-        elif name.endswith((".qca.txt", ".qca")):
-            format = "qca"
-        elif name.endswith((".pkl", ".pickle")):
-            format = "pkl"
-        elif name.endswith((".yml", ".yaml")):
-            format = "yaml"
-        elif name.endswith(".xml"):
-            format = "qca" if b"<calibration" in path.read_bytes()[:4096] else "yaml"
-        else:
-            raise InputError(f"{path}: cannot tell the calibration format from the name; "
-                             f"expected .toml, .qca.txt, .pkl or .yml (or give --from)")
+        format = calibration_format(path)
     if format == "toml":
         return CameraGroup.from_toml(path)
     reader = {"caliscope": from_caliscope, "qca": from_qca, "pkl": from_calib_pkl, "yaml": from_opencv_yaml}[format]
     return reader(path, **options)
+
+
+def calibration_format(path: StrPath) -> CalibrationFormat:
+    """The format ``"auto"`` reads ``path`` as (see :func:`load_calibration`); InputError if the name does not tell."""
+    path = Path(path)
+    name = path.name.lower()
+    if name.endswith(".toml"):
+        return "caliscope" if _is_caliscope(read_toml(path, "calibration file")) else "toml"
+    if name.endswith((".qca.txt", ".qca")):
+        return "qca"
+    if name.endswith((".pkl", ".pickle")):
+        return "pkl"
+    if name.endswith((".yml", ".yaml")):
+        return "yaml"
+    if name.endswith(".xml"):
+        with open(check_input_file(path, "calibration file"), "rb") as f:
+            return "qca" if b"<calibration" in f.read(4096) else "yaml"
+    raise InputError(f"{path}: cannot tell the calibration format from the name; "
+                     f"expected .toml, .qca.txt, .pkl or .yml (or give --from)")
 
 
 # ---------------------------------------------------------------------------
@@ -212,6 +222,9 @@ _SAFE_GLOBALS = {
 }
 
 
+_MAX_PKL_BYTES = 16 * 2**20      # a 7-camera calib.pkl is a few kB
+
+
 class _NumpyOnlyUnpickler(pickle.Unpickler):
     """Unpickles numpy arrays and builtin containers; refuses every other global."""
 
@@ -244,13 +257,22 @@ def from_calib_pkl(path: StrPath, *, units: Units = "auto", image_size: tuple[fl
     _check_units(units)
     if view_rotation not in VIEW_ROTATIONS:
         raise InputError(f"view_rotation is {view_rotation!r} but expected one of {', '.join(VIEW_ROTATIONS)}")
+    raw = read_input_bytes(path, "calib.pkl", max_bytes=_MAX_PKL_BYTES)
+    check_pickle(raw, path)        # depth, elements and memo bounded before anything is built
     try:
-        with open(path, "rb") as f:
-            data = _NumpyOnlyUnpickler(f, encoding="latin1").load()   # latin1: Python 2 pickles of arrays
+        data = _NumpyOnlyUnpickler(io.BytesIO(raw), encoding="latin1").load()   # latin1: Python 2 pickles of arrays
     except pickle.UnpicklingError as exc:
         raise InputError(f"{path}: not loaded ({exc}); calib.pkl may hold only numpy arrays, numbers and containers") from None
-    except (EOFError, ValueError, TypeError, AttributeError, KeyError, IndexError) as exc:
+    except (EOFError, ValueError, TypeError, AttributeError, KeyError, IndexError, RecursionError) as exc:
         raise InputError(f"{path}: not a readable pickle ({exc})") from None
+    try:
+        return _calib_pkl_group(data, path, units=units, image_size=image_size, view_rotation=view_rotation)
+    except RecursionError:
+        raise InputError(f"{path}: a container of the pickle holds itself") from None
+
+
+def _calib_pkl_group(data: Any, path: Path, *, units: Units, image_size: tuple[float, float],
+                     view_rotation: ViewRotation) -> CameraGroup:
     if isinstance(data, dict) and "calibration" in data:
         return _release_group(data, path, units=units, image_size=image_size, view_rotation=view_rotation)
     if isinstance(data, dict) and "cameras" in data:
@@ -431,10 +453,11 @@ def from_opencv_yaml(path: StrPath, *, units: Units = "auto") -> CameraGroup:
     """Cameras of an OpenCV ``FileStorage`` YAML/XML file (see the module docstring for the keys)."""
     path = Path(path)
     _check_units(units)
+    check_filestorage(path)        # size, depth and matrix claims bounded before OpenCV allocates them
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        raise InputError(f"{path}: not an OpenCV YAML/XML file ({exc.err})") from None
+    except (cv2.error, SystemError) as exc:
+        raise InputError(f"{path}: not an OpenCV YAML/XML file ({getattr(exc, 'err', exc)})") from None
     if not fs.isOpened():
         raise InputError(f"{path}: not an OpenCV YAML/XML file")
     try:

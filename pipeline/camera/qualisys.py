@@ -75,7 +75,9 @@ from sportspose.pipeline.camera.model import Camera
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues
 from sportspose.pipeline.camera.view_rotation import quarter_turns, rotate_view
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath
+from sportspose.protocols.files import StrPath, read_input_bytes
+
+_MAX_QCA_BYTES = 16 * 2**20      # a 16-camera .qca.txt is about 20 kB
 
 # OpenCV camera axes (x right, y down, z forward) from QTM's (x right, y up, z backward).
 FLIP_YZ = np.diag([1.0, -1.0, -1.0])
@@ -108,8 +110,12 @@ def from_qca(path: StrPath, *, subpixel: float = 64.0, distortion_divisor: float
             raise InputError(f"{name} is {value!r} but expected a positive number")
     if view_rotation not in VIEW_ROTATIONS:
         raise InputError(f"view_rotation is {view_rotation!r} but expected one of {', '.join(VIEW_ROTATIONS)}")
+    raw = read_input_bytes(path, "QTM calibration file", max_bytes=_MAX_QCA_BYTES)
+    if b"<!ENTITY" in raw or b"<!DOCTYPE" in raw:
+        # QTM writes neither; entities are how a 1 kB XML expands to gigabytes.
+        raise InputError(f"{path}: holds a <!DOCTYPE> or <!ENTITY> declaration, which QTM never writes; refused")
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(raw)
     except ET.ParseError as exc:
         raise InputError(f"{path}: not valid QTM XML ({exc})") from None
     elements = root.findall("./cameras/camera") if root.tag == "calibration" else root.findall(".//cameras/camera")

@@ -108,7 +108,7 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
     from sportspose.protocols.session import load_session
 
     session = load_session(session_path)
-    out = check_output_dir(out_dir, (session.root,) + session.inputs)
+    out = check_output_dir(out_dir, session.protected)
     if trial is not None:
         trials = [session.trial(trial)]
         if trials[0].videos is None:

@@ -50,6 +50,18 @@ def min_filter_length(*, order: int = 4) -> int:
     return _sosfiltfilt_min_length(butterworth_sos(0.25, fs=1.0, order=order))
 
 
+def lowest_cutoff(n_frames: int, *, fs: float, order: int = 4) -> float:
+    """The lowest cutoff (Hz) a series of ``n_frames`` can realise: one cycle over it and ``sosfiltfilt``'s padding.
+
+    ``sosfiltfilt`` extends the series by ``padlen`` reflected frames at each end
+    (:func:`min_filter_length` - 1); below one cycle over that length a cutoff
+    means nothing, and far below it the design is numerically singular
+    (scipy's ``lfilter_zi``: ``LinAlgError`` at 1e-8 Hz).
+    """
+    padlen = min_filter_length(order=order) - 1
+    return fs / (n_frames + 2 * padlen)
+
+
 def _sosfiltfilt_min_length(sos: NDArray[np.float64]) -> int:
     first_order = min(int(np.sum(sos[:, 2] == 0)), int(np.sum(sos[:, 5] == 0)))
     return 3 * (2 * sos.shape[0] + 1 - first_order) + 1
@@ -71,8 +83,9 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
     Returns
     -------
     ndarray, same shape as ``x``
-        NaN where ``x`` is NaN. Fewer frames than the filter needs raise
-        InputError.
+        NaN where ``x`` is NaN. Fewer frames than the filter needs, or a
+        cutoff below :func:`lowest_cutoff` (less than one cycle over the
+        series, which the design cannot realise), raise InputError.
     """
     x = np.asarray(x, dtype=float)
     sos = butterworth_sos(cutoff_hz, fs=fs, order=order)
@@ -81,6 +94,11 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
     need = _sosfiltfilt_min_length(sos)
     if n < need:
         raise InputError(f"a segment of {n} frames is too short to filter (needs at least {need})")
+    lowest = lowest_cutoff(n, fs=fs, order=order)
+    if cutoff_hz < lowest:
+        raise InputError(f"cutoff {cutoff_hz:g} Hz is below {lowest:.4g} Hz, the lowest frequency a {n}-frame series "
+                         f"at {fs:g} Hz holds (one cycle over it and the filter's padding); give a cutoff of at "
+                         f"least {lowest:.4g} Hz")
     flat = moved.reshape(n, -1)
     out = np.full(flat.shape, np.nan)
     from scipy.signal import sosfiltfilt

@@ -48,7 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import check_pixels_in_images, load_keypoints2d, save_poses3d, validate_keypoints
 from sportspose.pipeline.io.npz import NpzReader
-from sportspose.pipeline.reconstruction.filtering import butterworth_filter, fill_short_gaps, min_filter_length
+from sportspose.pipeline.reconstruction.filtering import butterworth_filter, fill_short_gaps, lowest_cutoff, min_filter_length
 from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
 from sportspose.pipeline.reconstruction.path_cost import (
     NoiseEstimate,
@@ -636,6 +636,17 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
                           params=params, log=log, noise=noise)
 
 
+def _check_cutoff(n_frames: int, fps: float, params: ReconstructionParams, where: str) -> None:
+    """The smoothing cutoff against what ``n_frames`` at ``fps`` can realise (at least one cycle per trial)."""
+    if not params.smooth or n_frames < min_filter_length(order=params.filter_order):
+        return                     # not smoothed (said in the trial's log)
+    lowest = lowest_cutoff(n_frames, fs=fps, order=params.filter_order)
+    if params.cutoff_hz < lowest:
+        raise InputError(f"{where}: --cutoff-hz {params.cutoff_hz:g} is below {lowest:.4g} Hz, the lowest frequency "
+                         f"its {n_frames} frames at {fps:g} Hz hold (one cycle over them and the filter's padding); "
+                         f"give at least {lowest:.4g} Hz")
+
+
 def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trials: Sequence[str] | None = None,
                         params: ReconstructionParams | None = None, progress: bool = True,
                         log: Callable[[str], object] | None = None) -> dict[str, Path]:
@@ -665,7 +676,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
     if not isinstance(session, Session):
         session = load_session(session)
     params = params or ReconstructionParams()
-    out_dir = check_output_dir(out_dir, session.inputs)
+    out_dir = check_output_dir(out_dir, session.protected)
     if trials:
         chosen = [session.trial(name) for name in trials]
         lacking = [t.name for t in chosen if t.keypoints2d is None]
@@ -687,6 +698,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
             shape, _ = npz.header("keypoints")
         if len(shape) == 4:             # other shapes are refused, with their message, when read
             _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d, thread_budget())
+            _check_cutoff(int(shape[0]), session.fps, params, f"trial {trial.name} ({trial.keypoints2d})")
     written = {}
     for trial in chosen:
         assert trial.keypoints2d is not None

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath, check_output_dir, write_text_atomic
+from sportspose.protocols.files import StrPath, check_output_dir, output_path, write_text_atomic
 from sportspose.qa.batch import plan
 from sportspose.qa.batch.dataset import BatchDataset, load_batch_dataset
 from sportspose.qa.batch.manifest import MANIFEST, Record, load_manifest, write_manifest
@@ -137,6 +137,8 @@ def run_batch(dataset: StrPath, out: StrPath, *, steps: Iterable[plan.Step] | No
     if options.model is not None and not Path(options.model).is_file():
         raise InputError(f"--model {options.model}: file not found")
     check_output_dir(out, ds.inputs + ((Path(options.model),) if options.model else ()))
+    for s in ds.sessions:          # DIR/sessions/<name>: a link there leading elsewhere is refused up front
+        output_path(out, *plan.session_dir(out, s.name).relative_to(out).parts, "x", what="session output folder")
     chosen = tuple(steps) if steps is not None else available_steps()
     tasks = plan.plan_tasks(ds, chosen)
     try:

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath
+from sportspose.protocols.files import StrPath, output_roots
 from sportspose.qa.batch import plan
 from sportspose.qa.batch.manifest import Record, input_states, output_states, up_to_date
 
@@ -98,7 +98,8 @@ def execute(spec: Spec) -> Record:
             missing = [p for p in work.inputs if not Path(p).is_file()]
             if missing:
                 raise InputError(f"input not found: {missing[0]}")
-            summary = work.run() or {}
+            with output_roots(spec["out"]):          # every write of the step lands inside DIR, links resolved
+                summary = work.run() or {}
             written = [p for p in work.outputs if Path(p).is_file()]
             record.update(status="done", action="ran", outputs=output_states(spec["out"], written),
                           summary=_json(summary), message="")

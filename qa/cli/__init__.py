@@ -6,14 +6,17 @@ Each subcommand lives in its own module of this package with two functions:
 an option out of range) is printed as one line on stderr with exit status 2,
 never a traceback. Numeric options are typed with :func:`.options.number`.
 """
+import argparse
 import importlib
 import importlib.util
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from sportspose.pipeline.io.native_stderr import VERBOSE_ENV
 from sportspose.protocols.errors import InputError
+from sportspose.protocols.files import output_roots
 from sportspose.qa.cli.options import OneLineParser, UsageError
 
 _FFMPEG_LOGLEVEL = "OPENCV_FFMPEG_LOGLEVEL"
@@ -51,6 +54,23 @@ def build_parser() -> OneLineParser:
     return parser
 
 
+def _output_roots(args: argparse.Namespace) -> list[str]:
+    """The folders this command may write into: ``--out`` (or an output file's folder), ``--poses3d-dir``.
+
+    Every atomic write of the command is then checked to land inside one of
+    them (:func:`sportspose.protocols.files.output_roots`), links resolved.
+    """
+    roots = []
+    for attr in ("out", "output", "poses3d_dir"):
+        value = getattr(args, attr, None)
+        if value is None:
+            continue
+        path = Path(value)
+        is_file = not path.is_dir() and (path.suffix != "" or attr == "output" or path.is_file())
+        roots.append(str(path.parent if is_file else path))
+    return roots
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command line (``sys.argv[1:]`` by default); the exit status: 0, 1 (a failed check), 2 or 130."""
     parser = build_parser()
@@ -69,7 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif saved[_FFMPEG_LOGLEVEL] is None:
         os.environ[_FFMPEG_LOGLEVEL] = "-8"     # AV_LOG_QUIET
     try:
-        return int(args.func(args) or 0)
+        with output_roots(*_output_roots(args)):
+            return int(args.func(args) or 0)
     except InputError as exc:
         print(f"sportspose {args.command}: error: {exc}", file=sys.stderr)
     except FileNotFoundError as exc:

@@ -49,20 +49,21 @@ def _no_action(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sportspose.pipeline.camera.importers import load_calibration
+    from sportspose.pipeline.camera.importers import calibration_format, load_calibration
 
     if not args.output.name.endswith(".toml"):
         raise InputError(f"OUT is {args.output} but calibration files are written as .toml")
     check_output_dir(args.output, [args.input], what="OUT")
-    fmt = args.format
     options: dict[str, Any] = {}
-    name = args.input.name.lower()
-    if fmt == "qca" or (fmt == "auto" and (name.endswith((".qca.txt", ".qca", ".xml")))):
+    if not args.input.exists():
+        raise InputError(f"calibration file not found: {args.input}")
+    fmt = calibration_format(args.input) if args.format == "auto" else args.format
+    if fmt == "qca":
         options = {"subpixel": args.subpixel, "distortion_divisor": args.distortion_divisor,
                    "view_rotation": args.view_rotation}
-    elif fmt == "pkl" or (fmt == "auto" and name.endswith((".pkl", ".pickle"))):
+    elif fmt == "pkl":
         options = {"units": args.units, "image_size": tuple(args.image_size), "view_rotation": args.view_rotation}
-    elif fmt == "yaml" or (fmt == "auto" and name.endswith((".yml", ".yaml"))):
+    elif fmt == "yaml":
         options = {"units": args.units}
     group = load_calibration(args.input, format=fmt, **options)
     group.to_toml(args.output)

@@ -33,13 +33,13 @@ def add_parser(subparsers: "Subparsers") -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from sportspose.protocols.files import check_output_dir
+    from sportspose.protocols.files import check_output_dir, check_writable_dir
     from sportspose.protocols.session import load_session
     from sportspose.qa.validation.camera_check import ALL_TRIALS
     from sportspose.qa.validation.camera_report import check_session_cameras
 
     session = load_session(args.session)
-    out = check_output_dir(Path(args.out), session.inputs)
+    out = check_writable_dir(check_output_dir(Path(args.out), session.protected))
     check, ablation, files = check_session_cameras(session, out, trials=args.trial,
                                                    min_confidence=args.min_confidence,
                                                    ablation=not args.no_ablation, progress=not args.no_progress)

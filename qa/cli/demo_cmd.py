@@ -12,6 +12,7 @@ import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 
+from sportspose.protocols.files import output_roots
 from sportspose.qa.cli.options import number
 
 #: Where to look for the sample session instead of the source tree and the working folder.
@@ -89,6 +90,7 @@ def _synthetic_session(stack: ExitStack, frames: int) -> Path:
     if os.environ.get(SAMPLES_ENV):
         where = f"in ${SAMPLES_ENV} ({os.environ[SAMPLES_ENV]})"
     folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sportspose_demo_"))) / "session"
+    stack.enter_context(output_roots(folder.parent))      # the synthetic session is this command's to write
     print(f"demo: no sample session (data_samples/session.toml) {where}; writing a synthetic session into "
           f"{folder} ('sportspose synth {folder} --seed {DEMO_SEED} --frames {frames}'), removed after the run",
           file=sys.stderr)

@@ -67,7 +67,7 @@ def _declared_inputs(inputs):
         path = Path(item)
         declared.append(path)
         if (path / "session.toml").is_file():
-            declared.extend(load_session(path).inputs)
+            declared.extend(load_session(path).protected)
     return declared
 
 

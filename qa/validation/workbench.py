@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from sportspose.pipeline.io.arrays import load_poses3d
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import check_output_dir
+from sportspose.protocols.files import check_output_dir, check_writable_dir, output_path
 from sportspose.protocols.markerset import load_markerset
 from sportspose.protocols.session import Session, load_session
 from sportspose.qa.validation import coverage, tables
@@ -133,10 +133,11 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
         or FAIL.
     """
     session = session if isinstance(session, Session) else load_session(session)
-    out_dir = check_output_dir(out_dir, session.inputs)
+    out_dir = check_writable_dir(check_output_dir(out_dir, session.protected))
     thresholds = thresholds or Thresholds()
-    poses3d_dir = Path(poses3d_dir) if poses3d_dir is not None else out_dir / "poses3d"
-    check_output_dir(poses3d_dir, session.inputs, what="--poses3d-dir")
+    # OUT/poses3d is resolved: a link there to another folder is refused, not followed.
+    poses3d_dir = Path(poses3d_dir) if poses3d_dir is not None else output_path(out_dir, "poses3d")
+    check_output_dir(poses3d_dir, session.protected, what="--poses3d-dir")
     markerset = load_markerset(session.markerset) if session.markerset is not None else None
 
     calib = [t for t in session.trials_of_kind("calibration") if t.markers is not None]
