@@ -114,14 +114,45 @@ def check_finite(what: str, array: ArrayLike, *, limit: float | None = None, sou
     return arr
 
 
+# Names Windows reserves for devices, with or without an extension ("NUL.txt" is NUL too).
+RESERVED_NAMES = frozenset({"CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)),
+                            *(f"LPT{i}" for i in range(1, 10)), "COM¹", "COM²", "COM³", "LPT¹", "LPT²", "LPT³"})
+MAX_NAME_BYTES = 255        # one path component on ext4, APFS, NTFS (UTF-16 units there; 255 bytes is stricter)
+
+
+def name_key(name: str) -> str:
+    """What two names share if they would be one file on macOS or Windows: NFKC, ignoring case."""
+    return unicodedata.normalize("NFKC", name).casefold()
+
+
+def check_unique_names(what: str, names: Collection[str], *, source: _Source = None) -> None:
+    """Raise InputError naming both if two of ``names`` are equal, or equal ignoring case and Unicode form.
+
+    ``Jump_01`` and ``jump_01`` are two folders on Linux and one on macOS and
+    Windows: the second trial would overwrite the first's outputs there.
+    """
+    seen: dict[str, str] = {}
+    for name in names:
+        key = name_key(name)
+        if key in seen:
+            other = seen[key]
+            how = "appears more than once" if other == name else \
+                f"and {other!r} differ only in case or Unicode form (one file on macOS and Windows)"
+            raise InputError(f"{_where(source)}{what} {name!r} {how}; {what}s must be unique")
+        seen[key] = name
+
+
 def check_plain_name(what: str, name: object, *, source: _Source = None, max_length: int = 128) -> str:
-    """``name`` if it can name a file or folder of its own: one path component, printable.
+    """``name`` if it can name a file or folder of its own on every system: one path component, printable.
 
     Refused: anything but a string, an empty name, ``.`` and ``..`` or a leading
     dot (hidden files, parent folders), a path separator (``/``, ``\\``), a drive
-    colon, control characters (NUL included) and surrounding whitespace. Names
-    from files go into output paths (``--out/<trial>/poses3d.npz``); these
-    rules keep such a path inside ``--out``.
+    colon, control characters (NUL included), surrounding whitespace, a
+    trailing dot (Windows drops it), spaces that print like a space but are not
+    one (no-break, thin, ideographic ...), Windows' device names (``CON``,
+    ``NUL``, ``COM1`` ..., also with an extension) and more than 255 bytes of
+    UTF-8. Names from files go into output paths (``--out/<trial>/poses3d.npz``);
+    these rules keep such a path inside ``--out`` and writable anywhere.
     """
     if not isinstance(name, str):
         raise InputError(f"{_where(source)}{what} is {name!r} ({type(name).__name__}) but expected a string")
@@ -136,8 +167,18 @@ def check_plain_name(what: str, name: object, *, source: _Source = None, max_len
         problem = "holds a control character"
     elif name != name.strip():
         problem = "starts or ends with whitespace"
+    elif name.endswith("."):
+        problem = "ends with '.' (Windows drops it: another name there)"
+    elif any(unicodedata.category(ch) == "Zs" and ch != " " for ch in name):
+        ch = next(ch for ch in name if unicodedata.category(ch) == "Zs" and ch != " ")
+        problem = (f"holds U+{ord(ch):04X} {unicodedata.name(ch, 'SPACE')}, which prints like a space but is "
+                   "another character")
+    elif name.split(".")[0].rstrip(" ").upper() in RESERVED_NAMES:
+        problem = f"is the device name {name.split('.')[0].rstrip(' ').upper()} on Windows (reserved, with any extension)"
     elif len(name) > max_length:
         problem = f"is {len(name)} characters long (at most {max_length})"
+    elif len(name.encode("utf-8")) > MAX_NAME_BYTES:
+        problem = f"is {len(name.encode('utf-8'))} bytes in UTF-8 (a file name holds at most {MAX_NAME_BYTES})"
     if problem is not None:
         raise InputError(f"{_where(source)}{what} {name!r} {problem}; it must be a plain name "
                          "(letters, digits, '_', '-', '.', spaces inside)")

@@ -10,7 +10,7 @@ from types import EllipsisType
 from typing import Any, overload
 
 from sportspose.protocols.activities import TRIAL_KINDS
-from sportspose.protocols.errors import InputError, check_plain_name, check_text
+from sportspose.protocols.errors import InputError, check_plain_name, check_text, check_unique_names
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.tomlfile import get_key, get_number, read_toml
 
@@ -154,8 +154,7 @@ def load_session(path: StrPath) -> Session:
             raise InputError(f"{source}: '{where}' is not a table")
         name = check_plain_name(f"{where}.name", get_key(t, "name", str, source=source, where=where), source=source)
         where = f"trial[{i}] ({name})"
-        if name in seen:
-            raise InputError(f"{source}: trial name {name!r} appears twice")
+        check_unique_names("trial name", [*seen, name], source=source)     # ignoring case: one folder on macOS
         seen.add(name)
         kind = get_key(t, "kind", str, source=source, where=where)
         if kind not in TRIAL_KINDS:

@@ -363,7 +363,7 @@ def _kp_arrays():
     (lambda a: {**a, "fps": np.float64(np.inf)}, r"key 'fps' is inf but expected a finite number"),
     (lambda a: {**a, "fps": np.float64(-5)}, r"key 'fps' is -5 but expected > 0"),
     (lambda a: {**a, "cameras": np.arange(7)}, r"key 'cameras' has dtype int64 but expected string"),
-    (lambda a: {**a, "cameras": np.array(["cam_01"] * 7)}, r"camera names must be unique; cam_01"),
+    (lambda a: {**a, "cameras": np.array(["cam_01"] * 7)}, r"camera name .cam_01. appears more than once; camera names must be unique"),
     (lambda a: {**a, "cameras": np.array(["../up"] + [f"cam_0{i}" for i in range(2, 8)])},
      r"cameras entry|camera name '../up' starts with '.'"),
 ])
@@ -1087,3 +1087,60 @@ def test_the_loss_scale_floor_still_converges():
     c, b, info = bundle_adjust(start, np.c_[R, T], board.points_3d, ci, vi, pi, obs, f_scale_px=MIN_LOSS_SCALE_PX)
     err = np.linalg.norm(reprojection_residuals(c, b, board.points_3d, ci, vi, pi, obs), axis=1)
     assert info.success and err.mean() < 0.3
+
+
+# -- names that work everywhere (issue 26) -----------------------------------------------
+
+@pytest.mark.parametrize("name, problem", [
+    ("CON", "is the device name CON on Windows"),
+    ("nul", "is the device name NUL on Windows"),
+    ("com7.trial", "is the device name COM7 on Windows"),
+    ("LPT1 ", "starts or ends with whitespace"),
+    ("jump.", "ends with '.'"),
+    ("jump\u00a001", "holds U+00A0 NO-BREAK SPACE, which prints like a space"),
+    ("jump\u200b01", "holds a control character"),                       # zero-width space (format character)
+    ("jump\u202f01", "holds U+202F NARROW NO-BREAK SPACE"),
+    ("jump\u300001", "holds U+3000 IDEOGRAPHIC SPACE"),
+    ("\U0001f3be" * 100, "is 400 bytes in UTF-8 (a file name holds at most 255)"),
+])
+def test_trial_names_that_fail_on_some_system_are_refused_before_any_write(session, tmp_path, name, problem, capsys):
+    _replace(session / "session.toml", 'name = "jump_01"', f'name = "{name}"')
+    code, err = run_cli(["reconstruct", session, "--out", tmp_path / "out", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and problem in err[0] and str(session / "session.toml") in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_plain_names_still_pass():
+    from sportspose.protocols.errors import check_plain_name
+
+    for name in ("jump_01", "Tennis serve 2", "CONSOLE", "con-1", "NULL", "COM10", "sprint.v2", "Søren_01", "跳_01",
+                 "\U0001f3be" * 63):
+        assert check_plain_name("trial name", name) == name
+
+
+def test_trial_names_differing_only_in_case_are_refused_naming_both(session, tmp_path, capsys):
+    _replace(session / "session.toml", 'name = "tennis_01"', 'name = "Jump_01"')
+    code, err = run_cli(["reconstruct", session, "--out", tmp_path / "out", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "trial name 'jump_01' and 'Jump_01' differ only in case or Unicode form" in err[0] or \
+        "trial name 'Jump_01' and 'jump_01' differ only in case or Unicode form" in err[0], err[0]
+    from sportspose.protocols.errors import check_unique_names
+    with pytest.raises(InputError, match=r"camera name 'cam_\u00c5' and 'cam_A\u030a' differ only in case"):
+        check_unique_names("camera name", ["cam_A\u030a", "cam_\u00c5"])   # decomposed and composed: one on APFS
+
+
+def test_duplicate_camera_names_name_the_file(tmp_path, capsys):
+    calib = (DATA_SAMPLES / "calibration.toml").read_text()
+    (tmp_path / "c.toml").write_text(calib.replace('name = "cam_02"', 'name = "CAM_01"'))
+    code, err = run_cli(["calibration", "convert", tmp_path / "c.toml", tmp_path / "d.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: {tmp_path / 'c.toml'}: camera name 'CAM_01' and "
+                                 "'cam_01' differ only in case or Unicode form (one file on macOS and Windows); "
+                                 "camera names must be unique"]
+
+
+def test_a_dataset_listing_one_session_twice_is_refused_naming_both(session, tmp_path, capsys):
+    (tmp_path / "dataset.toml").write_text(f'[[session]]\npath = "{session}"\nname = "S01"\n\n'
+                                           f'[[session]]\npath = "{session}/../session/"\nname = "S02"\n')
+    code, err = run_cli(["batch", tmp_path / "dataset.toml", "--out", tmp_path / "out", "--steps", "stats"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"sessions 'S01' ({session}) and 'S02' ({session}/../session) are the same folder" in err[0], err[0]

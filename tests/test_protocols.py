@@ -66,7 +66,7 @@ def test_load_session_resolves_paths(tmp_path):
     (("kind = \"evaluation\"", "kind = \"eval\""), r"trial\[1\] \(tennis_01\)\.kind is 'eval' but expected one of calibration, evaluation, capture"),
     (("fps = 90.0", "fps = \"fast\""), r"key 'fps' is 'fast' \(str\) but expected a number"),
     (("fps = 90.0", ""), r"missing key 'fps'"),
-    (("name = \"tennis_01\"", "name = \"static_01\""), r"trial name 'static_01' appears twice"),
+    (("name = \"tennis_01\"", "name = \"static_01\""), r"trial name 'static_01' appears more than once"),
     (("poses3d = \"trials/tennis_01/poses3d.npz\"", ""), r"trial\[1\] \(tennis_01\) gives none of keypoints2d, poses3d, markers, videos"),
     (("marker_frame_offset = 4", "marker_frame_offset = 4.5"), r"marker_frame_offset' is 4.5 \(float\) but expected an integer"),
 ])

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.camera import projection
 from sportspose.pipeline.camera.model import MAX_TRANSLATION_MM, Camera
-from sportspose.protocols.errors import InputError, check_finite
+from sportspose.protocols.errors import InputError, check_finite, check_unique_names
 from sportspose.protocols.files import StrPath, write_text_atomic
 from sportspose.protocols.tomlfile import read_toml, toml_key, toml_string
 
@@ -61,10 +61,7 @@ class CameraGroup:
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
         object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
-        names = [c.name for c in self.cameras]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise InputError(f"camera names must be unique; {', '.join(dup)} appear more than once")
+        check_unique_names("camera name", [c.name for c in self.cameras])
         object.__setattr__(self, "_lenses", _lenses(self.cameras))
 
     @property
@@ -240,6 +237,7 @@ class CameraGroup:
         meta = data.get("metadata", {})
         if not isinstance(meta, dict):
             raise InputError(f"{path}: key 'metadata' is {meta!r} but expected a table")
+        check_unique_names("camera name", [c.name for c in cameras], source=path)
         return cls(tuple(cameras), meta)
 
     def to_toml_string(self) -> str:

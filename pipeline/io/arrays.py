@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.io.npz import NUMERIC, TEXT, NpzReader, save_npz
-from sportspose.protocols.errors import InputError, check_finite, check_number, check_plain_name, check_shape
+from sportspose.protocols.errors import InputError, check_finite, check_number, check_plain_name, check_shape, check_unique_names
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.session import MAX_FPS
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
@@ -88,10 +88,7 @@ def check_camera_names(names: Sequence[str], *, source: StrPath | None = None) -
     """Camera names: plain (they name video files, ``videos/<camera>.mp4``) and unique."""
     for n in names:
         check_plain_name("camera name", n, source=source)
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        where = f"{source}: " if source is not None else ""
-        raise InputError(f"{where}camera names must be unique; {', '.join(dup)} appear more than once")
+    check_unique_names("camera name", names, source=source)
     return tuple(names)
 
 

@@ -60,6 +60,7 @@ from sportspose.pipeline.reconstruction.path_cost import (
 from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
 from sportspose.pipeline.reconstruction.triangulation import (
+    MAX_CAMERAS,
     CandidateGenerator,
     Candidates,
     candidate_generator,
@@ -142,6 +143,9 @@ def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params
                          f"but the calibration gives {len(cameras)} cameras ({', '.join(cameras.names)})")
     if keypoints.shape[0] == 0:
         raise InputError(f"{where}keypoints has shape {keypoints.shape}: no frames to reconstruct")
+    if not 2 <= len(cameras) <= MAX_CAMERAS:
+        raise InputError(f"{where}keypoints has {len(cameras)} camera(s) ({', '.join(cameras.names)}) but a "
+                         f"reconstruction needs 2 to {MAX_CAMERAS} cameras")
     if not (fps and np.isfinite(fps) and fps > 0):
         raise InputError(f"fps is {fps} but expected a finite positive rate in Hz")
     check_pixels_in_images(keypoints, cameras.cameras, source=source)

@@ -21,7 +21,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from sportspose.protocols.errors import InputError, check_plain_name, check_text
+from sportspose.protocols.errors import InputError, check_plain_name, check_text, name_key
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.session import Session, load_session
 from sportspose.protocols.tomlfile import get_key, read_toml
@@ -125,9 +125,16 @@ def _read_dataset_toml(source: Path) -> tuple[str, list[tuple[str, Path]]]:
 
 def _check_names(entries: Iterable[tuple[str, Path]], source: Path) -> None:
     seen: dict[str, tuple[str, Path]] = {}
+    folders: dict[Path, tuple[str, Path]] = {}
     for name, folder in entries:
         check_plain_name("session name", name, source=source)
-        key = name.casefold()
+        real = folder.resolve()
+        if real in folders:          # one subject counted twice: n 2, sd 0
+            other_name, other = folders[real]
+            raise InputError(f"{source}: sessions {other_name!r} ({other}) and {name!r} ({folder}) are the same "
+                             f"folder {real}; list each session once")
+        folders[real] = (name, folder)
+        key = name_key(name)
         if key in seen:
             other_name, other = seen[key]
             raise InputError(f"{source}: two sessions are named {name!r}" +
