@@ -1055,8 +1055,11 @@ def test_the_filter_floor_against_scipy():
     x = np.random.default_rng(1).normal(size=(200, 3))
     np.testing.assert_allclose(butterworth_filter(x, 0.45, fs=90.0),
                                sosfiltfilt(butter(2, 0.45, fs=90.0, output="sos"), x, axis=0), atol=1e-12)
-    with pytest.raises(InputError, match=r"cutoff 0.4 Hz is below 0.4128 Hz, the lowest frequency a 200-frame"):
-        butterworth_filter(x, 0.4, fs=90.0)
+    from sportspose.pipeline.reconstruction.filtering import lowest_cutoff, min_filter_length
+    assert lowest_cutoff(200, fs=90.0) == pytest.approx(90.0 / (200 + 2 * (min_filter_length() - 1)))
+    with pytest.raises(InputError, match=r"cutoff 1e-08 Hz at 90 Hz is numerically singular; a 200-frame series "
+                                         r"needs at least 0.4128 Hz"):
+        butterworth_filter(x, 1e-8, fs=90.0)
 
 
 @pytest.mark.parametrize("option, value, message", [
@@ -1144,3 +1147,103 @@ def test_a_dataset_listing_one_session_twice_is_refused_naming_both(session, tmp
     code, err = run_cli(["batch", tmp_path / "dataset.toml", "--out", tmp_path / "out", "--steps", "stats"], capsys)
     assert code == 2 and len(err) == 1
     assert f"sessions 'S01' ({session}) and 'S02' ({session}/../session) are the same folder" in err[0], err[0]
+
+
+# -- impossible rigs are named (issue 26) ------------------------------------------------
+
+def _turned(cam):
+    """The camera turned 180 deg about its own y axis, at the same place: it faces away from the scene."""
+    import dataclasses
+
+    from sportspose.pipeline.camera.rotation import matrix_to_rodrigues
+    R = np.diag([-1.0, 1.0, -1.0]) @ cam.R
+    return dataclasses.replace(cam, rotation=matrix_to_rodrigues(R), translation=-R @ cam.center)
+
+
+def _rig_case(session, change_cameras=None, change_keypoints=None):
+    import dataclasses
+
+    rig = CameraGroup.from_toml(session / "calibration.toml")
+    if change_cameras:
+        CameraGroup(tuple(change_cameras(rig, dataclasses.replace)), rig.metadata).to_toml(session / "calibration.toml")
+    if change_keypoints:
+        path = session / "trials" / "jump_01" / "keypoints2d.npz"
+        kp = load_keypoints2d(path)
+        save_keypoints2d(path, change_keypoints(kp.keypoints.copy(), rig), kp.cameras, fps=kp.fps)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("behind", r"the rig cannot triangulate: fewer than 2 of its 7 cameras can contribute \(cam_01: only 0% of the "
+               r"[\d,]+ points triangulated from the detections lie in front of it"),
+    ("identical", r"cameras cam_01, .*, cam_07 are too close together to triangulate: the widest pair \(cam_01, "
+                  r"cam_02, 0 mm apart, 3000 mm from the scene\) sees it under 0.000 deg, but 2 px of detector noise"),
+    ("outside", r"fewer than 2 of its 7 cameras can contribute \(cam_01: 100% of its [\d,]+ detections \(sampled\) "
+                r"lie outside its 1920 x 1200 px image"),
+    ("fold", r"fewer than 2 of its 7 cameras can contribute \(cam_01: its lens model folds back over 9\d% of the "
+             r"image \(distortion -5,"),
+])
+def test_an_impossible_rig_is_an_error_before_any_reconstruction(session, tmp_path, case, message, capsys):
+    cases = {
+        "behind": dict(change_cameras=lambda rig, _: [_turned(c) for c in rig]),
+        "identical": dict(change_cameras=lambda rig, rep: [rep(rig.cameras[0], name=c.name) for c in rig]),
+        "outside": dict(change_keypoints=lambda kp, rig: kp + np.r_[1.2 * 1920, 0, 0]),
+        "fold": dict(change_cameras=lambda rig, rep: [rep(c, distortion=np.r_[-5.0, c.distortion[1:]]) for c in rig]),
+    }
+    _rig_case(session, **cases[case])
+    for argv in (["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "out", "--no-progress"],
+                 ["check-cameras", session, "--trial", "jump_01", "--out", tmp_path / "check", "--no-progress"]):
+        code, err = run_cli(argv, capsys)
+        assert code == 2 and len(err) == 1 and "jump_01/keypoints2d.npz: " in err[0], err
+        assert re.search(message, err[0]), err[0]
+    assert not (tmp_path / "out" / "jump_01").exists()
+
+
+def test_one_camera_facing_away_is_named_and_the_others_reconstruct(session, tmp_path, capsys):
+    _rig_case(session, change_cameras=lambda rig, _: [_turned(c) if c.name == "cam_03" else c for c in rig])
+    code = main(["reconstruct", str(session), "--trial", "jump_01", "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 0 and "jump_01: camera cam_03: only 0% of the" in err and "lie in front of it" in err
+    poses = load_poses3d(tmp_path / "out" / "jump_01" / "poses3d.npz")
+    assert np.isfinite(poses.joints).mean() > 0.95
+
+
+def test_the_rig_check_on_a_synthetic_rig_against_its_geometry():
+    from sportspose.pipeline.reconstruction.rig_check import MAX_DEPTH_ERROR, check_rig
+    from sportspose.qa.synth.rig import make_rig
+
+    rig = make_rig(seed=0)
+    X = np.random.default_rng(0).normal(0, 300, (40, 17, 3)) + [0, 0, 1000]
+    kp = np.concatenate([np.moveaxis(rig.project(X), 2, 1), np.ones((40, len(rig), 17, 1))], axis=-1)
+    result = check_rig(kp, rig)
+    assert result.unusable == {} and result.warnings == ()
+    # the widest pair's angle, computed independently: the cameras' directions from the scene's median point
+    centre = np.median(X.reshape(-1, 3), axis=0)
+    d = rig.centers - centre
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    widest = np.degrees(np.arccos(np.clip(d @ d.T, -1, 1)).max())
+    assert result.best_angle_deg == pytest.approx(widest, abs=0.5)
+    # noise that the widest pair cannot overcome: sqrt(2) sigma / (f angle) > MAX_DEPTH_ERROR
+    f = float(np.median([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in rig]))
+    sigma = 1.01 * np.radians(widest) * f * MAX_DEPTH_ERROR / np.sqrt(2)
+    with pytest.raises(InputError, match="too close together to triangulate"):
+        check_rig(kp, rig, noise_px=sigma)
+    check_rig(kp, rig, noise_px=0.97 * sigma)
+
+
+def test_check_cameras_never_says_none_above_the_ceiling_and_ablation_drops_absurd_values():
+    import pandas as pd
+
+    from sportspose.qa.validation.camera_ablation import HELDOUT, MAX_VALUE, drop_absurd
+    from sportspose.qa.validation.camera_check import ALL_TRIALS, CameraCheck, HeldOut
+
+    rows = [{"camera": c, "trial": ALL_TRIALS, "median_px": v, "flag": "ok"} for c, v in (("a", 2000.0), ("b", 20.0))]
+    check = CameraCheck((HeldOut("t", ("a", "b"), np.zeros((2, 1, 17, 2))),), pd.DataFrame(rows), pd.DataFrame(),
+                        ceilings_px=(56.6, 56.6))
+    assert check.flagged == () and check.above_ceiling == {"a": 2000.0}
+    assert check.flag_line() == ("flagged: none; above the ceiling (2.5% of the image diagonal) of the median held-out "
+                                 "error: a 2000 px: the calibration or the keypoints do not fit this footage")
+    notes = []
+    values = drop_absurd({(1, 1): 12.0, (1, 0): 3.05e17}, {(1, 1): "a+b", (1, 0): "a"}, HELDOUT, notes)
+    assert values[(1, 1)] == 12.0 and np.isnan(values[(1, 0)]) and MAX_VALUE < 3.05e17
+    assert notes == [f"1 rig(s) judged beyond {MAX_VALUE:g} px (first a: 3.05e+17 px): not a measurement, the rig "
+                     "cannot triangulate; left empty"]

@@ -166,6 +166,11 @@ def test_bad_input_messages(small):
         reconstruct_trial(kp[:0], rig, fps=90.0)
 
 
+def _outside(session_root):
+    """An output folder beside the session (an --out inside it is refused)."""
+    return session_root.with_name(session_root.name + "-out")
+
+
 def _write_session(root, trial, *, cameras=None):
     rig = trial.rig
     rig.to_toml(root / "calibration.toml")
@@ -181,8 +186,8 @@ def _write_session(root, trial, *, cameras=None):
 def test_session_writes_poses3d_with_provenance(tmp_path, small):
     _write_session(tmp_path, small)
     before = (tmp_path / "trials" / "t1" / "keypoints2d.npz").read_bytes()
-    paths = reconstruct_session(tmp_path, tmp_path / "out", progress=False)
-    assert list(paths) == ["t1"] and paths["t1"] == tmp_path / "out" / "t1" / "poses3d.npz"
+    paths = reconstruct_session(tmp_path, _outside(tmp_path), progress=False)
+    assert list(paths) == ["t1"] and paths["t1"] == _outside(tmp_path) / "t1" / "poses3d.npz"
     poses = load_poses3d(paths["t1"])
     assert poses.joints.shape == (60, 17, 3) and poses.fps == 90.0
     for key in ("subsets", "reprojection_error", "n_views", "params", "cameras"):
@@ -194,7 +199,7 @@ def test_session_writes_poses3d_with_provenance(tmp_path, small):
     np.testing.assert_allclose(poses.joints, direct.joints, equal_nan=True, atol=1e-9)
     assert (tmp_path / "trials" / "t1" / "keypoints2d.npz").read_bytes() == before
     with pytest.raises(InputError, match="t2 have no keypoints2d"):
-        reconstruct_session(tmp_path, tmp_path / "out", trials=["t2"], progress=False)
+        reconstruct_session(tmp_path, _outside(tmp_path), trials=["t2"], progress=False)
 
 
 def test_session_matches_cameras_by_name(tmp_path, small):
@@ -203,14 +208,14 @@ def test_session_matches_cameras_by_name(tmp_path, small):
     names = [small.rig.names[i] for i in order]
     shuffled = SimpleNamespace(rig=small.rig, fps=small.fps, keypoints2d=small.keypoints2d[:, order])
     _write_session(tmp_path, shuffled, cameras=names)
-    poses = load_poses3d(reconstruct_session(tmp_path, tmp_path / "out", progress=False)["t1"])
+    poses = load_poses3d(reconstruct_session(tmp_path, _outside(tmp_path), progress=False)["t1"])
     direct = reconstruct_trial(small.keypoints2d, small.rig, fps=90.0)
     np.testing.assert_allclose(poses.joints, direct.joints, equal_nan=True, atol=1e-6)
 
 
 def test_cli_reconstruct(tmp_path, small, capsys):
     _write_session(tmp_path, small)
-    out = tmp_path / "out"
+    out = _outside(tmp_path)
     assert main(["reconstruct", str(tmp_path), "--out", str(out), "--no-progress", "--export", "csv",
                  "--export", "trc"]) == 0
     joints = load_poses3d(out / "t1" / "poses3d.npz").joints
@@ -227,7 +232,7 @@ def test_cli_reconstruct(tmp_path, small, capsys):
 
 def test_cli_names_cameras_missing_from_calibration(tmp_path, small, capsys):
     _write_session(tmp_path, small, cameras=["cam_01", "cam_02", "cam_03", "cam_04", "cam_05", "cam_06", "cam_99"])
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert main(["reconstruct", str(tmp_path), "--out", str(_outside(tmp_path)), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "cam_99" in err and "not in the calibration" in err and "Traceback" not in err
 

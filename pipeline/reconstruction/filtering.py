@@ -35,7 +35,8 @@ def butterworth_sos(cutoff_hz: float, *, fs: float, order: int = 4) -> NDArray[n
         raise InputError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs / 2} Hz (fs={fs})")
     from scipy.signal import butter  # scipy.signal takes ~0.5 s to import: not at CLI start-up
 
-    return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
+    with np.errstate(divide="ignore", invalid="ignore"):     # a gain of 0/0 far below any realisable cutoff
+        return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
 
 
 def min_filter_length(*, order: int = 4) -> int:
@@ -83,9 +84,10 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
     Returns
     -------
     ndarray, same shape as ``x``
-        NaN where ``x`` is NaN. Fewer frames than the filter needs, or a
-        cutoff below :func:`lowest_cutoff` (less than one cycle over the
-        series, which the design cannot realise), raise InputError.
+        NaN where ``x`` is NaN. Fewer frames than the filter needs raise
+        InputError. A cutoff below :func:`lowest_cutoff` is the caller's to
+        refuse where the user chose it (the reconstruction, ``stats``); here
+        it filters, and only a numerically singular design raises.
     """
     x = np.asarray(x, dtype=float)
     sos = butterworth_sos(cutoff_hz, fs=fs, order=order)
@@ -94,11 +96,6 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
     need = _sosfiltfilt_min_length(sos)
     if n < need:
         raise InputError(f"a segment of {n} frames is too short to filter (needs at least {need})")
-    lowest = lowest_cutoff(n, fs=fs, order=order)
-    if cutoff_hz < lowest:
-        raise InputError(f"cutoff {cutoff_hz:g} Hz is below {lowest:.4g} Hz, the lowest frequency a {n}-frame series "
-                         f"at {fs:g} Hz holds (one cycle over it and the filter's padding); give a cutoff of at "
-                         f"least {lowest:.4g} Hz")
     flat = moved.reshape(n, -1)
     out = np.full(flat.shape, np.nan)
     from scipy.signal import sosfiltfilt
@@ -108,7 +105,11 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
         finite = np.isfinite(part)
         some = np.flatnonzero(finite.any(axis=0))
         if some.size:
-            filtered = sosfiltfilt(sos, bridge_gaps(part[:, some]), axis=0)
+            try:
+                filtered = sosfiltfilt(sos, bridge_gaps(part[:, some]), axis=0)
+            except np.linalg.LinAlgError:    # the initial conditions of a design far below what n frames hold
+                raise InputError(f"cutoff {cutoff_hz:g} Hz at {fs:g} Hz is numerically singular; a {n}-frame series "
+                                 f"needs at least {lowest_cutoff(n, fs=fs, order=order):.4g} Hz") from None
             out[:, cols.start + some] = np.where(finite[:, some], filtered, np.nan)
     return np.moveaxis(out.reshape(moved.shape), 0, axis)
 

@@ -59,6 +59,7 @@ from sportspose.pipeline.reconstruction.path_cost import (
 )
 from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
+from sportspose.pipeline.reconstruction.rig_check import check_rig
 from sportspose.pipeline.reconstruction.triangulation import (
     MAX_CAMERAS,
     CandidateGenerator,
@@ -149,6 +150,7 @@ def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params
     if not (fps and np.isfinite(fps) and fps > 0):
         raise InputError(f"fps is {fps} but expected a finite positive rate in Hz")
     check_pixels_in_images(keypoints, cameras.cameras, source=source)
+    _check_cutoff(keypoints.shape[0], fps, params, str(source) if source else "keypoints")
     if params.min_cameras > len(cameras):
         raise InputError(f"{where}min_cameras is {params.min_cameras} but the calibration gives only "
                          f"{len(cameras)} cameras ({', '.join(cameras.names)})")
@@ -526,13 +528,15 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
     """
     params = params or ReconstructionParams()
     keypoints = _check_inputs(keypoints, cameras, fps, params, source)
+    # An impossible rig is an error, a camera that cannot contribute a named finding, before any work.
+    rig = check_rig(keypoints, cameras, source=source)
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
     n_frames = keypoints.shape[0]
     passes = 1 if params.method == "all" else 2
     bar = tqdm(total=passes * n_frames, desc=desc or "reconstruct", unit="frame", unit_scale=True,
                disable=not progress or None, leave=False)
-    log: list[str] = []
+    log: list[str] = rig.lines()
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):

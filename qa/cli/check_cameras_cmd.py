@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'camera':10s} {'points':>7s} {'median px':>10s} {'p90 px':>8s} {'offset px':>10s}  flag")
     for r in pooled.itertuples(index=False):
         print(f"{r.camera:10s} {r.points:7d} {r.median_px:10.1f} {r.p90_px:8.1f} {r.offset_px:10.1f}  {r.flag}")
-    print("flagged: " + (", ".join(check.flagged) if check.flagged else "none"))
+    print(check.flag_line())
     for note in check.notes:
         print(f"note: {note}")
     if ablation is not None:

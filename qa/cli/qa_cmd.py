@@ -89,8 +89,8 @@ def print_result(result, *, stream=None):
         print(f"note: skipped: {part}", file=stream)
     check = getattr(result, "camera_check", None)
     if check is not None:
-        flagged = ", ".join(check.flagged) or "none"
-        print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
+        line = check.flag_line() if hasattr(check, "flag_line") else f"flagged: {', '.join(check.flagged) or 'none'}"
+        print(f"cameras held out in turn: {line} (camera_check.csv, camera_ablation.csv)", file=stream)
     elif getattr(result, "camera_check_skipped", None) and not getattr(result, "skipped", ()):
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)
     print(f"report: {result.files['report']}", file=stream)

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sportspose.pipeline.reconstruction.filtering import butterworth_filter
+from sportspose.pipeline.reconstruction.filtering import butterworth_filter, lowest_cutoff, min_filter_length
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_INDEX
 from sportspose.qa.stats.options import DEFAULT_CUTOFF_HZ
@@ -91,6 +91,11 @@ def smooth_joints(joints: ArrayLike, fps: float, *, cutoff_hz: float | None = DE
     if cutoff_hz is None:
         return joints
     try:
+        lowest = lowest_cutoff(joints.shape[0], fs=fps, order=order)
+        if joints.shape[0] >= min_filter_length(order=order) and cutoff_hz < lowest:
+            raise InputError(f"cutoff {cutoff_hz:g} Hz is below {lowest:.4g} Hz, the lowest frequency a "
+                             f"{joints.shape[0]}-frame series at {fps:g} Hz holds (one cycle over it and the "
+                             f"filter's padding); give a cutoff of at least {lowest:.4g} Hz")
         return butterworth_filter(joints, cutoff_hz, fs=fps, order=order, axis=0)
     except InputError as exc:
         where = f"{source}: " if source is not None else ""

@@ -73,6 +73,8 @@ from sportspose.qa.validation.tables import activity_order
 
 ABLATION_COLUMNS = ("cameras", "rig", "which", "metric", "value")
 HELDOUT, MARKERS = "heldout_px", "total_mean_error_mm"
+# A rig's value beyond this (px or mm) is no measurement but a rig that cannot triangulate; it is left empty.
+MAX_VALUE = 1e5
 _BLOCK = 128              # frames per block through the batched paths (bounds memory)
 _CONSENSUS_ROUNDS = 2
 
@@ -295,6 +297,7 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
     if metric == HELDOUT:
         notes.append(f"{n_cams} cameras: no camera left to judge the full rig by; held-out error for 2-{n_cams - 1}")
     labels = {rig: "+".join(np.asarray(names)[np.asarray(rig)]) for rig in values}
+    values = drop_absurd(values, labels, metric, notes)
     rigs_df = pd.DataFrame([{"cameras": int(sum(rig)), "rig": labels[rig], "value": v} for rig, v in values.items()],
                            columns=["cameras", "rig", "value"])
     rows = []
@@ -312,6 +315,28 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
                 rows.append({"cameras": int(k), "rig": row["rig"], "which": which, "metric": metric,
                              "value": row["value"]})
     return Ablation(pd.DataFrame(rows, columns=list(ABLATION_COLUMNS)), rigs_df, metric, tuple(notes))
+
+
+def drop_absurd(values, labels, metric, notes):
+    """``values`` with every rig's value beyond :data:`MAX_VALUE` set to NaN, and a note (appended) saying so.
+
+    A rig that cannot triangulate (no baseline, a camera facing away) scores
+    kilometres or megapixels: not a figure to print in a table.
+
+    Parameters
+    ----------
+    values : dict rig -> float
+    labels : dict rig -> str
+    metric : str
+    notes : list of str
+    """
+    absurd = [rig for rig, v in values.items() if np.isfinite(v) and abs(v) > MAX_VALUE]
+    if not absurd:
+        return values
+    unit = "px" if metric == HELDOUT else "mm"
+    notes.append(f"{len(absurd)} rig(s) judged beyond {MAX_VALUE:g} {unit} (first {labels[absurd[0]]}: "
+                 f"{values[absurd[0]]:.3g} {unit}): not a measurement, the rig cannot triangulate; left empty")
+    return {rig: (np.nan if rig in absurd else v) for rig, v in values.items()}
 
 
 def _backward_search(judge, n_cams, min_size):

@@ -53,6 +53,10 @@ MIN_CONFIDENCE = 0.5
 MIN_CAMERAS = 3
 OFFSET_RATIO = 2.0
 SIGNIFICANCE = 0.001
+# A camera's pooled median held-out error above this share of its image diagonal (48 px at 1920 x 1200) is
+# named whatever the flags say: a calibrated rig with a 2D pose detector holds 5-30 px (Pose2Sim's real
+# 4-camera demo: 19-27 px mean).
+HELDOUT_CEILING = 0.025
 ALL_TRIALS = "all"
 CHECK_COLUMNS = ("camera", "trial", "points", "mean_px", "median_px", "p90_px", "flag",
                  "offset_px", "offset_u_px", "offset_v_px", "offset_se_px")
@@ -212,12 +216,36 @@ class CameraCheck:
     ratio: float = OFFSET_RATIO
     significance: float = SIGNIFICANCE
     notes: tuple[str, ...] = field(default_factory=tuple)
+    ceilings_px: tuple[float, ...] = ()          # per camera of ``heldout[0].cameras``: HELDOUT_CEILING x diagonal
 
     @property
     def flagged(self) -> tuple[str, ...]:
         """Cameras flagged on the pooled trials."""
         pooled = self.cameras[self.cameras["trial"] == ALL_TRIALS]
         return tuple(pooled.loc[pooled["flag"] == "outlier", "camera"])
+
+    @property
+    def above_ceiling(self) -> dict[str, float]:
+        """Cameras (not flagged) whose pooled median held-out error exceeds :data:`HELDOUT_CEILING` of their image.
+
+        The flag compares cameras with each other; when the whole rig is off
+        (every camera far from the others' reconstruction) none stands out,
+        and "none flagged" would read as a healthy rig.
+        """
+        pooled = self.cameras[(self.cameras["trial"] == ALL_TRIALS) & (self.cameras["flag"] != "outlier")]
+        ceiling = dict(zip(self.heldout[0].cameras, self.ceilings_px)) if self.heldout else {}
+        return {r.camera: float(r.median_px) for r in pooled.itertuples(index=False)
+                if np.isfinite(r.median_px) and r.median_px > ceiling.get(r.camera, np.inf)}
+
+    def flag_line(self) -> str:
+        """``flagged: ...`` as the commands print it: never "none" while cameras are above the ceiling."""
+        flagged = ", ".join(self.flagged) or "none"
+        above = self.above_ceiling
+        if not above:
+            return f"flagged: {flagged}"
+        listed = ", ".join(f"{c} {v:.0f} px" for c, v in above.items())
+        return (f"flagged: {flagged}; above the ceiling ({HELDOUT_CEILING:.1%} of the image diagonal) of the median "
+                f"held-out error: {listed}: the calibration or the keypoints do not fit this footage")
 
 
 def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: ReconstructionParams | None = None,
@@ -325,5 +353,7 @@ def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index
         notes.append(f"significant offsets but no camera far above the others: {', '.join(shifted)}; "
                      "the calibration as a whole may not fit this footage")
     heldouts = tuple(HeldOut(name, names, final[name]) for name, _, _ in trials)
+    ceilings = tuple(HELDOUT_CEILING * float(np.hypot(*cam.size)) for cam in trials[0][2])
     return CameraCheck(heldouts, pd.DataFrame(rows, columns=list(CHECK_COLUMNS)),
-                       pd.DataFrame(joint_rows, columns=list(JOINT_COLUMNS)), min_confidence, notes=tuple(notes))
+                       pd.DataFrame(joint_rows, columns=list(JOINT_COLUMNS)), min_confidence, notes=tuple(notes),
+                       ceilings_px=ceilings)

@@ -172,10 +172,14 @@ def session_trials(session, *, trials=None):
     if not chosen:
         raise InputError(f"{session.source}: no trial has keypoints2d to check the cameras on")
     calibration = CameraGroup.from_toml(session.require_calibration("the rig check"))
+    from sportspose.pipeline.reconstruction.rig_check import check_rig
+
     out = []
     for t in chosen:
         kp = load_keypoints2d(t.keypoints2d)
-        out.append((t.name, kp.keypoints, calibration.subset(kp.cameras, source=t.keypoints2d)))
+        cams = calibration.subset(kp.cameras, source=t.keypoints2d)
+        check_rig(kp.keypoints, cams, source=t.keypoints2d)      # an impossible rig: named before the work
+        out.append((t.name, kp.keypoints, cams))
     return out
 
 
