@@ -1247,3 +1247,54 @@ def test_check_cameras_never_says_none_above_the_ceiling_and_ablation_drops_absu
     assert values[(1, 1)] == 12.0 and np.isnan(values[(1, 0)]) and MAX_VALUE < 3.05e17
     assert notes == [f"1 rig(s) judged beyond {MAX_VALUE:g} px (first a: 3.05e+17 px): not a measurement, the rig "
                      "cannot triangulate; left empty"]
+
+
+# -- silent all-missing cameras are errors naming the camera (issue 26) ---------------------
+
+def test_a_person_beyond_every_files_people_names_the_camera(tmp_path, capsys):
+    for cam in ("cam_01", "cam_02"):
+        folder = tmp_path / cam
+        folder.mkdir()
+        for f in range(3):
+            (folder / f"t_{f:012d}_keypoints.json").write_text(json.dumps(
+                {"version": 1.3, "people": [{"pose_keypoints_2d": [10.0, 20.0, 0.9] * 17}]}))
+    argv = ["keypoints", "import", "--from", "openpose", f"cam_01={tmp_path / 'cam_01'}",
+            f"cam_02={tmp_path / 'cam_02'}", "--out", tmp_path / "kp.npz"]
+    code, err = run_cli([*argv, "--person", "100000"], capsys)
+    assert code == 2 and err == [f"sportspose keypoints: error: {tmp_path / 'cam_01'}: camera cam_01 has no detection "
+                                 "in any of its 3 frames (person 100000 is beyond every file's 'people' or has no "
+                                 "keypoints in any); it would be an all-missing camera"]
+    assert not (tmp_path / "kp.npz").exists()
+    assert run_cli([*argv, "--person", "0"], capsys)[0] == 0
+
+
+def test_an_empty_coco_results_list_names_the_camera(tmp_path, capsys):
+    full, empty = tmp_path / "a.json", tmp_path / "b.json"
+    full.write_text(json.dumps([{"image_id": i, "keypoints": [10.0, 20.0, 0.9] * 17, "score": 1.0} for i in range(4)]))
+    empty.write_text("[]")
+    code, err = run_cli(["keypoints", "import", "--from", "coco", f"cam_01={full}", f"cam_02={empty}", "--out",
+                         tmp_path / "kp.npz"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"{empty}: camera cam_02 has no detection in any of its 4 frames (its results file lists no result" in err[0]
+
+
+def test_a_model_that_returns_nan_names_the_camera(tmp_path):
+    from test_detect import make_session
+
+    from sportspose.pipeline.detection.detect import detect_videos
+
+    class NanForCam03:
+        def reset(self):
+            pass
+
+        def detect(self, frames, cameras):
+            out = np.full((len(cameras), 17, 3), 0.9)
+            out[..., :2] = 10.0
+            out[list(cameras).index("cam_03")] = np.nan          # a broken model: NaN for one view
+            return out
+
+    root = make_session(tmp_path)
+    videos = {c: root / "trials" / "t1" / "videos" / f"{c}.avi" for c in ("cam_01", "cam_03")}
+    with pytest.raises(InputError, match=r"cam_03.avi: camera cam_03 has no detection in any of its 3 frames \(the "
+                                         r"model found no person, or returned NaN"):
+        detect_videos(videos, NanForCam03())

@@ -53,8 +53,8 @@ def test_reconstruct_reads_detect_output(two_step, tmp_path, capsys):
     code, _, _ = run_cli(["reconstruct", original, "--trial", "tennis_01", "--out", tmp_path / "c",
                           "--no-progress"], capsys)
     assert code == 0
-    with np.load(tmp_path / "b" / "tennis_01" / "poses3d.npz") as b, \
-            np.load(tmp_path / "c" / "tennis_01" / "poses3d.npz") as c:
+    with np.load(tmp_path / "b" / "tennis_01" / "poses3d.npz", allow_pickle=False) as b, \
+            np.load(tmp_path / "c" / "tennis_01" / "poses3d.npz", allow_pickle=False) as c:
         assert np.isfinite(b["joints"]).mean() > 0.9
         np.testing.assert_array_equal(b["joints"], c["joints"])
 

@@ -57,7 +57,7 @@ def test_reconstruct_exports_trc_in_the_axes_asked(tmp_path, option, columns):
     code = cli.main(["reconstruct", str(samples), "--trial", "tennis_01", "--out", str(tmp_path), "--export", "trc",
                      "--no-progress", *option])
     assert code == 0
-    with np.load(tmp_path / "tennis_01" / "poses3d.npz") as z:
+    with np.load(tmp_path / "tennis_01" / "poses3d.npz", allow_pickle=False) as z:
         joints = z["joints"]
     values = _values(tmp_path / "tennis_01" / "poses3d.trc")
     np.testing.assert_allclose(values, joints[..., columns], atol=1e-4, equal_nan=True)

@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sportspose.pipeline.io.arrays import check_every_camera_detected
 from sportspose.pipeline.detection.topdown import load_detector
 from sportspose.pipeline.detection.video import SyncedVideos, find_camera_videos
 from sportspose.protocols.errors import InputError
@@ -72,6 +73,9 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
             rows.append(np.asarray(detector.detect(frames, cameras), dtype=float))
     out = np.stack(rows) if rows else np.full((0, len(cameras), N_JOINTS, 3), np.nan)
     out[..., 2] = np.clip(np.nan_to_num(out[..., 2], nan=0.0), 0.0, 1.0)
+    if rows:
+        check_every_camera_detected(out, list(cameras), sources=[videos[c] for c in cameras],
+                                    why="the model found no person, or returned NaN, in every frame of its video")
     return out, vids.fps
 
 

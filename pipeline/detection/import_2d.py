@@ -18,7 +18,7 @@ from typing import Any, Literal, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sportspose.pipeline.io.arrays import MAX_ABS_PIXEL, check_camera_names, validate_keypoints
+from sportspose.pipeline.io.arrays import MAX_ABS_PIXEL, check_camera_names, check_every_camera_detected, validate_keypoints
 from sportspose.protocols.errors import InputError, check_finite, check_number
 from sportspose.protocols.files import StrPath, read_utf8
 from sportspose.protocols.skeleton import N_JOINTS
@@ -195,6 +195,9 @@ def load_openpose(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout:
         raise InputError("cameras are frame-synchronised but their OpenPose folders hold different numbers "
                          "of frames: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
     keypoints = validate_keypoints(np.stack(per_cam, axis=1), source="OpenPose JSON")
+    why = (f"person {person} is beyond every file's 'people' or has no keypoints in any" if person is not None
+           else "no file lists a person with keypoints")
+    check_every_camera_detected(keypoints, list(by_camera), sources=[Path(f) for f in by_camera.values()], why=why)
     return keypoints, tuple(by_camera)
 
 
@@ -271,4 +274,6 @@ def load_coco_results(files: Mapping[str, StrPath], *, layout: Layout = "COCO-17
             if frame < n:
                 keypoints[frame, c] = pose
     keypoints = validate_keypoints(keypoints, source="COCO results")
+    check_every_camera_detected(keypoints, list(files), sources=list(files.values()),
+                                why="its results file lists no result for these frames (an empty list?)")
     return keypoints, tuple(files)

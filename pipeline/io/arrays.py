@@ -138,6 +138,25 @@ def check_pixels_in_images(keypoints: NDArray[np.float64], cameras: "Sequence[Ca
                          f"{JOINT_NAMES[j]} at ({xy[f, c, j, 0]:.6g}, {xy[f, c, j, 1]:.6g}) px")
 
 
+def check_every_camera_detected(keypoints: NDArray[np.float64], cameras: Sequence[str], *,
+                                sources: Sequence[object], why: str) -> None:
+    """InputError naming the first camera without one finite detection in any frame (silently all-missing otherwise).
+
+    Parameters
+    ----------
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+    cameras : sequence of str
+    sources : sequence
+        Per camera, the file or folder its detections came from.
+    why : str
+        What such a camera most likely means, for the message.
+    """
+    seen = np.isfinite(keypoints[..., :2]).all(axis=-1).any(axis=(0, 2))      # (C,)
+    for c in np.flatnonzero(~seen):
+        raise InputError(f"{sources[c]}: camera {cameras[c]} has no detection in any of its {keypoints.shape[0]} "
+                         f"frames ({why}); it would be an all-missing camera")
+
+
 def load_keypoints2d(path: StrPath) -> Keypoints2D:
     """Read keypoints2d.npz into :class:`Keypoints2D`, validating dtype, shape, values and names."""
     path = Path(path)
