@@ -1298,3 +1298,58 @@ def test_a_model_that_returns_nan_names_the_camera(tmp_path):
     with pytest.raises(InputError, match=r"cam_03.avi: camera cam_03 has no detection in any of its 3 frames \(the "
                                          r"model found no person, or returned NaN"):
         detect_videos(videos, NanForCam03())
+
+
+def test_stats_on_an_all_missing_input_is_an_error_not_tables_of_zero(tmp_path, capsys):
+    from sportspose.pipeline.io.arrays import save_poses3d
+
+    save_poses3d(tmp_path / "void.npz", np.full((50, 17, 3), np.nan), fps=90.0)
+    code, err = run_cli(["stats", tmp_path / "void.npz", "--out", tmp_path / "out"], capsys)
+    assert code == 2 and err == ["sportspose stats: error: dataset 'void': none of its 50 frames gives a wrist, ankle "
+                                 "or hip position in consecutive frames (all missing?): every table would hold "
+                                 "n_samples 0"]
+    assert not (tmp_path / "out" / "kinematics.csv").exists()
+
+
+def test_an_npz_with_two_members_of_one_name_is_refused(tmp_path, capsys):
+    import warnings as _warnings
+
+    good = io.BytesIO()
+    np.save(good, np.zeros((2, 1, 17, 3)))
+    other = io.BytesIO()
+    np.save(other, np.ones((2, 1, 17, 3)))
+    path = tmp_path / "kp.npz"
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore", UserWarning)          # zipfile: "Duplicate name"
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("keypoints.npy", good.getvalue())
+            zf.writestr("keypoints.npy", other.getvalue())
+            zf.writestr("cameras.npy", b"")
+    with pytest.raises(InputError, match=r"kp.npz: the zip holds 2 members named 'keypoints.npy'; an .npz has one"):
+        load_keypoints2d(path)
+
+
+def test_fifo_and_device_npz_inputs_say_what_they_are(tmp_path):
+    os.mkfifo(tmp_path / "kp.npz")
+    with pytest.raises(InputError, match=r"kp.npz is a FIFO \(named pipe\), not a regular file"):
+        load_keypoints2d(tmp_path / "kp.npz")
+    with pytest.raises(InputError, match=r"/dev/zero is a device, not a regular file"):
+        load_keypoints2d("/dev/zero")
+
+
+def test_a_huge_max_lag_costs_no_more_than_the_recording_allows():
+    import tracemalloc
+
+    from sportspose.qa.validation.sync import cross_correlate_lag
+
+    rng = np.random.default_rng(4)
+    ref = rng.normal(size=(68, 17, 3))
+    sig = ref[3:63] + rng.normal(0, 0.01, (60, 17, 3))          # markerless frame i = marker frame i + 3
+    tracemalloc.start()
+    lag, corr = cross_correlate_lag(ref, sig, offset=0, max_lag=100_000, min_overlap=20)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20 * 2**20          # 89 lags scored; all 200,001 would hold 200,001 x 60 x 51 floats (4.9 GB)
+    assert lag == 3 and corr > 0.99
+    assert cross_correlate_lag(ref, sig, offset=0, max_lag=10, min_overlap=20) == (lag, corr)
+    assert cross_correlate_lag(ref, sig, offset=500, max_lag=10, min_overlap=20)[0] is None   # no overlap at all

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath, atomic_path
+from sportspose.protocols.files import StrPath, atomic_path, check_input_file
 
 MAX_EXPANSION = 50
 EXPANSION_FLOOR = 64 * 2**20
@@ -77,8 +77,7 @@ class NpzReader:
     def __init__(self, path: StrPath, what: str) -> None:
         self.path = Path(path)
         self.what = what
-        if not self.path.is_file():
-            raise InputError(f"{what} not found: {self.path}")
+        check_input_file(self.path, what)              # a FIFO or a device is named, never read
         with open(self.path, "rb") as f:
             head = f.read(len(_NPY_MAGIC))
         if head == _NPY_MAGIC:
@@ -89,6 +88,12 @@ class NpzReader:
             members = self._zip.infolist()
         except _ZIP_ERRORS as exc:
             raise InputError(f"{self.path}: not a readable .npz file ({exc or type(exc).__name__})") from None
+        arrays = [m.filename[:-4] for m in members if m.filename.endswith(".npy")]
+        twice = sorted({k for k in arrays if arrays.count(k) > 1})
+        if twice:        # numpy would read one, another reader the other: the file says two things
+            self._zip.close()
+            raise InputError(f"{self.path}: the zip holds {arrays.count(twice[0])} members named '{twice[0]}.npy'; "
+                             "an .npz has one array per key")
         self._members = {m.filename[:-4]: m for m in members if m.filename.endswith(".npy")}
         if not self._members:
             self._zip.close()

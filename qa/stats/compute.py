@@ -230,6 +230,14 @@ def compute_stats(datasets: Sequence["Dataset"], *, n_poses: int = DEFAULT_N_POS
     movement: dict[str, dict[Part, LocalMovement]] = {}
     for d in tqdm(datasets, desc="statistics", unit="dataset", disable=not progress or None):
         samples = dataset_kinematics(d, cutoff_hz=cutoff_hz, order=order)
+        empty = [group for group, s in samples.items() if s.n_samples == 0]
+        if len(empty) == len(samples):
+            raise InputError(f"dataset {d.name!r}: none of its {d.n_frames} frames gives a wrist, ankle or hip "
+                             "position in consecutive frames (all missing?): every table would hold n_samples 0")
+        if empty:
+            note = f"dataset {d.name!r}: no {', '.join(empty)} samples (missing in every frame)"
+            warnings.warn(note, stacklevel=2)
+            notes.append(note)
         speed_cdf[d.name], accel_cdf[d.name] = {}, {}
         for group, s in samples.items():
             kin_rows.append((d.name, group, s.n_samples, *summary(s.speed), *summary(s.acceleration)))

@@ -221,7 +221,13 @@ def cross_correlate_lag(reference: ArrayLike, signal: ArrayLike, *, offset: int 
     signal = signal.reshape(len(signal), channels)
     if len(reference) == 0 or len(signal) == 0:   # a one-frame recording has no velocity
         return None, float("nan")
-    lags = np.arange(-max_lag, max_lag + 1)
+    # Only lags that leave min_overlap frames inside the reference can score: the work is bounded by the
+    # recordings' lengths whatever max_lag says (--max-lag 100000 on a 60-frame trial).
+    lo = max(-max_lag, min(min_overlap, len(signal)) - offset - len(signal))
+    hi = min(max_lag, len(reference) - min(min_overlap, len(reference)) - offset)
+    if lo > hi:
+        return None, float("nan")
+    lags = np.arange(lo, hi + 1)
     idx = np.arange(signal.shape[0])[None, :] + offset + lags[:, None]  # (L, n)
     inside = (idx >= 0) & (idx < reference.shape[0])
     ref = reference[np.clip(idx, 0, max(reference.shape[0] - 1, 0))]  # (L, n, C)
