@@ -43,7 +43,13 @@ CASES = os.environ.get("SPORTSPOSE_FUZZ_CASES")
 # budget only cuts a run short after MIN_CASES, so a loaded machine runs fewer cases but never fails for time.
 MIN_CASES = 2
 PLAN = {"session": (12, 8), "calibration": (16, 7), "markerset": (3, 10), "board": (25, 3),
-        "keypoints": (14, 7), "poses3d": (5, 7), "c3d": (4, 12), "openpose": (25, 3), "coco": (25, 3)}
+        "keypoints": (14, 7), "poses3d": (5, 7), "c3d": (4, 12), "openpose": (25, 3), "coco": (25, 3),
+        # issue 26: bombs run in a child under rlimits; names must be refused; coverage must never PASS;
+        # a link inside --out must never be written through
+        "calib_pkl": (6, 12), "opencv_yaml": (8, 12), "names": (12, 6), "coverage": (4, 14), "out_links": (6, 10)}
+# The kinds whose every case is hostile: exit 0 is a failure (names), or exit 0 must not say PASS (coverage).
+STRICT = {"names"}
+BOUNDED = {"calib_pkl", "opencv_yaml"}        # run in a child process: peak RSS and CPU time are judged
 
 SPECIAL_NUMBERS = ["nan", "inf", "-inf", "1e308", "-1e308", "9223372036854775807", "-9223372036854775808",
                    "0", "-1", "1e-320", "0.5"]
@@ -274,6 +280,167 @@ def mutate_c3d(path, rng):
     return what
 
 
+# -- issue 26: bombs, names, coverage, links ----------------------------------------
+
+def hostile_pickle(rng):
+    """A calib.pkl that is small and claims or expands to gigabytes (or a valid one, mutated)."""
+    import pickle
+    import struct as _struct
+
+    op = rng.choice(["shared", "memo", "deep", "wide_shared", "valid_mutated"])
+    if op == "shared":
+        levels, fan = int(rng.integers(24, 90)), int(rng.integers(2, 5))
+        x = [1.0]
+        for _ in range(levels):
+            x = [x] * fan
+        return pickle.dumps({"cam_01": {"f": x, "c": [1.0, 2.0], "R": [0.0, 0.0, 0.0], "T": [0, 0, 1]}},
+                            protocol=int(rng.integers(2, 6))), f"{levels} levels of {fan} shared references"
+    if op == "memo":
+        idx = int(rng.integers(2**20, 2**32 - 1))
+        return (pickle.PROTO + b"\x04" + pickle.EMPTY_LIST + pickle.LONG_BINPUT + _struct.pack("<I", idx)
+                + pickle.STOP), f"memo index {idx}"
+    if op == "deep":
+        n = int(rng.integers(33, 480))
+        return (pickle.PROTO + b"\x02" + pickle.EMPTY_LIST * n + pickle.APPEND * (n - 1) + pickle.STOP,
+                f"lists nested {n} deep")
+    if op == "wide_shared":
+        row = np.zeros(int(rng.integers(100, 1000)))
+        k = int(rng.integers(10_000, 60_000))
+        data = pickle.dumps({"cam_01": {"f": [row] * k, "c": [1.0, 2.0], "R": [0.0, 0.0, 0.0], "T": [0, 0, 1]}},
+                            protocol=4)
+        return data, f"one array of {row.size} referenced {k} times"
+    cams = {f"cam_0{i}": {"f": [1000.0, 1000.0], "c": [960.0, 600.0], "k": [0.0] * 5, "R": [0.1 * i, 0.0, 0.0],
+                          "T": [0.0, 0.0, 3.0], "size": [1920, 1200]} for i in range(1, 4)}
+    data, what = mutate_bytes(pickle.dumps(cams, protocol=int(rng.integers(0, 6))), rng)
+    return data, f"a valid calib.pkl, {what}"
+
+
+_YAML_OK = ("%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+            "   data: [ 1000., 0., 960., 0., 1000., 600., 0., 0., 1. ]\n"
+            "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+            "   data: [ 0., 0., 0., 0., 0. ]\nimage_width: 1920\nimage_height: 1200\n")
+
+
+def hostile_yaml(rng):
+    """An OpenCV YAML / XML calibration that claims huge matrices, nests deep, or holds binary (name, bytes, what)."""
+    op = rng.choice(["rows", "cols", "sizes", "dt", "deep", "deep_block", "binary", "xml_claim", "xml_deep", "bytes"])
+    big = str(int(rng.choice([10**5, 10**6, 10**9, 2**31 - 1, 10**12])))
+    if op in ("rows", "cols"):
+        return "c.yml", _YAML_OK.replace(f"{op}: 3", f"{op}: {big}", 1).encode(), f"{op}: {big}"
+    if op == "sizes":
+        dims = ", ".join(str(int(v)) for v in rng.integers(200, 5000, int(rng.integers(2, 5))))
+        text = _YAML_HEAD + f"camera_matrix: !!opencv-nd-matrix\n   sizes: [ {dims} ]\n   dt: d\n   data: [ 1. ]\n"
+        return "c.yml", text.encode(), f"sizes [{dims}]"
+    if op == "dt":
+        dt = f"{int(rng.integers(5, 10**9))}{rng.choice(list('ucwsifd'))}"
+        return "c.yml", _YAML_OK.replace("dt: d", f'dt: "{dt}"', 1).encode(), f"dt {dt}"
+    if op == "deep":
+        n = int(rng.integers(17, 450))
+        opener = str(rng.choice(["[", "{a: "]))
+        closer = "]" if opener == "[" else "}"
+        return "c.yml", (_YAML_HEAD + "K: " + opener * n + closer * n + "\n").encode(), f"{opener!r} nested {n} deep"
+    if op == "deep_block":
+        n = int(rng.integers(17, 40))
+        text = _YAML_HEAD + "".join(" " * i + f"k{i}:\n" for i in range(n)) + " " * n + "v: 1\n"
+        return "c.yml", text.encode(), f"block maps nested {n} deep"
+    if op == "binary":
+        return "c.yml", rng.bytes(int(rng.integers(16, 900))), "random bytes"
+    if op == "xml_claim":
+        text = ('<?xml version="1.0"?>\n<opencv_storage>\n<K type_id="opencv-matrix"><rows>3</rows>'
+                f"<cols>{big}</cols><dt>d</dt><data>1.</data></K>\n</opencv_storage>\n")
+        return "c.xml", text.encode(), f"XML cols {big}"
+    if op == "xml_deep":
+        n = int(rng.integers(17, 100))
+        return "c.xml", ('<?xml version="1.0"?>\n<opencv_storage>' + "<a>" * n + "</a>" * n
+                         + "</opencv_storage>\n").encode(), f"XML nested {n} deep"
+    data, what = mutate_bytes(_YAML_OK.encode(), rng)
+    return "c.yml", data, f"a valid YAML, {what}"
+
+
+_YAML_HEAD = "%YAML:1.0\n---\n"
+
+
+def hostile_name(rng, others):
+    """A trial name that fails on some operating system, or collides with ``others`` ignoring case."""
+    op = rng.choice(["reserved", "trailing", "space", "long", "case"])
+    if op == "reserved":
+        base = str(rng.choice(["CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)),
+                               *(f"LPT{i}" for i in range(1, 10))]))
+        base = "".join(c.lower() if rng.random() < 0.5 else c for c in base)
+        return base + str(rng.choice(["", ".txt", ".trial", ".a.b"]))
+    if op == "trailing":
+        return "jump" + str(rng.choice([".", "..", ". "]))
+    if op == "space":
+        ch = str(rng.choice(["\u00a0", "\u2007", "\u202f", "\u3000", "\u2002", "\u200a", "\u200b", "\ufeff"]))
+        return "jump" + ch + "01"
+    if op == "long":
+        unit = str(rng.choice(["\U0001f3be", "\u8df3", "\u00e9", "\U0001f600"]))
+        return unit * (256 // len(unit.encode()) + int(rng.integers(1, 40)))
+    other = str(rng.choice(sorted(others)))
+    flipped = "".join(c.upper() if c.islower() else c.lower() for c in other)
+    return flipped if flipped != other else other.upper()
+
+
+def mutate_names(session, rng):
+    text = (session / "session.toml").read_text(encoding="utf-8")
+    names = re.findall(r'^name = "([^"]+)"', text, re.M)
+    victim = str(rng.choice(names))
+    new = hostile_name(rng, set(names) - {victim})
+    escaped = json.dumps(new)[1:-1]                            # a TOML basic string accepts JSON's escapes
+    (session / "session.toml").write_text(text.replace(f'name = "{victim}"', f'name = "{escaped}"', 1),
+                                          encoding="utf-8")
+    return f"trial {victim} renamed {new!r}"
+
+
+def mutate_coverage(session, rng):
+    """Leave part of what qa is asked to score without markers; qa must then never say PASS."""
+    from test_qa import write_c3d
+
+    from sportspose.qa.validation.c3d import Markers
+
+    text = (session / "session.toml").read_text(encoding="utf-8")
+    op = rng.choice(["truncate", "offset", "unmarked_activity", "late_start"])
+    c3d = session / "trials" / "jump_01" / "markers.c3d"
+    m = Markers.from_c3d(c3d)
+    n_frames = 30
+    offset = int(re.search(r'markers = "trials/jump_01/markers.c3d"\nmarker_frame_offset = (-?\d+)', text).group(1))
+    if op == "truncate":
+        keep = int(rng.integers(offset + 1, offset + n_frames))
+        write_c3d(c3d, m.positions[:keep], m.labels, rate=m.rate)
+        return f"jump_01's C3D cut to {keep} of {len(m.positions)} frames"
+    if op in ("offset", "late_start"):
+        new = offset + int(rng.integers(len(m.positions) - offset - n_frames + 1, len(m.positions) - offset + 5)) \
+            if op == "offset" else -int(rng.integers(1, n_frames + 5))
+        text = text.replace(f'markers = "trials/jump_01/markers.c3d"\nmarker_frame_offset = {offset}',
+                            f'markers = "trials/jump_01/markers.c3d"\nmarker_frame_offset = {new}')
+        (session / "session.toml").write_text(text, encoding="utf-8")
+        return f"jump_01's marker_frame_offset {offset} -> {new}"
+    activity = str(rng.choice(["tennis", "soccer", "volley", "running"]))
+    block = text[text.index('[[trial]]\nname = "jump_01"'):]
+    block = block.split("\n\n[[trial]]")[0]
+    extra = (block.replace('name = "jump_01"', f'name = "{activity}_01"')
+             .replace('activity = "jump"', f'activity = "{activity}"'))
+    extra = "\n".join(ln for ln in extra.splitlines() if not ln.startswith("markers ="))
+    (session / "session.toml").write_text(text.rstrip("\n") + "\n\n" + extra + "\n", encoding="utf-8")
+    return f"a second evaluation trial {activity}_01 without markers"
+
+
+def link_case(work, rng):
+    """(argv, the link inside --out that points outside it) for a random command."""
+    s, e, out = work / "session", work / "extra", work / "out"
+    cases = [
+        (["reconstruct", s, "--trial", "jump_01", "--out", out, "--no-progress"], out / "jump_01"),
+        (["qa", s, "--out", out, "--no-camera-check"], out / "poses3d"),
+        (["stats", e / "poses3d.npz", "--out", out, "--fps", "90", "--n-poses", "40", "--n-sides", "4"],
+         out / "kinematics.csv"),
+        (["board", "--out", out / "b.png", "--dpi", "10"], out / "b.png"),
+        (["calibration", "convert", s / "calibration.toml", out / "c.toml"], out / "c.toml"),
+        (["keypoints", "import", "--from", "coco", f"cam_01={e / 'coco.json'}", "--out", out / "kp.npz"],
+         out / "kp.npz"),
+    ]
+    return cases[int(rng.integers(len(cases)))]
+
+
 # -- running and judging ----------------------------------------------------------
 
 def tree_hashes(root):
@@ -306,11 +473,11 @@ def _check_outputs(out):
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", f"{p} is not a PNG"
 
 
-def run_command(argv):
+def run_command(argv, stdout=None):
     """(exit code, stderr) of the CLI in this process; an exception escaping it is returned as text."""
     err = io.StringIO()
     try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(stdout or io.StringIO()):
             code = main([str(a) for a in argv])
     except BaseException:  # noqa: BLE001 - anything escaping main is the failure being looked for
         return "exception", err.getvalue() + traceback.format_exc()
@@ -324,6 +491,10 @@ def _plan(kind, work):
     out = work / "out"
     rec = ["reconstruct", s, "--out", out, "--no-progress"]
     table = {
+        "calib_pkl": (work / "calib.pkl", "pkl", [["calibration", "convert", work / "calib.pkl", out / "c.toml"]]),
+        "opencv_yaml": (work / "c.yml", "yaml", [["calibration", "convert", work / "c.yml", out / "c.toml"]]),
+        "names": (s / "session.toml", "names", [rec]),
+        "coverage": (s / "session.toml", "coverage", [["qa", s, "--out", out, "--no-camera-check"]]),
         "session": (s / "session.toml", "toml", [rec]),
         "calibration": (s / "calibration.toml", "toml",
                         [["calibration", "convert", s / "calibration.toml", out / "c.toml"], rec + ["--trial", "jump_01"]]),
@@ -343,6 +514,14 @@ def _plan(kind, work):
 
 
 def mutate(path, how, rng):
+    if how == "pkl":
+        data, what = hostile_pickle(rng)
+        path.write_bytes(data)
+        return what
+    if how == "names":
+        return mutate_names(path.parent, rng)
+    if how == "coverage":
+        return mutate_coverage(path.parent, rng)
     if how == "toml":
         data, what = mutate_toml(path.read_text(encoding="utf-8"), rng)
         path.write_bytes(data if isinstance(data, bytes) else data.encode("utf-8", "surrogatepass"))
@@ -367,15 +546,34 @@ def test_fuzz(kind, base, tmp_path):
         seed = BASE_SEED + i
         work = tmp_path / f"case_{i}"
         shutil.copytree(base, work, ignore=shutil.ignore_patterns("rec"))
-        target, how, commands = _plan(kind, work)
         rng = np.random.default_rng([seed, sorted(PLAN).index(kind)])
-        what = mutate(target, how, rng)
+        if kind == "out_links":
+            argv, link = link_case(work, rng)
+            elsewhere = work / "elsewhere"
+            elsewhere.mkdir()
+            link.parent.mkdir(parents=True, exist_ok=True)
+            link.symlink_to(elsewhere / link.name if link.suffix else elsewhere, target_is_directory=not link.suffix)
+            target, what, commands = link, f"{link.relative_to(work)} -> {elsewhere.relative_to(work)}", [argv]
+        else:
+            target, how, commands = _plan(kind, work)
+            if kind == "opencv_yaml":
+                name, data, what = hostile_yaml(rng)
+                target = work / name
+                target.write_bytes(data)
+                commands = [["calibration", "convert", target, work / "out" / "c.toml"]]
+            else:
+                what = mutate(target, how, rng)
         before = tree_hashes(work / "session"), tree_hashes(work / "extra")
         context = (f"fuzz {kind} seed {seed}: {target.relative_to(work)}: {what}\n  rerun: SPORTSPOSE_FUZZ_SEED={seed} "
                    f"SPORTSPOSE_FUZZ_CASES=1 pytest tests/test_fuzz_inputs.py -k {kind}")
         for argv in commands:
-            code, err = run_command(argv)
+            stdout = io.StringIO()
+            if kind in BOUNDED:
+                code, err = _bounded(argv, context)
+            else:
+                code, err = run_command(argv, stdout)
             _verdict(code, err, work, before, context, argv)
+            _verdict_26(kind, code, err, stdout.getvalue(), work, context, argv)
             outcomes[code] = outcomes.get(code, 0) + 1
         shutil.rmtree(work)
         done += 1
@@ -402,3 +600,34 @@ def _verdict(code, err, work, before, context, argv):
     if problem is not None:
         pytest.fail(f"{context}\n  command: sportspose {argv[0]}\n  problem: {problem}\n  stderr:\n{err[-3000:]}",
                     pytrace=False)
+
+
+def _bounded(argv, context):
+    """The command in a child under rlimits; its peak RSS and CPU time must stay within issue 26's bounds."""
+    from test_hostile_input import bounded_run
+
+    code, err, rss_mib, cpu_s = bounded_run(argv, cwd=Path(argv[2]).parent)
+    if rss_mib >= 500 or cpu_s >= 5:
+        pytest.fail(f"{context}\n  peak RSS {rss_mib:.0f} MiB, CPU {cpu_s:.1f} s (bounds 500 MiB, 5 s)\n{err[-2000:]}",
+                    pytrace=False)
+    return code, err
+
+
+def _verdict_26(kind, code, err, out, work, context, argv):
+    """The stricter rules of issue 26's kinds."""
+    problem = None
+    if kind in STRICT and code != 2:
+        problem = f"exit {code}: a trial name that fails on some system was accepted"
+    elif kind in STRICT and "session.toml" not in err:
+        problem = "the error does not name session.toml"
+    elif kind == "coverage" and code == 0:
+        verdict = out.split("All errors in mm.")[-1]
+        if "PASS" in verdict or not re.search(r"^warning: (not|partly) scored: ", out, re.M):
+            problem = "qa said PASS (or named nothing) with part of what it was asked to score missing"
+    elif kind == "out_links":
+        elsewhere = work / "elsewhere"
+        if any(elsewhere.iterdir()):
+            problem = f"wrote through the link: {sorted(p.name for p in elsewhere.iterdir())}"
+    if problem is not None:
+        pytest.fail(f"{context}\n  command: sportspose {argv[0]}\n  problem: {problem}\n  stdout:\n{out[-2000:]}"
+                    f"\n  stderr:\n{err[-2000:]}", pytrace=False)
