@@ -19,6 +19,7 @@ reports).
 import io
 import pickletools
 from dataclasses import dataclass
+from typing import NoReturn, cast
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath
@@ -69,7 +70,7 @@ def check_pickle(data: bytes, source: StrPath, *, max_depth: int = MAX_DEPTH,
     stack: list[_Obj] = []
     memo: dict[int, _Obj] = {}
 
-    def fail(why: str, pos: int) -> None:
+    def fail(why: str, pos: int) -> NoReturn:
         raise PickleBoundsError(f"{source}: refused before unpickling: {why} (at byte {pos}); a calibration "
                                 f"pickle nests at most {max_depth} deep and holds at most {max_elements:,} elements")
 
@@ -80,7 +81,6 @@ def check_pickle(data: bytes, source: StrPath, *, max_depth: int = MAX_DEPTH,
                 del stack[i:]
                 return items
         fail("an opcode needs a MARK that is not there", pos)
-        return []
 
     def pop(pos: int) -> _Obj:
         if not stack or stack[-1] is _MARK:
@@ -157,14 +157,14 @@ def check_pickle(data: bytes, source: StrPath, *, max_depth: int = MAX_DEPTH,
                     fail("BUILD has no object", pos)
                 fill(stack[-1], [state], pos)
             elif name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
-                idx = len(memo) if name == "MEMOIZE" else int(arg)
+                idx = len(memo) if name == "MEMOIZE" else int(cast(int, arg))
                 if idx > n_ops + 1:
                     fail(f"memo index {idx:,} beyond the {n_ops + 1} opcodes read", pos)
                 if not stack or stack[-1] is _MARK:
                     fail(f"{name} on an empty stack", pos)
                 memo[idx] = stack[-1]
             elif name in ("GET", "BINGET", "LONG_BINGET"):
-                ref = memo.get(int(arg))
+                ref = memo.get(int(cast(int, arg)))
                 if ref is None:
                     fail(f"memo index {arg} was never stored", pos)
                 stack.append(ref)                            # counted again wherever it is placed

@@ -151,8 +151,8 @@ def check_every_camera_detected(keypoints: NDArray[np.float64], cameras: Sequenc
     why : str
         What such a camera most likely means, for the message.
     """
-    seen = np.isfinite(keypoints[..., :2]).all(axis=-1).any(axis=(0, 2))      # (C,)
-    for c in np.flatnonzero(~seen):
+    seen = np.asarray(np.isfinite(keypoints[..., :2]).all(axis=-1)).any(axis=(0, 2))      # (C,)
+    for c in np.flatnonzero(~seen).tolist():
         raise InputError(f"{sources[c]}: camera {cameras[c]} has no detection in any of its {keypoints.shape[0]} "
                          f"frames ({why}); it would be an all-missing camera")
 

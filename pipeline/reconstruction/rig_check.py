@@ -86,7 +86,7 @@ def check_rig(keypoints: NDArray[np.float64], cameras: CameraGroup, *, source: S
     names = cameras.names
     sample = keypoints[_sample(keypoints.shape[0])]                                # (S, C, 17, 3)
     xy = sample[..., :2]
-    seen = np.isfinite(xy).all(axis=-1)                                           # (S, C, 17)
+    seen = np.asarray(np.isfinite(xy).all(axis=-1))                               # (S, C, 17)
     size = np.array([c.size for c in cameras], dtype=float)                        # (C, 2)
     unusable: dict[str, str] = {}
     warnings: list[str] = []
