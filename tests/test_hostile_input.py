@@ -1353,3 +1353,30 @@ def test_a_huge_max_lag_costs_no_more_than_the_recording_allows():
     assert lag == 3 and corr > 0.99
     assert cross_correlate_lag(ref, sig, offset=0, max_lag=10, min_overlap=20) == (lag, corr)
     assert cross_correlate_lag(ref, sig, offset=500, max_lag=10, min_overlap=20)[0] is None   # no overlap at all
+
+
+@pytest.mark.parametrize("target, command", [
+    ("trials/jump_01/markers.c3d", "qa"),
+    ("calibration.toml", "reconstruct"),
+    ("trials/jump_01/keypoints2d.npz", "reconstruct"),
+    ("session.toml", "reconstruct"),
+])
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero"])
+def test_every_session_input_that_is_a_fifo_or_device_says_what_it_is(session, tmp_path, target, command, kind,
+                                                                      capsys):
+    path = session / target
+    path.unlink()
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    extra = ["--no-camera-check"] if command == "qa" else ["--trial", "jump_01", "--no-progress"]
+    code, err = run_cli([command, session, "--out", tmp_path / "out", *extra], capsys)
+    what = "a FIFO (named pipe)" if kind == "fifo" else "a device"
+    assert code == 2 and len(err) == 1 and f"{path} is {what}, not a regular file" in err[0], err
+
+
+def test_an_out_under_a_file_fails_before_the_rig_check_does_any_work(session, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    code, err = run_cli(["check-cameras", session, "--out", tmp_path / "file" / "check", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and "is not writable" in err[0] and "nothing was done" in err[0], err

@@ -17,10 +17,11 @@ MAX_DEPTH = 16               # a camera file nests 3 deep (root, camera map, mat
 MAX_DIMENSION = 10_000       # rows / cols / sizes of one matrix
 MAX_ELEMENTS = 100_000       # elements of one matrix (K is 9, distortion at most 14)
 
-_CLAIM_YAML = re.compile(r"^\s*(rows|cols)\s*:\s*([^\s#]+)", re.M)
+# Keys as YAML (block or flow) and JSON write them: rows: 3, {rows: 3, ...}, "rows": 3.
+_CLAIM_YAML = re.compile(r"""(?:^|[\s{,])["']?(rows|cols)["']?\s*:\s*([^\s,}#]+)""", re.M)
 _CLAIM_XML = re.compile(r"<(rows|cols)>\s*([^<\s]*)\s*</\1>")
-_SIZES = re.compile(r"sizes\s*:\s*\[([^\]]*)\]|<sizes>([^<]*)</sizes>")
-_DT = re.compile(r"""(?:\bdt\s*:\s*["']?|<dt>\s*)([^"'\s<]+)""")
+_SIZES = re.compile(r"""["']?sizes["']?\s*:\s*\[([^\]]*)\]|<sizes>([^<]*)</sizes>""")
+_DT = re.compile(r"""(?:["']?\bdt["']?\s*:\s*["']?|<dt>\s*)([^"'\s<,}]+)""")
 _TAG = re.compile(r"<(/?)([A-Za-z_][\w.:-]*)[^<>]*?(/?)>")
 
 

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError
 from sportspose.pipeline.io.native_stderr import quiet_native_stderr
-from sportspose.protocols.files import StrPath, atomic_path
+from sportspose.protocols.files import StrPath, atomic_path, check_input_file
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv")
 
@@ -49,8 +49,7 @@ def find_camera_videos(folder: StrPath, cameras: Iterable[str]) -> dict[str, Pat
 
 def _open(path: StrPath) -> cv2.VideoCapture:
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"video not found: {path}")
+    check_input_file(path, "video")                   # missing, or a FIFO / device named as such
     with quiet_native_stderr():
         cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.protocols.errors import InputError, check_shape
-from sportspose.protocols.files import StrPath
+from sportspose.protocols.files import StrPath, check_input_file
 from sportspose.qa.validation.c3d_guard import _probe_in_subprocess, check_c3d_header
 
 # Sanity bounds on what a C3D gives: marker systems record up to about 10 kHz, inside a lab.
@@ -134,8 +134,7 @@ class Markers:
             states an unknown unit; the message names the file.
         """
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"marker file not found: {path}")
+        check_input_file(path, "marker file")          # missing, or a FIFO / device named as such
         problem = check_c3d_header(path)
         if problem is not None:
             if problem.startswith("truncated"):
