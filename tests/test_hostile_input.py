@@ -1380,3 +1380,18 @@ def test_an_out_under_a_file_fails_before_the_rig_check_does_any_work(session, t
     (tmp_path / "file").write_text("x")
     code, err = run_cli(["check-cameras", session, "--out", tmp_path / "file" / "check", "--no-progress"], capsys)
     assert code == 2 and len(err) == 1 and "is not writable" in err[0] and "nothing was done" in err[0], err
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--noise-px", "1e-300", "noise_px is 1e-300 px but must be at least 0.05 px"),
+    ("--outlier-significance", "1e-300", "outlier_significance is 1e-300 but must be at least 1e-12"),
+])
+def test_tiny_reconstruction_noise_and_significance_are_refused_with_the_reason(session, tmp_path, option, value,
+                                                                                message, capsys):
+    from scipy.stats import chi2
+
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "o", option, value,
+                         "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and message in err[0] and not (tmp_path / "o").exists()
+    if option == "--outlier-significance":          # the 7.4 sigma the message states, from scipy
+        assert np.sqrt(chi2.isf(1e-12, 2)) == pytest.approx(7.4, abs=0.05)

@@ -22,6 +22,11 @@ METHODS = ("subsets", "all", "best-subset")
 PATH_COSTS = ("robust", "distance", "distance+reprojection")
 
 
+
+# Floors of the detector noise a user may state and of the outlier test's significance (see the checks).
+MIN_NOISE_PX = 0.05
+MIN_SIGNIFICANCE = 1e-12
+
 @dataclass(frozen=True)
 class ReconstructionParams:
     """Every setting of the reconstruction, with its default (the one place defaults live).
@@ -154,6 +159,14 @@ class ReconstructionParams:
             raise InputError(f"outlier_significance is {self.outlier_significance} but must lie in (0, 1)")
         if self.noise_px is not None and not (np.isfinite(self.noise_px) and self.noise_px > 0):
             raise InputError(f"noise_px is {self.noise_px} but must be a positive number of px (or None: estimated)")
+        if self.noise_px is not None and self.noise_px < MIN_NOISE_PX:
+            raise InputError(f"noise_px is {self.noise_px:g} px but must be at least {MIN_NOISE_PX:g} px: no 2D "
+                             "detector is that exact (2-5 px on sharp views), and a smaller sigma makes every camera "
+                             "an outlier, so the subsets drop cameras at random")
+        if self.outlier_significance < MIN_SIGNIFICANCE:
+            raise InputError(f"outlier_significance is {self.outlier_significance:g} but must be at least "
+                             f"{MIN_SIGNIFICANCE:g}: below it the threshold exceeds 7.4 sigma (chi-square, 2 degrees "
+                             "of freedom) and the test drops no outlier a detector makes")
         if not (0 <= self.reprojection_weight < float("inf") and 0 <= self.missing_view_cost < float("inf")):
             raise InputError("reprojection_weight and missing_view_cost must be finite and >= 0")
         if self.chunk_frames < 1:
