@@ -67,7 +67,7 @@ def test_trials_not_in_the_folder_are_named(two_step, tmp_path):
     s, notes = with_keypoints_dir(load_session(session), partial)
     assert s.trial("tennis_01").keypoints2d == (partial / "tennis_01" / "keypoints2d.npz").resolve()
     assert s.trial("static_01").keypoints2d is None
-    assert len(notes) == 6 and all("not reconstructed" in n for n in notes)
+    assert len(notes) == 6 and all(n.endswith("; left out") for n in notes)
     assert any(n.startswith("static_01: ") for n in notes)
     s, notes = with_keypoints_dir(load_session(original), partial)        # the session's own keypoints2d stay
     assert s.trial("static_01").keypoints2d == load_session(original).trial("static_01").keypoints2d
