@@ -25,6 +25,7 @@ nav:
   - File formats: formats.md
   - Datasets and clusters: batch.md
   - Architecture: architecture.md
+  - Hostile and broken input: hostile-input.md
   - API reference:
       - api/index.md
       - Protocols: api/protocols.md
