@@ -222,7 +222,7 @@ _SAFE_GLOBALS = {
 }
 
 
-_MAX_PKL_BYTES = 16 * 2**20      # a 7-camera calib.pkl is a few kB
+_MAX_PKL_BYTES = 2**20            # a 7-camera calib.pkl is 4 kB; the opcode walk reads ~1 MiB/s (Python)
 
 
 class _NumpyOnlyUnpickler(pickle.Unpickler):
