@@ -1395,3 +1395,14 @@ def test_tiny_reconstruction_noise_and_significance_are_refused_with_the_reason(
     assert code == 2 and len(err) == 1 and message in err[0] and not (tmp_path / "o").exists()
     if option == "--outlier-significance":          # the 7.4 sigma the message states, from scipy
         assert np.sqrt(chi2.isf(1e-12, 2)) == pytest.approx(7.4, abs=0.05)
+
+
+def test_duplicate_cameras_of_an_imported_calibration_name_the_file(tmp_path, capsys):
+    import pickle
+
+    cams = [{"name": n, "f": [1000.0, 1000.0], "c": [960.0, 600.0], "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 3.0]}
+            for n in ("cam_01", "cam_01")]
+    (tmp_path / "c.pkl").write_bytes(pickle.dumps(cams))
+    code, err = run_cli(["calibration", "convert", tmp_path / "c.pkl", tmp_path / "c.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: {tmp_path / 'c.pkl'}: camera name 'cam_01' appears "
+                                 "more than once; camera names must be unique"]

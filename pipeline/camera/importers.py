@@ -77,7 +77,7 @@ from sportspose.pipeline.camera.pickle_guard import check_pickle
 from sportspose.pipeline.camera.qualisys import VIEW_ROTATIONS, ViewRotation, from_qca, qca_text
 from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 from sportspose.pipeline.camera.view_rotation import quarter_turns, rotate_view
-from sportspose.protocols.errors import InputError
+from sportspose.protocols.errors import InputError, check_unique_names
 from sportspose.protocols.files import StrPath, check_input_file, read_input_bytes
 from sportspose.protocols.tomlfile import read_toml
 
@@ -395,6 +395,7 @@ def _group_from_tables(tables: Sequence[tuple[str, Mapping[str, Any]]], path: Pa
         if not (K[0, 0] > 0 and K[1, 1] > 0):
             raise InputError(f"{where}: focal lengths are {K[0, 0]:g}, {K[1, 1]:g} px but must be positive")
         parsed.append((name, K, dist, rvec, T, size))
+    check_unique_names("camera name", [p[0] for p in parsed], source=path)
     scale = _translation_scale(units, [p[4] for p in parsed])
     try:
         cams = [Camera(name=n, size=tuple(s), matrix=K, distortion=d, rotation=r, translation=T * scale)
