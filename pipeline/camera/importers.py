@@ -278,8 +278,10 @@ def _calib_pkl_group(data: Any, path: Path, *, units: Units, image_size: tuple[f
     if isinstance(data, dict) and "cameras" in data:
         data = data["cameras"]
     if isinstance(data, (list, tuple)):
-        data = {str(c.get("name", f"cam_{i + 1:02d}")) if isinstance(c, dict) else f"cam_{i + 1:02d}": c
-                for i, c in enumerate(data)}
+        names = [str(c.get("name", f"cam_{i + 1:02d}")) if isinstance(c, dict) else f"cam_{i + 1:02d}"
+                 for i, c in enumerate(data)]
+        check_unique_names("camera name", names, source=path)      # a dict would keep only the last of two
+        data = dict(zip(names, data))
     if not isinstance(data, dict) or not data:
         raise InputError(f"{path}: expected the release layout ({{'calibration': [...], "
                          f"'numtimesrot90clockwise': [...]}}) or a dict of cameras (name -> dict with f/c/k/R/T), "
