@@ -955,10 +955,13 @@ def _link_cases(session, tmp_path):
                       out / "k.npz"),
         "batch": (["batch", tmp_path / "lab", "--out", out, "--steps", "reconstruct", "--workers", "1",
                    "--no-progress"], out / "sessions"),
+        "check-cameras": (["check-cameras", session, "--trial", "jump_01", "--no-ablation", "--out", out,
+                           "--no-progress"], out / "camera_check.csv"),
     }
 
 
-@pytest.mark.parametrize("command", ["reconstruct", "qa", "stats", "board", "calibration", "keypoints", "batch"])
+@pytest.mark.parametrize("command", ["reconstruct", "qa", "stats", "board", "calibration", "keypoints", "batch",
+                                     "check-cameras"])
 def test_no_command_writes_through_a_link_that_leaves_out(session, tmp_path, command, capsys):
     if command == "batch":
         pytest.importorskip("distributed")
@@ -1406,3 +1409,29 @@ def test_duplicate_cameras_of_an_imported_calibration_name_the_file(tmp_path, ca
     code, err = run_cli(["calibration", "convert", tmp_path / "c.pkl", tmp_path / "c.toml"], capsys)
     assert code == 2 and err == [f"sportspose calibration: error: {tmp_path / 'c.pkl'}: camera name 'cam_01' appears "
                                  "more than once; camera names must be unique"]
+
+
+def test_every_command_declares_the_output_root_the_guard_holds_it_to():
+    """Each subcommand writes under an option the CLI hands to output_roots (--out, OUT, --poses3d-dir)."""
+    import argparse
+
+    from sportspose.qa.cli import COMMANDS, _output_roots, build_parser
+
+    def leaves(parser, prefix=()):
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            yield prefix, parser
+        for action in subs:
+            for name, sub in action.choices.items():
+                yield from leaves(sub, prefix + (name,))
+
+    found = {}
+    for path, parser in leaves(build_parser()):
+        dests = {a.dest for a in parser._actions}
+        found[path] = dests & {"out", "output"}
+        assert found[path], f"sportspose {' '.join(path)} has no output option the guard knows"
+    assert {p[0] for p in found} == set(COMMANDS)
+    ns = argparse.Namespace(out="/data/o", poses3d_dir="/data/p")
+    assert _output_roots(ns) == ["/data/o", "/data/p"]
+    assert _output_roots(argparse.Namespace(out="/data/b.png")) == ["/data"]      # a file: its folder
+    assert _output_roots(argparse.Namespace(output="/data/calib")) == ["/data"]    # OUT is always a file
