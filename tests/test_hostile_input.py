@@ -756,7 +756,7 @@ def test_markers_that_end_early_are_partly_scored_and_incomplete(scene_copy, tmp
     code, out, html = _qa(scene_copy, tmp_path / "out", capsys)
     c3d = scene_copy / "trials" / "jump_01" / "markers.c3d"
     line = (f"warning: partly scored: evaluation trial jump_01: {c3d} (100 frames, marker_frame_offset 3) covers 97 "
-            "of its 160 markerless frames; frames 97..159 (63) have no markers and are not scored")
+            "of its 160 markerless frames; frames 97..159 (63: 63 beyond the C3D) have no markers and are not scored")
     assert code == 0 and line in out.splitlines()
     assert "INCOMPLETE: every check within its threshold, but 1 finding(s)" in out and "PASS" not in out
     assert "warning: partly scored: evaluation trial jump_01" in html and 'class="verdict incomplete"' in html
@@ -768,7 +768,8 @@ def test_markers_that_start_late_name_the_frames_before_them(scene_copy, tmp_pat
     code, out, _ = _qa(scene_copy, tmp_path / "out", capsys)
     assert code == 0 and "PASS" not in out
     assert ("warning: partly scored: calibration trial rom_01: " in out and
-            "covers 140 of its 160 markerless frames; frames 0..19 (20) have no markers and are not used by the "
+            "covers 140 of its 160 markerless frames; frames 0..19 (20: 20 beyond the C3D) have no markers and are "
+            "not used by the "
             "joint-protocol fit" in out)
 
 
@@ -779,7 +780,12 @@ def test_coverage_ranges_are_exact():
     assert overlap_gaps("t", "evaluation", 10, n_marker_frames=10, offset=0, source="m.c3d") == []
     assert overlap_gaps("t", "evaluation", 10, n_marker_frames=5, offset=20, source="m.c3d") == []   # no overlap
     (msg,) = overlap_gaps("t", "evaluation", 10, n_marker_frames=6, offset=-2, source="m.c3d")
-    assert "covers 6 of its 10 markerless frames; frames 0..1, 8..9 (4)" in msg
+    assert "covers 6 of its 10 markerless frames; frames 0..1, 8..9 (4: 4 beyond the C3D)" in msg
+    synced = np.ones((10, 3, 3))
+    synced[4:6] = np.nan                                    # every marker a gap in frames 4 and 5
+    (msg,) = overlap_gaps("t", "evaluation", 10, n_marker_frames=6, offset=-2, source="m.c3d", synced=synced)
+    assert "covers 4 of its 10 markerless frames; frames 0..1, 4..5, 8..9 (6: 4 beyond the C3D, 2 where every " \
+           "marker is a gap)" in msg
 
 
 def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
@@ -799,7 +805,7 @@ def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
     summaries = {r["summary"]["subject"]: r["summary"] for r in tasks.values() if r.get("summary", {}).get("verdict")}
     assert {s: v["verdict"] for s, v in summaries.items()} == {"S01": "INCOMPLETE", "S02": "INCOMPLETE"}
     assert any("evaluation trial tennis_01 (tennis): not scored at all" in w for w in summaries["S01"]["not_scored"])
-    assert any(w.startswith("partly scored: evaluation trial jump_01") and "frames 97..159 (63)" in w
+    assert any(w.startswith("partly scored: evaluation trial jump_01") and "frames 97..159 (63: " in w
                for w in summaries["S02"]["not_scored"])
     report = (out / "dataset_report.html").read_text(encoding="utf-8")
     assert "partly scored: evaluation trial jump_01" in report and "tennis_01 (tennis): not scored at all" in report
@@ -1435,3 +1441,14 @@ def test_every_command_declares_the_output_root_the_guard_holds_it_to():
     assert _output_roots(ns) == ["/data/o", "/data/p"]
     assert _output_roots(argparse.Namespace(out="/data/b.png")) == ["/data"]      # a file: its folder
     assert _output_roots(argparse.Namespace(output="/data/calib")) == ["/data"]    # OUT is always a file
+
+
+def test_markers_that_stop_tracking_are_partly_scored(scene_copy, tmp_path, capsys):
+    def stop(p, _):
+        p[120:] = np.nan                         # every marker invalid from marker frame 120 on (file length kept)
+        return p
+    _rewrite_markers(scene_copy / "trials" / "tennis_01" / "markers.c3d", stop)
+    code, out, _ = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0 and "PASS" not in out.split("All errors in mm.")[1]
+    assert ("warning: partly scored: evaluation trial tennis_01: " in out and "covers 117 of its 160 markerless "
+            "frames; frames 117..159 (43: 43 where every marker is a gap)" in out), out

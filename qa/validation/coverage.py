@@ -73,12 +73,14 @@ def unmarked_gaps(name: str, activity: str, n_frames: int | None, source: object
 
 
 def overlap_gaps(name: str, kind: str, n_frames: int, *, n_marker_frames: int, offset: int,
-                 source: object) -> list[str]:
+                 source: object, synced: _F | None = None) -> list[str]:
     """The warning for a trial whose markers cover only some of its markerless frames.
 
     Markerless frame ``i`` is marker frame ``i + offset``; frames whose marker
-    frame lies outside the C3D have no reference. A trial with no overlap at
-    all is reported by :func:`calibration_gaps` / :func:`evaluation_gaps`.
+    frame lies outside the C3D, or where every marker is a gap (a recording
+    that stopped tracking, written out as invalid samples), have no reference.
+    A trial with no covered frame at all is reported by
+    :func:`calibration_gaps` / :func:`evaluation_gaps`.
 
     Parameters
     ----------
@@ -88,6 +90,9 @@ def overlap_gaps(name: str, kind: str, n_frames: int, *, n_marker_frames: int, o
         Frames of the C3D and ``marker_frame_offset`` (after resampling).
     source : path
         The C3D file.
+    synced : ndarray, shape (n_frames, n_markers, 3), optional
+        The markers on the markerless frames (NaN gaps): frames without any
+        marker count as uncovered too.
 
     Returns
     -------
@@ -95,13 +100,20 @@ def overlap_gaps(name: str, kind: str, n_frames: int, *, n_marker_frames: int, o
         Empty, or one finding that starts with :data:`PARTLY`.
     """
     frames = np.arange(n_frames)
-    outside = frames[(frames + offset < 0) | (frames + offset >= n_marker_frames)]
-    if outside.size == 0 or outside.size == n_frames:
+    off_file = (frames + offset < 0) | (frames + offset >= n_marker_frames)
+    empty = ~off_file & (~present(synced).any(axis=1) if synced is not None and synced.shape[1] else False)
+    uncovered = frames[off_file | empty]
+    if uncovered.size == 0 or uncovered.size == n_frames:
         return []
     what = "scored" if kind == "evaluation" else "used by the joint-protocol fit"
+    why = []
+    if off_file.any():
+        why.append(f"{int(off_file.sum())} beyond the C3D")
+    if np.any(empty):
+        why.append(f"{int(np.sum(empty))} where every marker is a gap")
     return [f"{PARTLY}{kind} trial {name}: {source} ({n_marker_frames} frames, marker_frame_offset {offset}) "
-            f"covers {n_frames - outside.size} of its {n_frames} markerless frames; frames {_ranges(outside)} "
-            f"({outside.size}) have no markers and are not {what}"]
+            f"covers {n_frames - uncovered.size} of its {n_frames} markerless frames; frames {_ranges(uncovered)} "
+            f"({uncovered.size}: {', '.join(why)}) have no markers and are not {what}"]
 
 
 def calibration_gaps(name: str, synced: _F, prediction: _F, *, n_marker_frames: int,

@@ -182,7 +182,8 @@ def run_qa(session, out_dir, *, thresholds=None, progress=True, trials=None, res
     for t in needed:
         info = loaded[t.name]
         not_scored += coverage.overlap_gaps(t.name, t.kind, len(predictions[t.name]), source=t.markers,
-                                            n_marker_frames=len(info["positions"]), offset=info["offset"])
+                                            n_marker_frames=len(info["positions"]), offset=info["offset"],
+                                            synced=info["synced"])
     for t in calib:
         info = loaded[t.name]
         not_scored += coverage.calibration_gaps(t.name, info["synced"], predictions[t.name],
