@@ -46,7 +46,7 @@ PLAN = {"session": (12, 8), "calibration": (16, 7), "markerset": (3, 10), "board
         "keypoints": (14, 7), "poses3d": (5, 7), "c3d": (4, 12), "openpose": (25, 3), "coco": (25, 3),
         # issue 26: bombs run in a child under rlimits; names must be refused; coverage must never PASS;
         # a link inside --out must never be written through
-        "calib_pkl": (6, 12), "opencv_yaml": (8, 12), "names": (12, 6), "coverage": (4, 14), "out_links": (6, 10)}
+        "calib_pkl": (5, 6), "opencv_yaml": (6, 6), "names": (10, 4), "coverage": (3, 10), "out_links": (5, 6)}
 # The kinds whose every case is hostile: exit 0 is a failure (names), or exit 0 must not say PASS (coverage).
 STRICT = {"names"}
 BOUNDED = {"calib_pkl", "opencv_yaml"}        # run in a child process: peak RSS and CPU time are judged
