@@ -143,16 +143,21 @@ def check_output_dir(out: StrPath, inputs: Iterable[StrPath | None], *, what: st
 
 
 def check_writable_dir(folder: StrPath, *, what: str = "--out") -> Path:
-    """Create ``folder`` (and its parents) and prove that a file can be made in it, before any work is done.
+    """Prove that ``folder`` can be written (a probe file made and removed), before any work is done.
 
-    A read-only or full ``--out`` is then refused in a second, not after the
-    work of minutes; the probe file is removed.
+    The probe goes into ``folder``, or into its nearest existing parent when it
+    does not exist yet, so that nothing is created here: a read-only or
+    impossible ``--out`` is refused in a second, not after the work of minutes.
     """
     folder = Path(folder)
     check_output_root(folder / ".probe")
+    probe = folder
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"{what} {folder} is not writable ({probe} is a file, not a folder); nothing was done")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=".sportspose-probe-", dir=folder)
+        fd, name = tempfile.mkstemp(prefix=".sportspose-probe-", dir=probe)
         os.close(fd)
         os.unlink(name)
     except OSError as exc:
