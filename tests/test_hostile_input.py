@@ -14,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import zipfile
 from pathlib import Path
@@ -813,25 +814,39 @@ def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
 
 # -- bounded work for any file (issue 26) ---------------------------------------------
 
+_LAUNCH = textwrap.dedent("""
+    import resource, runpy, sys
+    memory, cpu, report = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu))
+    sys.argv = ["sportspose", *sys.argv[4:]]
+    try:
+        runpy.run_module("sportspose.qa", run_name="__main__")
+    finally:  # VmHWM is this process image's own peak RSS (wait4's ru_maxrss also counts the parent's, copied at fork)
+        with open("/proc/self/status") as status, open(report, "w") as out:
+            out.write(next(line.split()[1] for line in status if line.startswith("VmHWM:")))
+""")
+
+
 def bounded_run(argv, *, cwd, memory_mib=2048, cpu_s=60):
     """(exit code, stderr, peak RSS MiB, CPU s) of the CLI in a child held by resource limits.
 
-    The child's address space and CPU time are capped (a blow-up ends there instead of in the machine's
-    memory); peak RSS and CPU time come from wait4's rusage, not from a wall clock on a loaded machine.
+    The child sets its own address-space and CPU limits before it imports
+    anything (a blow-up ends there instead of in the machine's memory) and
+    reports its peak RSS (VmHWM) as it exits; a child that never reports
+    counts as infinitely large. CPU time comes from wait4, not a wall clock:
+    the machine may be loaded.
     """
-    import resource
-
-    def limits():
-        resource.setrlimit(resource.RLIMIT_AS, (memory_mib * 2**20,) * 2)
-        resource.setrlimit(resource.RLIMIT_CPU, (cpu_s, cpu_s))
-
-    proc = subprocess.Popen([sys.executable, "-m", "sportspose.qa", *map(str, argv)], cwd=cwd,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=limits,
-                            env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
-    err = proc.stderr.read().decode()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, err, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "vmhwm"
+        proc = subprocess.Popen([sys.executable, "-c", _LAUNCH, str(memory_mib * 2**20), str(cpu_s), str(report),
+                                 *map(str, argv)], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
+        err = proc.stderr.read().decode()
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        rss_mib = int(report.read_text()) / 1024 if report.is_file() else float("inf")
+    return proc.returncode, err, rss_mib, usage.ru_utime + usage.ru_stime
 
 
 def _pkl_shared_nest(levels=60):
@@ -1452,3 +1467,9 @@ def test_markers_that_stop_tracking_are_partly_scored(scene_copy, tmp_path, caps
     assert code == 0 and "PASS" not in out.split("All errors in mm.")[1]
     assert ("warning: partly scored: evaluation trial tennis_01: " in out and "covers 117 of its 160 markerless "
             "frames; frames 117..159 (43: 43 where every marker is a gap)" in out), out
+
+
+def test_bounded_run_measures_the_child_not_this_process():
+    ballast = np.ones(300 * 2**20 // 8)                   # 300 MiB here: a forked child would start with them
+    code, err, rss_mib, cpu_s = bounded_run(["--version"], cwd=REPO)
+    assert code == 0 and rss_mib < 250 and ballast.sum() > 0, (rss_mib, err)
