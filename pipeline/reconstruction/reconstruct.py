@@ -494,7 +494,7 @@ def _log_long_gaps(long_gap: NDArray[np.bool_], present: NDArray[np.bool_], max_
 def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
                       params: ReconstructionParams | None = None, progress: bool = False,
                       source: StrPath | None = None, desc: str | None = None,
-                      threads: int | None = None) -> Reconstruction:
+                      threads: int | None = None, rig_check: bool = True) -> Reconstruction:
     """Reconstruct the 3D joints of one trial from its 2D keypoints.
 
     The trial streams through the candidates and the temporal path a block of
@@ -521,6 +521,10 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
         Threads to work on (default :func:`~sportspose.pipeline.threads.thread_budget`): with two,
         the next block's candidates are computed while the path sweeps the current one, and the
         refinement runs on blocks side by side. The result does not depend on it.
+    rig_check : bool, keyword-only
+        Name an impossible rig first (:func:`~.rig_check.check_rig`: an error, or
+        findings in the log); False where the caller checked the full rig already
+        and reconstructs subsets of it (the camera check's held-out rigs).
 
     Returns
     -------
@@ -529,14 +533,14 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
     params = params or ReconstructionParams()
     keypoints = _check_inputs(keypoints, cameras, fps, params, source)
     # An impossible rig is an error, a camera that cannot contribute a named finding, before any work.
-    rig = check_rig(keypoints, cameras, source=source)
+    rig = check_rig(keypoints, cameras, source=source) if rig_check else None
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
     n_frames = keypoints.shape[0]
     passes = 1 if params.method == "all" else 2
     bar = tqdm(total=passes * n_frames, desc=desc or "reconstruct", unit="frame", unit_scale=True,
                disable=not progress or None, leave=False)
-    log: list[str] = rig.lines()
+    log: list[str] = rig.lines() if rig is not None else []
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):

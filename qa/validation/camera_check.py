@@ -123,8 +123,10 @@ def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: floa
     out = np.full((n_cams,) + kp.shape[:1] + kp.shape[2:3] + (2,), np.nan)
     for c in (range(n_cams) if held is None else held):
         others = [i for i in range(n_cams) if i != c and i not in exclude]
+        # The full rig was checked where the trial was read (camera_report.session_trials); a held-out subset
+        # that leaves a bad camera among few good ones is what this check is there to show, not to refuse.
         rec = reconstruct_trial(kp[:, others], cameras.subset([cameras.names[i] for i in others]),
-                                fps=fps, params=params, source=source)
+                                fps=fps, params=params, source=source, rig_check=False)
         cam = cameras[c]
         det = kp[:, c]
         with np.errstate(invalid="ignore"):
