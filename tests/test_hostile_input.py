@@ -1473,3 +1473,18 @@ def test_bounded_run_measures_the_child_not_this_process():
     ballast = np.ones(300 * 2**20 // 8)                   # 300 MiB here: a forked child would start with them
     code, err, rss_mib, cpu_s = bounded_run(["--version"], cwd=REPO)
     assert code == 0 and rss_mib < 250 and ballast.sum() > 0, (rss_mib, err)
+
+
+def test_a_one_camera_trial_names_its_file(session, tmp_path, capsys):
+    path = session / "trials" / "jump_01" / "keypoints2d.npz"
+    kp = load_keypoints2d(path)
+    save_keypoints2d(path, kp.keypoints[:, :1], kp.cameras[:1], fps=kp.fps)
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "o", "--no-progress"],
+                        capsys)
+    assert code == 2 and err == [f"sportspose reconstruct: error: {path}: keypoints has 1 camera(s) but a "
+                                 "reconstruction needs 2 to 63 cameras"]
+    from sportspose.pipeline.reconstruction.reconstruct import reconstruct_trial
+    rig = CameraGroup.from_toml(session / "calibration.toml")
+    with pytest.raises(InputError, match=r"^k.npz: keypoints has 1 camera\(s\) \(cam_01\) but a reconstruction "
+                                         r"needs 2 to 63 cameras$"):
+        reconstruct_trial(kp.keypoints[:, :1], rig.subset(["cam_01"]), fps=90.0, source="k.npz")

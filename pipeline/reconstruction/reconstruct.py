@@ -242,6 +242,9 @@ def available_memory() -> int | None:
 
 def _check_memory(n_frames: int, n_cams: int, params: ReconstructionParams, source: StrPath | None,
                   threads: int = 1) -> None:
+    if not 2 <= n_cams <= MAX_CAMERAS:   # said here with the file: the estimate would refuse it without one
+        raise InputError(f"{f'{source}: ' if source else ''}keypoints has {n_cams} camera(s) but a reconstruction "
+                         f"needs 2 to {MAX_CAMERAS} cameras")
     need, n_cand = memory_estimate(n_frames, n_cams, params, threads=threads)
     have = available_memory()
     if have is not None and need > have:
