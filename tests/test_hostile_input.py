@@ -1266,6 +1266,7 @@ def test_check_cameras_never_says_none_above_the_ceiling_and_ablation_drops_absu
     assert check.flagged == () and check.above_ceiling == {"a": 2000.0}
     assert check.flag_line() == ("flagged: none; above the ceiling (2.5% of the image diagonal) of the median held-out "
                                  "error: a 2000 px: the calibration or the keypoints do not fit this footage")
+    assert not check.passed and check.verdict.startswith("FAIL: held-out error above 2.5% of the image diagonal for a")
     notes = []
     values = drop_absurd({(1, 1): 12.0, (1, 0): 3.05e17}, {(1, 1): "a+b", (1, 0): "a"}, HELDOUT, notes)
     assert values[(1, 1)] == 12.0 and np.isnan(values[(1, 0)]) and MAX_VALUE < 3.05e17
