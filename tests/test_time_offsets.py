@@ -154,8 +154,8 @@ def test_applied_offsets_recover_the_truth_better(tmp_path):
     kp = camera_clock_keypoints(trial, {"cam_03": 2.0, "cam_05": 0.5})
     root = _session(tmp_path, kp, RIG, "camera_frame_offsets = { cam_03 = 2, cam_05 = 0.5 }")
     findings = []
-    synced = reconstruct_session(root, tmp_path / "on", progress=False, log=findings.append)["tennis_01"]
-    plain = reconstruct_session(root, tmp_path / "off", progress=False, sync="off")["tennis_01"]
+    synced = reconstruct_session(root, tmp_path.with_name(tmp_path.name + "-on"), progress=False, log=findings.append)["tennis_01"]
+    plain = reconstruct_session(root, tmp_path.with_name(tmp_path.name + "-off"), progress=False, sync="off")["tennis_01"]
     on, off = load_poses3d(synced), load_poses3d(plain)
     # the frames every camera still sees (cam_03 loses its last 2, cam_05 its last one)
     inner = slice(2, -3)
@@ -174,7 +174,7 @@ def test_the_calibrations_offsets_apply_when_the_trial_gives_none(tmp_path, late
     trial, _ = late_trial
     kp = camera_clock_keypoints(trial, {"cam_03": 2.0})
     root = _session(tmp_path, kp, RIG, calibration_meta={"adjusted": True, "frame_offsets": {"cam_03": 2}})
-    rec = load_poses3d(reconstruct_session(root, tmp_path / "o", progress=False)["tennis_01"])
+    rec = load_poses3d(reconstruct_session(root, tmp_path.with_name(tmp_path.name + "-o"), progress=False)["tennis_01"])
     assert rec.extras["frame_offsets"].tolist() == [0, 0, 2, 0, 0, 0, 0]
     assert str(rec.extras["frame_offsets_source"]) == "calibration.toml"
 
@@ -207,7 +207,7 @@ def test_auto_sync_finds_and_applies_both_cameras(tmp_path, late_trial):
     np.testing.assert_allclose(offsets[[2, 4]], [2.0, 0.5], atol=0.15)
     assert np.abs(np.delete(offsets, [2, 4])).max() == 0
     root = _session(tmp_path, kp, RIG)
-    rec = load_poses3d(reconstruct_session(root, tmp_path / "o", progress=False, sync="auto")["tennis_01"])
+    rec = load_poses3d(reconstruct_session(root, tmp_path.with_name(tmp_path.name + "-o"), progress=False, sync="auto")["tennis_01"])
     assert str(rec.extras["frame_offsets_source"]) == "estimated"
     np.testing.assert_allclose(rec.extras["frame_offsets"][[2, 4]], [2.0, 0.5], atol=0.15)
     assert json.loads(str(rec.extras["params"]))["sync"] == "auto"
