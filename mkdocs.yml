@@ -24,6 +24,9 @@ nav:
   - Tutorial: tutorial.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - Calibration boards: boards.md
+  - Comparing calibrations: calibration_compare.md
+  - Scene points: scene_points.md
   - QA results and reports: qa-results.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md

@@ -357,7 +357,23 @@ def default_board() -> AnyBoard:
 
 
 def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoard:
-    """A validated board of the table's ``type`` (default "aruco") from a parsed BOARD.toml."""
+    """A validated board of the table's ``type`` from a parsed BOARD.toml.
+
+    Without ``type``, the type whose keys hold every key of the table (when
+    exactly one does; "aruco" when several do, as before types were inferred).
+    caliscope's own ``charuco.toml`` (``columns``, ``rows``,
+    ``square_size_override_cm``, ``aruco_scale``...) is read as the ChArUco
+    board it describes (:mod:`sportspose.protocols.board_caliscope`).
+    """
+    if "type" not in data:
+        from sportspose.protocols.board_caliscope import is_caliscope_board, table_from_caliscope
+
+        keys = set(data)
+        fits = [t for t in BOARD_TYPES if keys <= set(_KEYS[t])]
+        if is_caliscope_board(data):
+            return _charuco_from_table(table_from_caliscope(data, source), source, Path(source) if source else None)
+        if len(fits) == 1:
+            data = {**data, "type": fits[0]}
     kind = get_key(data, "type", str, source=source, default="aruco")
     if kind not in BOARD_TYPES:
         raise InputError(f"{source}: key 'type' is {kind!r} but expected one of {', '.join(BOARD_TYPES)}")
@@ -374,6 +390,22 @@ def board_from_table(data: dict[str, Any], *, source: StrPath | None) -> AnyBoar
     if kind == "chessboard":
         return _chessboard_from_table(data, source, source_path)
     return _aruco_from_table(data, source, source_path)
+
+
+def _larger_dictionary(name: str, n_ids: int) -> str:
+    """Advice naming the smallest predefined dictionary of the same marker size that holds ``n_ids`` ids."""
+    import cv2
+
+    prefix = name.rsplit("_", 1)[0]                               # DICT_4X4_50 -> DICT_4X4
+    same = []
+    for other in aruco_dictionary_names():
+        if other.rsplit("_", 1)[0] == prefix and other.rsplit("_", 1)[1].isdigit():
+            size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, other)).bytesList.shape[0]
+            if size >= n_ids:
+                same.append((size, other))
+    if same:
+        return f"use {min(same)[1]} (the same {prefix[5:]} markers, {min(same)[0]} ids), and print the board with it"
+    return f"use a dictionary with at least {n_ids} ids (e.g. DICT_6X6_1000 or DICT_APRILTAG_36h11)"
 
 
 def _dictionary(data: dict[str, Any], source: StrPath | None) -> tuple[str, "cv2.aruco.Dictionary"]:
@@ -416,7 +448,8 @@ def _charuco_from_table(data: dict[str, Any], source: StrPath | None, source_pat
     n_codes = dictionary.bytesList.shape[0]
     if n_markers > n_codes:
         raise InputError(f"{source}: {sx} x {sy} squares hold {n_markers} markers (ids 0..{n_markers - 1}) but "
-                         f"{name} has only {n_codes} ids; use a larger dictionary")
+                         f"{name} cannot hold them: it has only {n_codes} ids (0..{n_codes - 1}); "
+                         f"{_larger_dictionary(name, n_markers)}")
     return CharucoBoard(dictionary=name, squares_x=sx, squares_y=sy, square_length_mm=square, marker_length_mm=marker,
                         inverted=inverted, legacy_pattern=legacy, source=source_path)
 
@@ -444,7 +477,8 @@ def _aruco_from_table(data: dict[str, Any], source: StrPath | None, source_path:
             raise InputError(f"{source}: {where} is not a table")
         mid = get_key(m, "id", int, source=source, where=where)
         if not 0 <= mid < n_codes:
-            raise InputError(f"{source}: {where}.id is {mid} but {name} has ids 0..{n_codes - 1}")
+            raise InputError(f"{source}: {where}.id is {mid} but {name} cannot hold it: it has ids 0..{n_codes - 1}"
+                             + (f"; {_larger_dictionary(name, mid + 1)}" if mid >= n_codes else ""))
         ids.append(mid)
         rows.append(_mm_pair(m, "corner_mm", source, where, "[x_mm, y_mm]"))
     dup = sorted({i for i in ids if ids.count(i) > 1})

@@ -406,6 +406,13 @@ def _intrinsics_and_board_poses(s: _Setup, v: _Views) -> _Lenses:
             continue
         intr = calibrate_intrinsics(v.P[c], s.board, s.sizes[c], name=s.names[c], model=params.distortion_model,
                                     min_views=params.min_views, min_points=params.min_corners)
+        # Views Zhang's fit found wrong are left out of the later stages too (in place, in stage 1's
+        # arrays, which are this calibration's own copies); rows are named as the observations'.
+        drop = [f for f, _ in intr.rejected]
+        v.usable[c, drop] = False
+        v.P[c, drop] = np.nan
+        intr = replace(intr, views=v.frames[intr.views],
+                       rejected=tuple((int(v.frames[f]), e) for f, e in intr.rejected))
         zhang.append(intr)
         cams_k.append(Camera(name=s.names[c], size=s.sizes[c], matrix=intr.matrix,
                              distortion=intr.distortion[:4] if intr.fisheye else intr.distortion,
@@ -459,8 +466,8 @@ def _initial_rig(s: _Setup, v: _Views, lenses: _Lenses) -> _Start:
     fisheye = np.array([k.fisheye for k in cams_k])
     keep_intrinsics = np.array([f is not None for f in s.fixed])
     # Coefficients refined and written per camera: the model's, or as many as the file gave.
-    n_dist = np.array([k.distortion.size if f is not None else DISTORTION_MODELS[params.distortion_model]
-                       for k, f in zip(cams_k, s.fixed)])
+    n_dist = np.array([k.distortion.size if f is not None else DISTORTION_MODELS[z.model if z else params.distortion_model]
+                       for k, f, z in zip(cams_k, s.fixed, lenses.zhang)])
     board0 = np.concatenate([matrix_to_rodrigues(Rw), tw], axis=1)
     res0 = obs.residuals(cam0, board0, s.board.points_3d, fisheye)
     return _Start(cam0, board0, used, obs, tree, fisheye, keep_intrinsics, n_dist,
@@ -584,7 +591,12 @@ def _result(s: _Setup, v: _Views, lenses: _Lenses, start: _Start, a: _Adjusted, 
     cameras = [_camera(names[c], size[c], a.cams[c], start.n_dist[c], bool(start.fisheye[c])).replace(
                    rotation=matrix_to_rodrigues(Rc[c]), translation=tc[c]) for c in range(n_cams)]
     norms = np.linalg.norm(resid, axis=1)
-    warnings = list(a.warnings)
+    # Zhang's notes (a lens model reduced for too few views) first, then the adjustment's.
+    warnings = [note for z in lenses.zhang if z is not None for note in z.notes] + list(a.warnings)
+    if s.board.half_turn_symmetric:   # one camera (a rig with it is refused in _setup)
+        warnings.append(f"{s.board.describe()} looks the same turned by 180 deg (inner corners even x even or odd x "
+                        "odd): fine for one camera's intrinsics, but no rig can agree which corner is which; an "
+                        "asymmetric board (one odd and one even count, e.g. 9 x 6) or a ChArUco board avoids it")
     cam_i = a.obs.cameras
     # Cameras whose k3 was held at 0 because it folded the lens: fitted with k1 k2 p1 p2 alone.
     k3_held = (a.refined == 4) & ~a.keep_intrinsics & (params.distortion_model == "k1k2p1p2k3")
