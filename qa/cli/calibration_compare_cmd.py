@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import check_output_dir
-from sportspose.qa.cli.options import number
+from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
@@ -32,11 +32,14 @@ def add_parser(sub: "Subparsers") -> None:
     c.add_argument("a", type=Path, metavar="A", help="first calibration (the reference frame of the comparison)")
     c.add_argument("b", type=Path, metavar="B", help="second calibration")
     c.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (created)")
-    c.add_argument("--board-footage", type=Path, nargs="+", default=None, metavar="INPUT",
-                   help="board recordings, one video file or image folder per camera (as `calibrate` takes them)")
-    c.add_argument("--board-corners", type=Path, default=None, metavar="FILE.npz",
-                   help="board corners already detected, instead of --board-footage: an .npz with 'points' "
-                        "(n_cams, n_frames, n_points, 2) px, NaN where unseen, and 'names' (n_cams,) camera names")
+    option(c, "--board-footage", type=Path, nargs="+", default=None, metavar="INPUT",
+           help="board recordings, one per camera (as `calibrate` takes them)",
+           doc="board recordings, one video file or image folder per camera, named as the cameras (as "
+               "`calibrate` takes them): each calibration is then judged on them (DIR/board_scores.csv)")
+    option(c, "--board-corners", type=Path, default=None, metavar="FILE.npz",
+           help="board corners already detected, instead of --board-footage",
+           doc="board corners already detected, instead of --board-footage: an .npz with 'points' "
+               "(n_cams, n_frames, n_points, 2) px, NaN where unseen, and 'names' (n_cams,) camera names")
     c.add_argument("--board", type=Path, default=None, metavar="BOARD.toml",
                    help="the board in the footage (default: the built-in six-marker ArUco board)")
     c.add_argument("--every", type=number(lo=1, hi=100_000, integer=True), default=1, metavar="K",

@@ -59,6 +59,7 @@ from sportspose.pipeline.reconstruction.sync_estimate import projected_joints
 from sportspose.pipeline.reconstruction.time_offsets import OffsetEstimate, estimate_time_offset
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import JOINT_NAMES
+from sportspose.qa.validation.thresholds import MIN_CONFIDENCE
 
 if TYPE_CHECKING:
     from sportspose.pipeline.camera.group import CameraGroup
@@ -68,7 +69,6 @@ Flag: TypeAlias = Literal["ok", "outlier", "out_of_sync"]
 CheckedTrial: TypeAlias = "tuple[str, _F, CameraGroup]"
 """A trial to check: name, keypoints (n_frames, n_cams, 17, 3) and its calibration."""
 
-MIN_CONFIDENCE = 0.5
 MIN_CAMERAS = 3
 OFFSET_RATIO = 2.0
 NOISE_RATIO = 1.5
