@@ -19,7 +19,7 @@ from sportspose.qa.cli.options import OneLineParser, UsageError
 _FFMPEG_LOGLEVEL = "OPENCV_FFMPEG_LOGLEVEL"
 
 # Order shown in --help.
-COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "check-cameras", "calibrate",
+COMMANDS = ("demo", "synth", "detect", "keypoints", "reconstruct", "qa", "check-cameras", "overlay", "calibrate",
             "calibration", "board", "stats", "batch")
 
 
