@@ -8,14 +8,15 @@ not drawing. Images are OpenCV's BGR uint8, shape (height, width, 3).
 
 What is drawn, and in which colour (the legend on every frame says the same):
 
-- the 2D detections, filled dots coloured by confidence in five steps from
-  red (0) through yellow to green (1);
 - the reconstruction projected through the camera's calibration, as the
   COCO-17 skeleton (light blue bones, white joints);
-- each joint's residual, a line from the detection to the reprojection,
-  green below :data:`RESIDUAL_STEPS_PX` [0] px, orange up to [1], red above;
 - the marker-derived joint centres (where the session has markers), magenta
   diamonds joined by thin magenta bones;
+- the 2D detections, filled dots coloured by confidence in five steps from
+  dark red (0) through yellow to green (1);
+- each joint's residual, a line from the detection to the reprojection,
+  green below :data:`RESIDUAL_STEPS_PX` [0] px, orange up to [1], red above
+  (drawn last, over the dots);
 - the trial, camera, frame number and time.
 """
 from dataclasses import dataclass
@@ -259,18 +260,6 @@ def draw_frame(image: _U8, tracks: Tracks, frame: int, style: Style, *, header: 
     t, r = style.thickness, style.radius
     rep = tracks.reprojection[frame]
     ok = np.isfinite(rep).all(axis=-1)
-    if tracks.detections is not None:
-        det = tracks.detections[frame]
-        seen = np.isfinite(det[:, :2]).all(axis=-1) & (np.nan_to_num(det[:, 2]) > 0)
-        both = seen & ok
-        if both.any():
-            res = np.linalg.norm(rep - det[:, :2], axis=-1)
-            cls = _classes(res, RESIDUAL_STEPS_PX)
-            for k, colour in enumerate(RESIDUAL_COLOURS):
-                sel = both & (cls == k)
-                if sel.any():
-                    segs = _fixed(np.stack([det[sel, :2], rep[sel]], axis=1))
-                    cv2.polylines(image, list(segs), False, colour, t, cv2.LINE_AA, _FIXED)
     _skeleton(image, rep, ok, BONE_COLOUR, t + 1)
     if ok.any():
         dots = _fixed(rep[ok][:, None, :] + _disc(max(1.5, r * 0.55), 8)[None])
@@ -282,7 +271,9 @@ def draw_frame(image: _U8, tracks: Tracks, frame: int, style: Style, *, header: 
         if mok.any():
             dia = _fixed(mk[mok][:, None, :] + 1.3 * r * _DIAMOND[None])
             cv2.fillPoly(image, list(dia), MARKER_COLOUR, cv2.LINE_AA, _FIXED)
-    if tracks.detections is not None and seen.any():
+    if tracks.detections is not None:
+        det = tracks.detections[frame]
+        seen = np.isfinite(det[:, :2]).all(axis=-1) & (np.nan_to_num(det[:, 2]) > 0)
         cls = _classes(det[:, 2], CONFIDENCE_STEPS)
         disc = _disc(r)
         for k, colour in enumerate(CONFIDENCE_COLOURS):
@@ -291,6 +282,16 @@ def draw_frame(image: _U8, tracks: Tracks, frame: int, style: Style, *, header: 
                 pts = _fixed(det[sel, None, :2] + disc[None])
                 cv2.fillPoly(image, list(pts), colour, cv2.LINE_AA, _FIXED)
                 cv2.polylines(image, list(pts), True, (0, 0, 0), 1, cv2.LINE_AA, _FIXED)
+        # residuals last, over the dots: a short one must still show
+        both = seen & ok
+        if both.any():
+            res = np.linalg.norm(rep - det[:, :2], axis=-1)
+            cls = _classes(res, RESIDUAL_STEPS_PX)
+            for k, colour in enumerate(RESIDUAL_COLOURS):
+                sel = both & (cls == k)
+                if sel.any():
+                    segs = _fixed(np.stack([det[sel, :2], rep[sel]], axis=1))
+                    cv2.polylines(image, list(segs), False, colour, t, cv2.LINE_AA, _FIXED)
     if legend:
         x0, y0, x1, y1 = style.legend_box
         panel = image[y0:y1, x0:x1]

@@ -150,9 +150,10 @@ def section_html(check, ablation, *, not_run=None):
     return "\n".join(parts)
 
 
-def write_report(check, ablation, path, *, title):
-    """A report.html of the camera section alone (``sportspose check-cameras``)."""
-    body = section_html(check, ablation)
+def write_report(check, ablation, path, *, title, intro="", extra=""):
+    """A report.html of the camera section alone (``sportspose check-cameras``), ``intro`` HTML above it and
+    ``extra`` HTML (the worst-frame gallery) below."""
+    body = intro + section_html(check, ablation) + extra
     text = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n{body}\n</body></html>\n")
     write_text_atomic(path, text)
@@ -230,6 +231,9 @@ def check_session_cameras(session, out_dir, *, trials=None, min_confidence=None,
 
     check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
                                             ablation=ablation, progress=progress)
+    from sportspose.qa.validation.gallery import heldout_section
+
     files["report"] = write_report(check, result, Path(out_dir) / "report.html",
-                                   title=f"Camera check: subject {session.subject}")
+                                   title=f"Camera check: subject {session.subject}",
+                                   extra=heldout_section(session, check, report_dir=Path(out_dir)))
     return check, result, files

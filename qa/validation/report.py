@@ -162,6 +162,10 @@ def build_html(result):
     parts.append("<h2>Error over time</h2>" + _img(
         plots.error_over_time([(t.name, {a: frame_means(t.errors[a]) for a in ALIGNMENTS}) for t in ev],
                               fps=s.fps), "error over time per trial"))
+    from sportspose.qa.validation.gallery import marker_section
+    from sportspose.qa.validation.view3d import qa_section
+    parts.append(marker_section(s, ev, report_dir=result.out_dir))
+    parts.append(qa_section(result))
     pooled = {a: np.concatenate([frame_means(t.errors[a]) for t in ev]) for a in ALIGNMENTS}
     parts.append("<h2>Error distributions</h2>" + _img(plots.error_distributions(pooled), "error distributions"))
     pred = np.concatenate([t.prediction for t in ev])
