@@ -320,6 +320,9 @@ def build_dataset_html(files: ReportFiles, table: pd.DataFrame, per_joint: Mappi
              _worst_joint(per_joint.get(n))) for n in ranked[:WORST] if n in totals.index]
     if rows:
         parts.append(_table(("subject (worst first)", "Total mean error", "MPJPE", "PA-MPJPE", "worst joint"), rows))
+    elif not per_joint:
+        parts.append('<p class="note">Nothing to rank: no subject was scored by qa (see "Failed or not scored" '
+                     "below).</p>")
     if per_joint:
         grid = np.array([joint_errors(per_joint[n]) for n in names if n in per_joint])
         labels = [n for n in names if n in per_joint]

@@ -64,10 +64,13 @@ def run(args: argparse.Namespace) -> int:
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
     out = Path(args.out)
+    label = None
     with ExitStack() as stack:
         session = Path(args.session) if args.session else default_session()
         if session is None:
             session = _synthetic_session(stack, args.frames)
+            label = (f"synthetic, written for this demo into a temporary folder removed after it ('sportspose "
+                     f"synth DIR --seed {DEMO_SEED} --frames {args.frames}' writes it again)")
         elif args.frames != DEMO_FRAMES:
             print(f"demo: note: --frames applies to a synthetic session only; {session} is used as it is",
                   file=sys.stderr)
@@ -75,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SyncWarning)
             result = run_qa(session, out / "qa", poses3d_dir=out / "poses3d", progress=True)
+        if label is not None:       # the report must not send a reader to the deleted folder
+            from sportspose.qa.validation.report import write_report
+            write_report(result, result.files["report"], session_label=label)
     print_result(result)
     return 0
 

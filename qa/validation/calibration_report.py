@@ -79,9 +79,22 @@ def plot_rig(result: "CalibrationResult", path: StrPath, *,
         fig.savefig(tmp, dpi=110)
 
 
+def view_titles(world: str) -> tuple[str, str]:
+    """Titles of the X, Y and X, Z views for a calibration's ``[metadata] world`` ("floor, ..." or "camera NAME").
+
+    Only a floor world has Z up; a camera's frame has Y down and Z along its
+    optical axis, so "top view" would mislead there.
+    """
+    if world.startswith("floor"):
+        return "top view (X, Y), world Z up", "side view (X, Z), world Z up"
+    frame = world.removeprefix("camera ").strip() or "the first camera"
+    return (f"X, Y plane (world = {frame}'s frame: X right, Y down, Z its optical axis)",
+            f"X, Z plane (from above when {frame} looks level)")
+
+
 def rig_figure(result: "CalibrationResult", *,
                board: "Board | None" = None) -> "Figure":
-    """The figure of :func:`plot_rig`: axes 0 top view (X, Y), axes 1 side view (X, Z), mm.
+    """The figure of :func:`plot_rig`: axes 0 the X, Y plane, axes 1 the X, Z plane, mm (titled with the world frame).
 
     In each view the first collection holds the board origins, the second the
     camera centres (in camera order); each camera has an arrow along its
@@ -105,7 +118,8 @@ def rig_figure(result: "CalibrationResult", *,
     arrow = 0.12 * span
     fig = Figure(figsize=(12, 5.5))
     ax1, ax2 = fig.subplots(1, 2)
-    for ax, (i, j), title in ((ax1, (0, 1), "top view (X, Y)"), (ax2, (0, 2), "side view (X, Z)")):
+    views = view_titles(str(cams.metadata.get("world", "")))
+    for ax, (i, j), title in ((ax1, (0, 1), views[0]), (ax2, (0, 2), views[1])):
         ax.add_patch(Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=True, alpha=0.12,
                                    color="tab:green", label="capture volume (board poses)"))
         ax.scatter(origins[:, i], origins[:, j], s=6, color="tab:green", alpha=0.5)
@@ -118,7 +132,7 @@ def rig_figure(result: "CalibrationResult", *,
         ax.set_xlabel("XYZ"[i] + " (mm)")
         ax.set_ylabel("XYZ"[j] + " (mm)")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(title)
+        ax.set_title(title, fontsize="small")
         ax.grid(alpha=0.3)
     ax1.legend(loc="best", fontsize=8)
     fig.suptitle(f"{len(cams)} cameras, mean reprojection error {result.mean_error_px:.3f} px "

@@ -293,7 +293,8 @@ def ablation(trials, *, fps, params=None, references=None, min_confidence=0.5, p
                      "backward search (each step removes the least harmful camera from the best rig, the most "
                      "harmful from the worst); best and worst are the search's")
     if metric == HELDOUT:
-        notes.append(f"{n_cams} cameras: no camera left to judge the full rig by; held-out error for 2-{n_cams - 1}")
+        notes.append(f"the full rig of {n_cams} cameras is not in the table: with every camera in the rig none is "
+                     f"left to hold out, so rigs of 2 to {n_cams - 1} cameras are judged by their held-out error")
     labels = {rig: "+".join(np.asarray(names)[np.asarray(rig)]) for rig in values}
     rigs_df = pd.DataFrame([{"cameras": int(sum(rig)), "rig": labels[rig], "value": v} for rig, v in values.items()],
                            columns=["cameras", "rig", "value"])

@@ -79,7 +79,7 @@ def ablation_plot(ablation):
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7, 3.6))
+    fig = Figure(figsize=(7, 3.6), layout="constrained")      # laid out when drawn: the x-label stays inside
     ax = fig.add_subplot()
     rigs = ablation.rigs
     ax.scatter(rigs["cameras"], rigs["value"], s=10, color="#999999", alpha=0.6, label="every rig")
@@ -231,9 +231,13 @@ def check_session_cameras(session, out_dir, *, trials=None, min_confidence=None,
 
     check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
                                             ablation=ablation, progress=progress)
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.qa.validation.camera_intro import intro_html
     from sportspose.qa.validation.gallery import heldout_section
 
+    cameras = CameraGroup.from_toml(session.require_calibration("the rig check")).subset(check.heldout[0].cameras)
     files["report"] = write_report(check, result, Path(out_dir) / "report.html",
                                    title=f"Camera check: subject {session.subject}",
+                                   intro=intro_html(session, check, cameras),
                                    extra=heldout_section(session, check, report_dir=Path(out_dir)))
     return check, result, files

@@ -99,6 +99,9 @@ def _axes_columns(fig: Figure, ax: Axes) -> int:
     return max(int(round(ax.get_position().width * fig.get_size_inches()[0] * _DPI)), 1)
 
 
+_MISSING_COLOUR = "#999999"
+
+
 def error_over_time(trials: Sequence[tuple[str, Series]], *, fps: float) -> bytes:
     """Per-frame error of each trial, one panel per trial, stacked in one image.
 
@@ -120,6 +123,9 @@ def error_over_time(trials: Sequence[tuple[str, Series]], *, fps: float) -> byte
     _pin_ylabel(ax)
     ax.grid(alpha=0.3)
     columns = _axes_columns(fig, ax)
+    from matplotlib.patches import Patch
+
+    missing_patch = Patch(color=_MISSING_COLOUR, alpha=0.35, label="missing frame (not scored)")
     strips = []
     rows = list(trials) or [("no evaluation trials", {a: np.array([], dtype=float) for a in ALIGNMENTS})]
     for i, (name, series) in enumerate(rows):
@@ -129,6 +135,13 @@ def error_over_time(trials: Sequence[tuple[str, Series]], *, fps: float) -> byte
             keep = decimate_extremes(y, columns)
             lines[a].set_data(keep / fps, y[keep])
             any_finite |= bool(np.isfinite(y).any())
+        # a gap in the lines is a frame no alignment could score: shaded, so that it reads as missing
+        gaps = ~np.isfinite(np.stack([np.asarray(series[a], dtype=float) for a in ALIGNMENTS])).any(axis=0)
+        shade = None
+        if gaps.any():
+            t = np.arange(gaps.size) / fps
+            shade = ax.fill_between(t, 0, 1, where=gaps, step="mid", transform=ax.get_xaxis_transform(),
+                                    color=_MISSING_COLOUR, alpha=0.35, linewidth=0)
         ax.relim()
         if any_finite:
             ax.autoscale_view()
@@ -136,7 +149,8 @@ def error_over_time(trials: Sequence[tuple[str, Series]], *, fps: float) -> byte
             ax.set_xlim(0, max(max(len(series[a]) for a in ALIGNMENTS) - 1, 1) / fps)
             ax.set_ylim(0, 1)
         ax.set_title(name, fontsize="small", loc="left", y=1.0)
-        legend = ax.legend(ncols=3, fontsize="small", loc="upper right") if i == 0 else None
+        legend = (ax.legend(handles=[*lines.values(), missing_patch], ncols=4, fontsize="small", loc="upper right")
+                  if i == 0 else None)
         if i == len(rows) - 1:          # the last panel is taller by the axis label under it
             fig.set_size_inches(_WIDTH, _PANEL_HEIGHT + 0.25)
             _margins(fig, top=0.3, bottom=0.55)
@@ -144,6 +158,8 @@ def error_over_time(trials: Sequence[tuple[str, Series]], *, fps: float) -> byte
         strips.append(_rgb(canvas))
         if legend is not None:
             legend.remove()
+        if shade is not None:
+            shade.remove()
     return _encode(np.concatenate(strips))
 
 

@@ -85,9 +85,12 @@ def evaluate_thresholds(per_activity, fit, syncs, thresholds, not_scored=()):
     return Verdict(tuple(checks), tuple(not_scored))
 
 
-def write_report(result, path):
-    """Write ``report.html`` for a :class:`~sportspose.qa.workbench.QAResult` atomically."""
-    write_text_atomic(path, build_html(result))
+def write_report(result, path, *, session_label=None):
+    """Write ``report.html`` for a :class:`~sportspose.qa.workbench.QAResult` atomically.
+
+    ``session_label`` names the session in place of its path (a folder that does not outlive the run).
+    """
+    write_text_atomic(path, build_html(result, session_label=session_label))
     return path
 
 
@@ -122,14 +125,15 @@ ul.notes li{margin:2px 0}
 """
 
 
-def build_html(result):
-    """The report as one HTML string (see module docstring for its sections)."""
+def build_html(result, *, session_label=None):
+    """The report as one HTML string (see module docstring for its sections); ``session_label`` as
+    :func:`write_report`'s."""
     from sportspose.qa.validation import plots  # matplotlib: imported when a report is built, not at CLI start-up
 
     s = result.session
     ev = result.evaluation
     parts = [f"<h1>Markerless QA report: subject {html.escape(str(s.subject))}</h1>",
-             f'<p class="note">Session {html.escape(str(s.source))}; markerless rate {s.fps:g} Hz; '
+             f'<p class="note">Session {html.escape(session_label or str(s.source))}; markerless rate {s.fps:g} Hz; '
              f"{len(result.calibration)} calibration and {len(ev)} evaluation trials. All errors in mm.</p>"]
 
     skipped = getattr(result, "skipped", ())
