@@ -24,6 +24,7 @@ nav:
   - Tutorial: tutorial.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - Overlays and galleries: overlay.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md

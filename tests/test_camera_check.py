@@ -168,7 +168,7 @@ def test_ablation_table_held_out_and_more_cameras_help(real_profile_trials):
     table = result.table
     assert result.metric == "heldout_px" and set(table["metric"]) == {"heldout_px"}
     assert sorted(set(table["cameras"])) == [2, 3, 4, 5, 6]              # 7: no camera left to judge by
-    assert any("no camera left" in n for n in result.notes)
+    assert any("none is left to hold out" in n for n in result.notes)
     for k, group in table.groupby("cameras"):
         best, worst = (group[group["which"] == w].iloc[0] for w in ("best", "worst"))
         values = result.rigs[result.rigs["cameras"] == k]["value"]
