@@ -1,12 +1,18 @@
 """The opening of the check-cameras report: what was checked (session, trials, cameras) and how to read px."""
-import html
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sportspose.pipeline.overlay.draw import RESIDUAL_STEPS_PX
+from sportspose.qa.validation.report_html import Html, escape
+
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.protocols.session import Session
+    from sportspose.qa.validation.camera_check import CameraCheck
 
 
-def intro_html(session, check, cameras):
+def intro_html(session: "Session", check: "CameraCheck", cameras: "CameraGroup") -> Html:
     """Session, trials (frames each), cameras (image size) and a guide to the held-out px.
 
     Parameters
@@ -20,10 +26,10 @@ def intro_html(session, check, cameras):
     sizes = ", ".join(f"{c.name} {c.size[0]:g} x {c.size[1]:g} px" for c in cameras)
     diag = float(np.median([np.hypot(*c.size) for c in cameras]))
     lo, hi = RESIDUAL_STEPS_PX
-    return (
-        f'<p class="note">Session {html.escape(str(session.source))}; calibration '
-        f"{html.escape(str(session.calibration))}; {len(check.heldout)} trial(s): {html.escape(trials)}; "
-        f"cameras: {html.escape(sizes)}.</p>"
+    return Html(
+        f'<p class="note">Session {escape(str(session.source))}; calibration '
+        f"{escape(str(session.calibration))}; {len(check.heldout)} trial(s): {escape(trials)}; "
+        f"cameras: {escape(sizes)}.</p>"
         '<h3>Reading the pixels</h3><p class="note">A held-out error is the distance between a camera\'s own '
         "detection of a joint and where the other cameras' reconstruction puts it in that camera. On a well "
         "calibrated, synchronised rig it is the 2D detector's own scatter, not zero. As a guide (the colours of "

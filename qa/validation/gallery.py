@@ -17,7 +17,6 @@ and links to the overlay video ``overlays/<trial>/<camera>.mp4`` beside the
 report when ``sportspose overlay ... --out <report folder>/overlays`` wrote one.
 """
 import base64
-import html
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sportspose.protocols.errors import InputError
+from sportspose.qa.validation.report_html import Html, escape
 
 _F = NDArray[np.float64]
 N_WORST = 8
@@ -136,7 +136,7 @@ def thumbnail(image: NDArray[np.uint8], tracks: Any, *, height: int = THUMB_HEIG
                       interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
     shift = np.array([x0, y0], dtype=float)
 
-    def moved(points: _F | None) -> _F | None:
+    def moved(points: _F | None) -> _F | None:   # crop coordinates
         if points is None:
             return None
         out = np.array(points, dtype=float)
@@ -234,38 +234,33 @@ def marker_gallery(session: Any, evaluation: Any, *, report_dir: Path | None = N
     return out
 
 
-def gallery_html(thumbs: list[Thumb], *, heading: str, note: str) -> str:
+def gallery_html(thumbs: list[Thumb], *, heading: str, note: str) -> Html:
     """The gallery section: a heading, a note, and the labelled thumbnails (JPEG embedded)."""
-    parts = [f"<h3>{html.escape(heading)}</h3>", f'<p class="note">{html.escape(note)}</p>']
+    parts = [f"<h3>{escape(heading)}</h3>", f'<p class="note">{escape(note)}</p>']
     if not thumbs:
         parts.append('<p class="note">No frame to show (nothing scored).</p>')
-        return "\n".join(parts)
+        return Html("\n".join(parts))
     cells = []
     for th in thumbs:
         p = th.pick
         data = base64.b64encode(th.jpeg).decode("ascii")
         label = f"{p.trial}, frame {p.frame}, {p.camera}: {p.error:.1f} {p.unit}"
-        img = f'<img alt="{html.escape(label)}" src="data:image/jpeg;base64,{data}">'
+        img = f'<img alt="{escape(label)}" src="data:image/jpeg;base64,{data}">'
         if th.link:
-            img = f'<a href="{html.escape(th.link)}" title="overlay video at this frame">{img}</a>'
+            img = f'<a href="{escape(th.link)}" title="overlay video at this frame">{img}</a>'
         where = "" if th.from_video else " (no video: canvas)"
-        cells.append(f'<figure class="thumb">{img}<figcaption>{html.escape(label + where)}</figcaption></figure>')
+        cells.append(f'<figure class="thumb">{img}<figcaption>{escape(label + where)}</figcaption></figure>')
     parts.append('<div class="gallery">' + "".join(cells) + "</div>")
-    return "\n".join(parts)
+    return Html("\n".join(parts))
 
 
-GALLERY_CSS = (".gallery{display:flex;flex-wrap:wrap;gap:10px}.thumb{margin:0;font-size:12px;color:#333;"
-               "width:min-content}"
-               ".thumb img{height:220px;width:auto;max-width:none;margin:0 0 2px 0;border:1px solid #ccc}")
-
-
-def heldout_section(session: Any, check: Any, *, report_dir: Path | None = None, n: int = N_WORST) -> str:
-    """The check-cameras gallery as HTML (its own style included)."""
+def heldout_section(session: Any, check: Any, *, report_dir: Path | None = None, n: int = N_WORST) -> Html:
+    """The check-cameras gallery as HTML (classes ``gallery`` and ``thumb`` of the report's style sheet)."""
     try:
         thumbs = heldout_gallery(session, check, report_dir=report_dir, n=n)
     except InputError as exc:
-        return f'<h3>Worst camera-frames</h3><p class="note">Not drawn: {html.escape(str(exc))}</p>'
-    return f"<style>{GALLERY_CSS}</style>" + gallery_html(
+        return Html(f'<h3>Worst camera-frames</h3><p class="note">Not drawn: {escape(exc)}</p>')
+    return gallery_html(
         thumbs, heading="Worst camera-frames (held-out residual)",
         note=f"The {len(thumbs)} camera-frames of largest mean held-out residual over the joints scored (px): the "
              "camera's detections (dots, by confidence) against the other cameras' reconstruction projected into "
@@ -273,18 +268,18 @@ def heldout_section(session: Any, check: Any, *, report_dir: Path | None = None,
              f"overlay video where one was written into {OVERLAYS}/ beside this report.")
 
 
-def marker_section(session: Any, evaluation: Any, *, report_dir: Path | None = None, n: int = N_WORST) -> str:
-    """The qa gallery as HTML (its own style included)."""
+def marker_section(session: Any, evaluation: Any, *, report_dir: Path | None = None, n: int = N_WORST) -> Html:
+    """The qa gallery as HTML (classes ``gallery`` and ``thumb`` of the report's style sheet)."""
     try:
         thumbs = marker_gallery(session, evaluation, report_dir=report_dir, n=n)
     except InputError as exc:
-        return f'<h2>Worst frames</h2><p class="note">Not drawn: {html.escape(str(exc))}</p>'
+        return Html(f'<h2>Worst frames</h2><p class="note">Not drawn: {escape(exc)}</p>')
     if session.calibration is None:
-        return ('<h2>Worst frames</h2><p class="note">Not drawn: session.toml gives no calibration to project '
-                "the joints into a camera.</p>")
-    return f"<style>{GALLERY_CSS}</style><h2>Worst frames</h2>" + gallery_html(
+        return Html('<h2>Worst frames</h2><p class="note">Not drawn: session.toml gives no calibration to '
+                    "project the joints into a camera.</p>")
+    return Html("<h2>Worst frames</h2>" + gallery_html(
         thumbs, heading="Largest error against the markers",
         note=f"The {len(thumbs)} frames of largest mean error (no alignment, mm) of the evaluation trials, each in "
              "the camera where the markerless joints (blue skeleton) and the marker-derived joints (magenta) lie "
              "farthest apart; the camera's detections as dots. A click opens the overlay video where one was "
-             f"written into {OVERLAYS}/ beside this report.")
+             f"written into {OVERLAYS}/ beside this report."))

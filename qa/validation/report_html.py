@@ -96,8 +96,11 @@ tr.bad td{background:#fde8e8}img{max-width:100%;display:block;margin:8px 0}
 .incomplete{background:#fff1cc;color:#7a4b00}ul.not-scored li{color:#7a4b00}.note{color:#555;font-size:13px}
 ul.notes li{margin:2px 0}
 td.bad{background:#fde2e2;color:#8a1010}td.missing{background:#fff1cc;color:#7a4b00}ul.failures li{color:#8a1010}
+.gallery{display:flex;flex-wrap:wrap;gap:10px}.thumb{margin:0;font-size:12px;color:#333;width:min-content}
+.thumb img{height:220px;width:auto;max-width:none;margin:0 0 2px 0;border:1px solid #ccc}
 """
-"""The one style sheet of every page (the dataset report's cell classes: the last line)."""
+"""The one style sheet of every page (the dataset report's cell classes: the next-to-last line; the worst-frame
+gallery's: the last)."""
 
 
 def page(title: object, body: str) -> str:

@@ -10,17 +10,26 @@ joints in all (about 0.5 kB a frame); the slider then steps k frames and says
 so.
 """
 import json
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sportspose.protocols.skeleton import BONES
+from sportspose.qa.validation.report_html import Html
+
+if TYPE_CHECKING:
+    from sportspose.qa.validation.workbench import QAScores
+
+ViewTrial = tuple[str, ArrayLike, "ArrayLike | None"]
 
 MAX_FRAMES = 4000           # frames of joints in one report, over all trials (about 2 MB of JSON)
 PRED_COLOUR = "#1f77b4"
 REF_COLOUR = "#d62dd6"
 
 
-def _joints_json(joints):
+def _joints_json(joints: ArrayLike) -> list[list[list[int] | None]]:
     """(n_frames, 17, 3) mm -> nested lists of whole mm, None where missing."""
     arr = np.asarray(joints, dtype=float)
     ok = np.isfinite(arr).all(axis=-1)
@@ -28,7 +37,7 @@ def _joints_json(joints):
     return [[p if good else None for p, good in zip(frame, oks)] for frame, oks in zip(rounded, ok.tolist())]
 
 
-def view_data(trials, *, fps, max_frames=MAX_FRAMES):
+def view_data(trials: Sequence[ViewTrial], *, fps: float, max_frames: int = MAX_FRAMES) -> dict[str, Any]:
     """The view's data: per trial its name, frame step and joints.
 
     Parameters
@@ -46,13 +55,13 @@ def view_data(trials, *, fps, max_frames=MAX_FRAMES):
         ``fps``, ``bones`` and ``trials`` (``name``, ``step``, ``n_frames``,
         ``pred``, ``ref`` as nested lists of whole mm, None where missing).
     """
-    lengths = [len(p) for _, p, _ in trials]
+    lengths = [len(np.asarray(p)) for _, p, _ in trials]
     step = max(1, int(np.ceil(sum(lengths) / max_frames)))
     while sum(-(-n // step) for n in lengths) > max_frames:     # each trial keeps ceil(n / step) frames
         step += 1
     out = []
     for name, pred, ref in trials:
-        out.append({"name": str(name), "step": step, "n_frames": int(len(pred)),
+        out.append({"name": str(name), "step": step, "n_frames": int(len(np.asarray(pred))),
                     "pred": _joints_json(np.asarray(pred)[::step]),
                     "ref": None if ref is None else _joints_json(np.asarray(ref)[::step])})
     return {"fps": float(fps), "bones": [list(b) for b in BONES], "trials": out}
@@ -169,7 +178,7 @@ _SCRIPT = r"""
 """
 
 
-def section_html(trials, *, fps):
+def section_html(trials: Sequence[ViewTrial], *, fps: float) -> Html:
     """The report section: controls, the canvas, the data and the script.
 
     Parameters
@@ -179,11 +188,11 @@ def section_html(trials, *, fps):
     fps : float
     """
     if not trials:
-        return '<section id="view3d"><h2>3D view</h2><p class="note">No trial to show.</p></section>'
+        return Html('<section id="view3d"><h2>3D view</h2><p class="note">No trial to show.</p></section>')
     data = json.dumps(view_data(trials, fps=fps), separators=(",", ":"))
     data = data.replace("</", "<\\/")            # the JSON cannot close its script element
     script = _SCRIPT.replace("__PRED__", PRED_COLOUR).replace("__REF__", REF_COLOUR)
-    return (
+    return Html(
         '<section id="view3d"><h2>3D view</h2>'
         '<p class="note">The markerless joints (blue) and the marker-derived joints (magenta) of each evaluation '
         "trial over time, world frame (Z up, 0.5 m floor grid at the lowest joint). Drag the view to turn it.</p>"
@@ -196,7 +205,7 @@ def section_html(trials, *, fps):
         f"<script>{script}</script></section>")
 
 
-def qa_section(result):
+def qa_section(result: "QAScores") -> Html:
     """The 3D view of a QA result's evaluation trials (markerless and marker-derived joints)."""
-    trials = [(t.name, t.prediction, t.reference) for t in result.evaluation]
+    trials: list[ViewTrial] = [(t.name, t.prediction, t.reference) for t in result.evaluation]
     return section_html(trials, fps=result.session.fps)
