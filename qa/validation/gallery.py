@@ -130,21 +130,19 @@ def thumbnail(image: NDArray[np.uint8], tracks: Any, *, height: int = THUMB_HEIG
     h, w = image.shape[:2]
     box = person_box(tracks, 0, w, h)
     x0, y0, x1, y1 = box if box is not None else (0, 0, w, h)
-    crop = image[y0:y1, x0:x1]
-    scale = height / crop.shape[0]
-    crop = cv2.resize(crop, (max(1, int(round(crop.shape[1] * scale))), height),
-                      interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    scale = height / (y1 - y0)
+    crop = np.ascontiguousarray(cv2.resize(image[y0:y1, x0:x1], (max(1, int(round((x1 - x0) * scale))), height),
+                                           interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR),
+                                dtype=np.uint8)
     shift = np.array([x0, y0], dtype=float)
 
-    def moved(points: _F | None) -> _F | None:   # crop coordinates
-        if points is None:
-            return None
+    def moved(points: _F) -> _F:   # into the crop's pixels
         out = np.array(points, dtype=float)
         out[..., :2] = (out[..., :2] - shift) * scale
         return out
 
-    drawn = Tracks(moved(tracks.reprojection[:1]), moved(None if tracks.detections is None else tracks.detections[:1]),
-                   moved(None if tracks.markers is None else tracks.markers[:1]))
+    drawn = Tracks(moved(tracks.reprojection[:1]), None if tracks.detections is None else moved(tracks.detections[:1]),
+                   None if tracks.markers is None else moved(tracks.markers[:1]))
     draw_frame(crop, drawn, 0, make_style(720, 720, legend=False), legend=False)
     ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, 85])
     if not ok:
