@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import save_keypoints2d, save_poses3d
 from sportspose.pipeline.overlay.draw import (RESIDUAL_COLOURS, Tracks, camera_tracks, draw_frame, make_style,
                                               shift_in_time)
@@ -286,3 +287,49 @@ def test_tracks_of_missing_joints_draw_nothing():
     w, h = (int(v) for v in cam.size)
     img = np.zeros((h, w, 3), np.uint8)
     assert not draw_frame(img, tracks, 0, make_style(w, h), legend=False).any()
+
+
+@pytest.mark.filterwarnings("ignore::sportspose.qa.validation.workbench.SyncWarning")
+def test_marker_derived_joints_are_qas_and_drawn_where_they_project(tmp_path):
+    from test_qa import make_scene_session
+
+    from sportspose.pipeline.overlay.draw import MARKER_COLOUR
+    from sportspose.protocols.session import load_session
+    from sportspose.qa.validation.overlays import marker_joints, trial_poses
+    from sportspose.qa.validation.workbench import run_qa
+
+    root, _ = make_scene_session(tmp_path / "session", activities=("jump",), n_frames=40)
+    session = load_session(root)
+    poses, _ = trial_poses(session, tmp_path / "none", ["jump_01"])        # the session's own poses3d
+    derived, notes = marker_joints(session, poses, ["jump_01"], poses_dir=tmp_path / "none")
+    assert notes == []
+    qa = run_qa(root, tmp_path / "qa", progress=False, camera_check=False)
+    reference = next(t.reference for t in qa.evaluation if t.name == "jump_01")
+    np.testing.assert_allclose(derived["jump_01"], reference, equal_nan=True)        # the QA's own fit
+    out = tmp_path / "out"
+    assert main(["overlay", str(root), "--poses", str(tmp_path / "none"), "--out", str(out), "--trial", "jump_01",
+                 "--camera", "cam_01", "--frames", "10:11", "--format", "png", "--no-progress"]) == 0
+    img = cv2.imread(str(out / "jump_01" / "cam_01" / "frame_000010.png"))
+    x0, y0, x1, y1 = make_style(img.shape[1], img.shape[0], markers=True).legend_box
+    img[y0:y1, x0:x1] = 0
+    ys, xs = np.nonzero((img == np.array(MARKER_COLOUR, np.uint8)).all(-1))
+    cam = CameraGroup.from_toml(root / "calibration.toml")["cam_01"]
+    truth = cv2_project(cam, reference[10])
+    truth = truth[np.isfinite(truth).all(-1)]
+    assert len(xs) > 100 and len(truth) >= 10
+    near = np.linalg.norm(np.stack([xs, ys], -1)[:, None] - truth[None], axis=-1).min(axis=0)
+    assert (near < 2).mean() > 0.9            # a magenta diamond on (nearly) every projected joint
+
+
+@pytest.mark.parametrize("value, message", [('"two"', "is 'two' (str) but expected a number"),
+                                            ("1e9", "frame_offsets.cam_02 is 1e+09"),
+                                            ("nan", "but expected a finite number")])
+def test_a_hostile_frame_offset_is_named(tmp_path, capsys, value, message):
+    rig = make_rig(seed=0, n_cams=3)
+    joints = walker(4)
+    root = write_synthetic_session(tmp_path / "s", rig=rig, joints=joints, detections=detections_of(rig, joints),
+                                   frame_offsets={"cam_02": value})
+    assert main(["overlay", str(root), "--poses", str(root / "poses"), "--out", str(tmp_path / "o"),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "[metadata] frame_offsets.cam_02" in err and message in err and "Traceback" not in err
