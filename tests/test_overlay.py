@@ -249,6 +249,14 @@ def test_bad_input_is_named(real_session, tmp_path, capsys):
     assert "camera cam_02" in captured.err and "cam_02.mp4" in captured.err
     assert "3 overlays written" in captured.out
     assert sorted(p.name for p in (out / "static").iterdir()) == ["cam_01.mp4", "cam_03.mp4", "cam_04.mp4"]
+    # a videos folder that is not there: the trial named, nothing drawn on a canvas in its place
+    gone = tmp_path / "gone"
+    shutil.copytree(root, gone)
+    shutil.rmtree(gone / "videos")
+    assert main(["overlay", str(gone), "--poses", str(gone / "poses"), "--out", str(tmp_path / "out_gone"),
+                 "--no-progress"]) == 2
+    assert "trial static: its videos folder" in capsys.readouterr().err
+    assert not (tmp_path / "out_gone" / "static").exists()
     # a trial without a reconstruction in --poses, asked for by name
     assert main(["overlay", str(root), "--poses", str(tmp_path / "none"), "--out", str(out), "--trial", "static",
                  "--no-progress"]) == 2

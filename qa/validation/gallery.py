@@ -207,8 +207,11 @@ def marker_gallery(session: Any, evaluation: Any, *, report_dir: Path | None = N
     worst = worst_marker_frames(evaluation, n)
     if not worst or session.calibration is None:
         return []
+    from sportspose.qa.validation.overlays import camera_frame_offsets
+
     group = CameraGroup.from_toml(session.calibration)
     by_name = {t.name: t for t in evaluation}
+    keypoints: dict[str, Any] = {}
     out = []
     for name, frame, error in worst:
         t = by_name[name]
@@ -220,13 +223,19 @@ def marker_gallery(session: Any, evaluation: Any, *, report_dir: Path | None = N
         c = int(np.argmax(mean))
         cam = group[c]
         trial = session.trial(name)
+        # the camera's own frame of that instant (its frame offset, where known, to the nearest frame)
+        shown = frame + int(round(camera_frame_offsets(trial, group.metadata, source=session.calibration)
+                                  .get(cam.name, 0.0)))
+        shown = shown if 0 <= shown < len(t.prediction) else frame
         det = None
         if trial.keypoints2d is not None:
-            kp = load_keypoints2d(trial.keypoints2d)
-            if cam.name in kp.cameras and frame < kp.keypoints.shape[0]:
-                det = kp.keypoints[frame, kp.cameras.index(cam.name)][None]
+            if name not in keypoints:
+                keypoints[name] = load_keypoints2d(trial.keypoints2d)
+            kp = keypoints[name]
+            if cam.name in kp.cameras and shown < kp.keypoints.shape[0]:
+                det = kp.keypoints[shown, kp.cameras.index(cam.name)][None]
         pick = Pick(name, frame, cam.name, error, "mm")
-        image, video = _source_frame(trial, cam, frame)
+        image, video = _source_frame(trial, cam, shown)
         tracks = Tracks(pred[c][None], det, ref[c][None])
         out.append(Thumb(pick, thumbnail(image, tracks), video, _link(report_dir, pick, session.fps)))
     return out

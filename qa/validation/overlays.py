@@ -241,6 +241,9 @@ def plan_overlays(session: Session, poses_dir: Path, out_dir: Path, *, trials: S
             det = {c: kp.keypoints[:, i] for i, c in enumerate(kp.cameras)}
         else:
             run.notes.append(f"trial {name}: no keypoints2d, so no detections or residuals drawn")
+        if trial.videos is not None and not trial.videos.is_dir():
+            run.errors.append(f"trial {name}: its videos folder {trial.videos} is not a folder (or does not exist)")
+            continue
         for cam_name in names:
             cam = group[cam_name]
             what = f"trial {name}, camera {cam_name}"
