@@ -151,4 +151,7 @@ def test_demo_without_sample_session_writes_and_runs_a_synthetic_one(tmp_path):
     assert list(table["activity"]) == [*ACTIVITIES, "Total"] and (table["n_frames"].iloc[:-1] == 30).all()
     assert sorted(p.name for p in (out / "poses3d").iterdir()) == sorted(
         ["static_01", "rom_01"] + [f"{a}_01" for a in ACTIVITIES])
-    assert (out / "qa" / "report.html").read_text().count("data:image/png;base64,") >= 6
+    report = (out / "qa" / "report.html").read_text()
+    assert report.count("data:image/png;base64,") >= 6
+    # the report names the synthetic session, not the folder deleted after the run
+    assert said.group(1) not in report and "Session synthetic, written for this demo" in report
