@@ -30,7 +30,7 @@ def test_the_view_carries_every_trials_joints_in_whole_mm(report):
     data = json.loads(blob)
     assert [t["name"] for t in data["trials"]] == [t.name for t in result.evaluation]
     for t, qa in zip(data["trials"], result.evaluation):
-        pred = np.array([[p if p is not None else [np.nan] * 3 for p in f] for f in t["pred"]], float)
+        pred = np.array(t["pred"], dtype=float)                     # null (missing) reads as NaN
         assert pred.shape == qa.prediction.shape
         np.testing.assert_array_equal(np.isnan(pred), np.isnan(qa.prediction))
         assert np.nanmax(np.abs(pred - qa.prediction)) <= 0.5

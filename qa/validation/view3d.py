@@ -29,12 +29,12 @@ PRED_COLOUR = "#1f77b4"
 REF_COLOUR = "#d62dd6"
 
 
-def _joints_json(joints: ArrayLike) -> list[list[list[int] | None]]:
-    """(n_frames, 17, 3) mm -> nested lists of whole mm, None where missing."""
+def _joints_json(joints: ArrayLike) -> list[Any]:
+    """(n_frames, 17, 3) mm -> nested lists of whole mm, ``[None, None, None]`` where a joint is missing."""
     arr = np.asarray(joints, dtype=float)
-    ok = np.isfinite(arr).all(axis=-1)
-    rounded = np.where(ok[..., None], np.round(np.nan_to_num(arr)), 0).astype(np.int64).tolist()
-    return [[p if good else None for p, good in zip(frame, oks)] for frame, oks in zip(rounded, ok.tolist())]
+    ok = np.isfinite(arr).all(axis=-1, keepdims=True)
+    whole = np.round(np.where(ok, arr, 0.0)).astype(np.int64).astype(object)
+    return np.where(ok, whole, None).tolist()          # one conversion, no loop over frames or joints
 
 
 def view_data(trials: Sequence[ViewTrial], *, fps: float, max_frames: int = MAX_FRAMES) -> dict[str, Any]:
@@ -79,7 +79,7 @@ _SCRIPT = r"""
     [t.pred, t.ref].forEach(function (frames) {
       if (!frames) return;
       frames.forEach(function (f) { f.forEach(function (p) {
-        if (!p) return;
+        if (!p || p[0] === null) return;
         for (var k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], p[k]); hi[k] = Math.max(hi[k], p[k]); }
       }); });
     });
@@ -102,12 +102,12 @@ _SCRIPT = r"""
     ctx.strokeStyle = colour; ctx.fillStyle = colour; ctx.lineWidth = width;
     data.bones.forEach(function (b) {
       var p = frame[b[0]], q = frame[b[1]];
-      if (!p || !q) return;
+      if (!p || !q || p[0] === null || q[0] === null) return;
       var a = project(p, box), c = project(q, box);
       ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(c[0], c[1]); ctx.stroke();
     });
     frame.forEach(function (p) {
-      if (!p) return;
+      if (!p || p[0] === null) return;
       var a = project(p, box);
       ctx.beginPath(); ctx.arc(a[0], a[1], width + 1.5, 0, 2 * Math.PI); ctx.fill();
     });
