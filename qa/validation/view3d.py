@@ -34,7 +34,8 @@ def _joints_json(joints: ArrayLike) -> list[Any]:
     arr = np.asarray(joints, dtype=float)
     ok = np.isfinite(arr).all(axis=-1, keepdims=True)
     whole = np.round(np.where(ok, arr, 0.0)).astype(np.int64).astype(object)
-    return np.where(ok, whole, None).tolist()          # one conversion, no loop over frames or joints
+    whole[~np.broadcast_to(ok, whole.shape)] = None
+    return list(whole.tolist())                        # one conversion, no loop over frames or joints
 
 
 def view_data(trials: Sequence[ViewTrial], *, fps: float, max_frames: int = MAX_FRAMES) -> dict[str, Any]:
