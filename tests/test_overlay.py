@@ -12,6 +12,7 @@ from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import save_keypoints2d, save_poses3d
 from sportspose.pipeline.overlay.draw import (RESIDUAL_COLOURS, Tracks, camera_tracks, draw_frame, make_style,
                                               shift_in_time)
+from sportspose.protocols.errors import InputError
 from sportspose.protocols.skeleton import BONES
 from sportspose.qa.cli import main
 from sportspose.qa.synth.rig import make_rig
@@ -341,3 +342,14 @@ def test_a_hostile_frame_offset_is_named(tmp_path, capsys, value, message):
                  "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "[metadata] frame_offsets.cam_02" in err and message in err and "Traceback" not in err
+
+
+def test_read_frame_seeks_to_the_frame_sequential_decoding_reaches():
+    from sportspose.pipeline.overlay.render import read_frame
+
+    path = VIDEOS / "cam02.mp4"
+    frames, _ = read_all(path)
+    for i in (0, 4, 10):
+        np.testing.assert_array_equal(read_frame(path, i), frames[i])
+    with pytest.raises(InputError, match="could not be decoded at frame 11"):
+        read_frame(path, 11)

@@ -8,8 +8,9 @@ temporary file beside the target, renamed when complete).
 """
 from collections.abc import Callable
 from functools import lru_cache
-from pathlib import Path
 import tempfile
+from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -157,8 +158,28 @@ def render_camera(out: StrPath, tracks: Tracks, style: Style, *, frames: range, 
 
 
 def read_frame(path: StrPath, index: int) -> NDArray[np.uint8]:
-    """Frame ``index`` of a video, BGR (for thumbnails: frames before it are skipped undecoded)."""
+    """Frame ``index`` of a video, BGR (for thumbnails).
+
+    FFmpeg seeks to the keyframe before it and decodes forward, so a frame
+    late in a long video costs no more than one group of pictures; where the
+    container does not honour the seek (the position read back is not
+    ``index``), the frames before it are skipped undecoded instead.
+    """
+    path = Path(path)
+    with quiet_native_stderr():
+        cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise InputError(f"{path}: video could not be opened (unknown format or corrupt file)")
+        with quiet_native_stderr():
+            if index > 0 and cap.set(cv2.CAP_PROP_POS_FRAMES, float(index)) \
+                    and int(round(cap.get(cv2.CAP_PROP_POS_FRAMES))) == index:
+                ok, bgr = cap.read()
+                if ok and bgr is not None:
+                    return cast(NDArray[np.uint8], bgr)
+    finally:
+        cap.release()
     with VideoFrames(path, index, index + 1) as video:
         for _, bgr in video:
-            return bgr
+            return cast(NDArray[np.uint8], bgr)
     raise InputError(f"{path}: no frame {index}")
