@@ -26,6 +26,7 @@ nav:
   - Datasets and clusters: batch.md
   - QA results and reports: qa-results.md
   - Overlays and galleries: overlay.md
+  - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
   - API reference:
       - api/index.md

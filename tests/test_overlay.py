@@ -161,6 +161,16 @@ def test_the_camera_frame_offset_retimes_the_reconstruction(tmp_path, capsys):
     assert main(["overlay", str(root), "--poses", str(root / "poses"), "--out", str(out), "--format", "png",
                  "--camera", "cam_02", "--frames", "4:6", "--no-progress"]) == 0
     assert residual_pixels(out / "walk" / "cam_02" / "frame_000004.png") == 0
+    # the trial's camera_frame_offsets (session.toml) wins over the calibration's
+    text = (root / "session.toml").read_text()
+    (root / "session.toml").write_text(text + "camera_frame_offsets = { cam_02 = 0 }\n")
+    assert main(["overlay", str(root), "--poses", str(root / "poses"), "--out", str(out), "--format", "png",
+                 "--camera", "cam_02", "--frames", "4:6", "--no-progress"]) == 0
+    assert residual_pixels(out / "walk" / "cam_02" / "frame_000004.png") > 30
+    (root / "session.toml").write_text(text + "camera_frame_offsets = { cam_02 = 2.0 }\n")
+    assert main(["overlay", str(root), "--poses", str(root / "poses"), "--out", str(out), "--format", "png",
+                 "--camera", "cam_02", "--frames", "4:6", "--no-progress"]) == 0
+    assert residual_pixels(out / "walk" / "cam_02" / "frame_000004.png") == 0
 
 
 @pytest.fixture(scope="module")
@@ -331,8 +341,8 @@ def test_marker_derived_joints_are_qas_and_drawn_where_they_project(tmp_path):
 
 
 @pytest.mark.parametrize("value, message", [('"two"', "is 'two' (str) but expected a number"),
-                                            ("1e9", "frame_offsets.cam_02 is 1e+09"),
-                                            ("nan", "but expected a finite number")])
+                                            ("1e9", "is 1e+09 but expected >= -10000 and <= 10000"),
+                                            ("nan", "is nan but expected a finite number")])
 def test_a_hostile_frame_offset_is_named(tmp_path, capsys, value, message):
     rig = make_rig(seed=0, n_cams=3)
     joints = walker(4)
@@ -341,7 +351,8 @@ def test_a_hostile_frame_offset_is_named(tmp_path, capsys, value, message):
     assert main(["overlay", str(root), "--poses", str(root / "poses"), "--out", str(tmp_path / "o"),
                  "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert "[metadata] frame_offsets.cam_02" in err and message in err and "Traceback" not in err
+    assert "calibration.toml: key 'metadata.frame_offsets.cam_02'" in err and message in err
+    assert "Traceback" not in err
 
 
 def test_read_frame_seeks_to_the_frame_sequential_decoding_reaches():

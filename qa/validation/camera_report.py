@@ -4,16 +4,17 @@
 section); ``sportspose qa`` adds the section to its report. Figures are built
 on a bare matplotlib ``Figure`` (no pyplot state), as the other report plots.
 """
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sportspose.protocols.files import StrPath, atomic_path, write_text_atomic
 from sportspose.qa.validation.camera_ablation import HELDOUT
-from sportspose.qa.validation.camera_check import ALL_TRIALS, OFFSET_RATIO, SIGNIFICANCE
+from sportspose.qa.validation.camera_check import ALL_TRIALS, CHECK_COLUMNS, NOISE_RATIO, OFFSET_RATIO, SIGNIFICANCE
 from sportspose.qa.validation.report_html import escape, img, items, number, page, table
 from sportspose.qa.validation.tables import write_csv
 
@@ -28,7 +29,7 @@ if TYPE_CHECKING:  # matplotlib and the reconstruction are imported where they a
 References = Mapping[str, tuple[NDArray[np.float64], str]]
 """Trial -> (reference joints (n_frames, 17, 3) mm, activity): what the ablation is judged against."""
 
-_FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728"}
+_FLAG_COLOUR = {"ok": "#1f77b4", "outlier": "#d62728", "out_of_sync": "#ff7f0e"}
 _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2 Total mean error (mm)"}
 
 
@@ -89,6 +90,53 @@ def camera_joint_bars(check: "CameraCheck") -> bytes:
     return _png(fig)
 
 
+def time_offset_plot(check: "CameraCheck") -> bytes:
+    """PNG: per camera, the held-out error against a shift of its detections in time, one line per trial.
+
+    The x axis is the camera's whole offset (frames, the convention of
+    ``camera_frame_offsets``: what was applied plus the shift tried); the dot
+    with its bar is the sub-frame estimate and its standard error.
+    """
+    from matplotlib.figure import Figure
+
+    names = list(dict.fromkeys(check.cameras["camera"]))
+    trials = [t for t in dict.fromkeys(check.cameras["trial"]) if t != ALL_TRIALS]
+    flags = dict(check.cameras.loc[check.cameras["trial"] == ALL_TRIALS, ["camera", "flag"]].itertuples(index=False))
+    rows = check.cameras.set_index(["trial", "camera"])
+    cols = min(4, len(names))
+    n_rows = int(np.ceil(len(names) / cols))
+    fig = Figure(figsize=(11, 2.5 * n_rows + 0.5))
+    axes = fig.subplots(n_rows, cols, squeeze=False, sharey=False)
+    colours = [f"C{i % 10}" for i in range(len(trials))]
+    for ax, cam in zip(axes.ravel(), names):
+        for trial, colour in zip(trials, colours):
+            e = check.time_offsets.get((trial, cam))
+            if e is None or not e.shifts:
+                continue
+            base = float(np.nan_to_num(rows.loc[(trial, cam), "frame_offset_applied"]))
+            x = base + np.asarray(e.shifts, dtype=float)
+            cost = np.asarray(e.cost, dtype=float)
+            ax.plot(x, cost, "-", color=colour, lw=1, label=trial)
+            if e.known and np.isfinite(cost).any():
+                ok = np.isfinite(cost)
+                y = np.interp(base + e.offset, x[ok], cost[ok])
+                ax.errorbar([base + e.offset], [y], xerr=[e.se], fmt="o", color=colour, ms=4, capsize=2)
+        flag = str(flags.get(cam, "ok"))
+        ax.set_title(f"{cam} ({flag})", fontsize="small", color=_FLAG_COLOUR[flag])
+        ax.set_xlabel("offset (frames)", fontsize="x-small")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(names):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("median held-out px", fontsize="x-small")
+    if trials:
+        axes.ravel()[0].legend(fontsize="xx-small")
+    fig.suptitle("Each camera's detections shifted in time against the others' reconstruction "
+                 "(per-joint offsets removed); dot: the sub-frame estimate +- its standard error", fontsize="small")
+    fig.tight_layout()
+    return _png(fig)
+
+
 def ablation_plot(ablation: "Ablation") -> bytes:
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
@@ -112,7 +160,7 @@ def ablation_plot(ablation: "Ablation") -> bytes:
 def write_files(check: "CameraCheck", ablation: "Ablation | None", out_dir: StrPath) -> dict[str, Path]:
     """camera_check.csv, camera_check_joints.csv, camera_ablation.csv and camera_ablation.png in ``out_dir``."""
     out_dir = Path(out_dir)
-    files = {"camera_check": write_csv(check.cameras, out_dir / "camera_check.csv"),
+    files = {"camera_check": write_csv(check.cameras[list(CHECK_COLUMNS)], out_dir / "camera_check.csv"),
              "camera_check_joints": write_csv(check.joints, out_dir / "camera_check_joints.csv")}
     if ablation is not None:
         files["camera_ablation"] = write_csv(ablation.table, out_dir / "camera_ablation.csv")
@@ -128,25 +176,36 @@ def section_html(check: "CameraCheck | None", ablation: "Ablation | None", *, no
     if check is None:
         parts.append(f'<p class="note">Not run: {escape(not_run or "no trial with keypoints2d")}.</p>')
         return "\n".join(parts)
-    flagged = check.flagged
-    verdict = (f'<div class="verdict fail">flagged: {escape(", ".join(flagged))}</div>' if flagged
-               else '<div class="verdict pass">no camera flagged</div>')
-    parts.append(verdict)
+    parts.append(f'<div class="verdict {"pass" if check.passed else "fail"}">{escape(check.verdict)}</div>')
     parts.append(
         '<p class="note">Each camera held out in turn: every trial reconstructed from the other cameras '
         f"(the default method), projected into it and compared with its own detections of confidence &ge; "
         f"{check.min_confidence:g}. A camera is flagged when its systematic offset (the median residual "
         f"vector) is significant at {SIGNIFICANCE:g} (3.72 standard errors, from the spread of its per-joint "
-        f"offsets) and more than {OFFSET_RATIO:g} times the median offset of the other cameras; the others are "
-        "then checked again without the flagged camera.</p>")
+        f"offsets) and more than {NOISE_RATIO:g} times the trial's own detector noise (its robust sigma, px per "
+        f"axis; where none is measured, more than {OFFSET_RATIO:g} times the other cameras' median offset); the "
+        "others are then checked again without the flagged camera. With half the cameras or more flagged, the "
+        "calibration does not fit this footage. A camera is <em>out_of_sync</em> when its detections fit the "
+        "others best shifted in time by half a frame or more (significant at 0.001), beyond the offsets "
+        "session.toml or calibration.toml give (applied first); <em>frame offset</em> is its whole offset in "
+        "frames (its frame i + k shows the others' frame i), empty where the motion is too slow to tell.</p>")
     pooled = check.cameras[check.cameras["trial"] == ALL_TRIALS]
     parts.append(table(("camera", "points", "mean px", "median px", "p90 px", "offset px", "offset (u, v) px",
-                         "flag"),
-                        [(r.camera, r.points, number(r.mean_px), number(r.median_px), number(r.p90_px), number(r.offset_px),
-                          f"({number(r.offset_u_px)}, {number(r.offset_v_px)})", r.flag)
-                         for r in pooled.itertuples(index=False)],
-                        row_classes=["bad" if f == "outlier" else "" for f in pooled["flag"]]))
+                        "frame offset", "flag"),
+                       [(r.camera, r.points, number(r.mean_px), number(r.median_px), number(r.p90_px),
+                         number(r.offset_px), f"({number(r.offset_u_px)}, {number(r.offset_v_px)})", _frames(r),
+                         r.flag) for r in pooled.itertuples(index=False)],
+                       row_classes=["" if f == "ok" else "bad" for f in pooled["flag"]]))
+    per_trial = check.cameras[check.cameras["trial"] != ALL_TRIALS]
+    parts.append("<h3>Per trial</h3>")
+    parts.append(table(("trial", "camera", "points", "median px", "offset px", "detector noise px", "frame offset",
+                        "flag"),
+                       [(r.trial, r.camera, r.points, number(r.median_px), number(r.offset_px), number(r.noise_px),
+                         _frames(r), r.flag) for r in per_trial.itertuples(index=False)],
+                       row_classes=["" if f == "ok" else "bad" for f in per_trial["flag"]]))
     parts.append(img(camera_bars(check), "held-out error per camera"))
+    parts.append("<h3>Time offsets</h3>")
+    parts.append(img(time_offset_plot(check), "held-out error against a time offset, per camera"))
     parts.append(img(camera_joint_bars(check), "held-out error per joint, one chart per camera"))
     if check.notes:
         parts.append(items(check.notes))
@@ -164,6 +223,13 @@ def section_html(check: "CameraCheck | None", ablation: "Ablation | None", *, no
     return "\n".join(parts)
 
 
+def _frames(row: Any) -> str:
+    """A row's frame offset with its standard error, or empty."""
+    if not np.isfinite(row.frame_offset):
+        return ""
+    return f"{row.frame_offset:+.2f} \u00b1 {row.frame_offset_se:.2f}"
+
+
 def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPath, *, title: str, intro: str = "",
                  extra: str = "") -> Path:
     """A report.html of the camera section alone (``sportspose check-cameras``), ``intro`` HTML above it and
@@ -172,10 +238,23 @@ def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPat
     return Path(path)
 
 
-def session_trials(session: "Session", *, trials: Sequence[str] | None = None) -> "list[CheckedTrial]":
-    """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), and the fps."""
+def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
+                   applied: dict[str, NDArray[np.float64]] | None = None,
+                   log: Callable[[str], object] | None = None) -> "list[CheckedTrial]":
+    """(name, keypoints, cameras) of a session's trials with keypoints2d (``trials``: only those), on the common clock.
+
+    Each trial's keypoints have the camera time offsets of session.toml (else
+    calibration.toml) applied (:func:`~sportspose.pipeline.reconstruction.time_offsets.session_offsets`);
+    ``applied``, a dict, receives them per trial (ndarray (n_cams,)), and
+    ``log`` is called with the line saying what was shifted, and with a line
+    per video (where the trial has ``videos``) padded against the calibration's
+    image size; a video of any other size is refused (InputError, both sizes).
+    """
     from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.pipeline.detection.video import find_camera_videos
+    from sportspose.pipeline.detection.video_size import check_video_sizes
     from sportspose.pipeline.io.arrays import load_keypoints2d
+    from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
     from sportspose.protocols.errors import InputError
 
     chosen = [session.trial(t) for t in trials] if trials else [t for t in session.trials if t.keypoints2d]
@@ -189,7 +268,25 @@ def session_trials(session: "Session", *, trials: Sequence[str] | None = None) -
     for t in chosen:
         assert t.keypoints2d is not None                    # lacking ones refused above
         kp = load_keypoints2d(t.keypoints2d)
-        out.append((t.name, kp.keypoints, calibration.subset(kp.cameras, source=t.keypoints2d)))
+        cams = calibration.subset(kp.cameras, source=t.keypoints2d)
+        if t.videos is not None and Path(t.videos).is_dir():
+            # The footage the keypoints came from, where the session has it: at the calibrated size?
+            videos: dict[str, Path] = {}
+            for name in cams.names:
+                try:
+                    videos.update(find_camera_videos(t.videos, [name]))
+                except InputError:
+                    pass                                  # videos are optional here; detect names the missing
+            for line in check_video_sizes(videos, {c.name: c.size for c in cams}):
+                if log is not None:
+                    log(f"{t.name}: {line}")
+        offsets, origin = session_offsets(t, calibration, cams.names)
+        keypoints, record = apply_offsets(kp.keypoints, cams.names, offsets, origin, source=f"trial {t.name}")
+        if applied is not None:
+            applied[t.name] = record.offsets
+        if log is not None and record.describe():
+            log(f"{t.name}: {record.describe()}")
+        out.append((t.name, keypoints, cams))
     return out
 
 
@@ -225,8 +322,13 @@ def camera_scores(session: "Session", *, trials: Sequence[str] | None = None,
     from sportspose.qa.validation.camera_check import MIN_CONFIDENCE, check_trials
 
     min_confidence = MIN_CONFIDENCE if min_confidence is None else min_confidence
-    data = session_trials(session, trials=trials)
-    check = check_trials(data, fps=session.fps, params=params, min_confidence=min_confidence, progress=progress)
+    applied: dict[str, NDArray[np.float64]] = {}
+    shifted: list[str] = []
+    data = session_trials(session, trials=trials, applied=applied, log=shifted.append)
+    check = check_trials(data, fps=session.fps, params=params, min_confidence=min_confidence, progress=progress,
+                         applied=applied)
+    if shifted:
+        check = replace(check, notes=tuple(shifted) + check.notes)
     result = None
     if ablation:
         judged = data if references is None else [d for d in data if d[0] in references]

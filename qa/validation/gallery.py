@@ -173,6 +173,7 @@ def heldout_gallery(session: Any, check: Any, *, report_dir: Path | None = None,
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.io.arrays import load_keypoints2d
     from sportspose.pipeline.overlay.draw import Tracks
+    from sportspose.pipeline.reconstruction.time_offsets import apply_offsets, session_offsets
 
     picks = worst_heldout(check.heldout, n)
     if not picks:
@@ -183,14 +184,19 @@ def heldout_gallery(session: Any, check: Any, *, report_dir: Path | None = None,
     out = []
     for p in picks:
         trial = session.trial(p.trial)
-        if p.trial not in keypoints:
-            keypoints[p.trial] = load_keypoints2d(trial.keypoints2d)
-        kp = keypoints[p.trial]
+        if p.trial not in keypoints:       # on the common clock, as the check scored them
+            kp = load_keypoints2d(trial.keypoints2d)
+            offsets, origin = session_offsets(trial, group, kp.cameras)
+            shifted, _ = apply_offsets(kp.keypoints, kp.cameras, offsets, origin, source=f"trial {trial.name}")
+            keypoints[p.trial] = (kp.cameras, shifted, dict(zip(kp.cameras, (float(k) for k in offsets))))
+        names, shifted, offs = keypoints[p.trial]
         h = by_trial[p.trial]
         c = h.cameras.index(p.camera)
-        det = kp.keypoints[p.frame, kp.cameras.index(p.camera)]
+        det = shifted[p.frame, names.index(p.camera)]
         rep = det[:, :2] + h.residuals[c, p.frame]            # the others' reconstruction, projected
-        image, video = _source_frame(trial, group[p.camera], p.frame)
+        shown = p.frame + int(round(offs[p.camera]))          # the camera's own frame of that instant
+        shown = shown if 0 <= shown < shifted.shape[0] else p.frame
+        image, video = _source_frame(trial, group[p.camera], shown)
         tracks = Tracks(rep[None], det[None], None)
         out.append(Thumb(p, thumbnail(image, tracks), video, _link(report_dir, p, session.fps)))
     return out
@@ -224,8 +230,7 @@ def marker_gallery(session: Any, evaluation: Any, *, report_dir: Path | None = N
         cam = group[c]
         trial = session.trial(name)
         # the camera's own frame of that instant (its frame offset, where known, to the nearest frame)
-        shown = frame + int(round(camera_frame_offsets(trial, group.metadata, source=session.calibration)
-                                  .get(cam.name, 0.0)))
+        shown = frame + int(round(camera_frame_offsets(trial, group).get(cam.name, 0.0)))
         shown = shown if 0 <= shown < len(t.prediction) else frame
         det = None
         if trial.keypoints2d is not None:

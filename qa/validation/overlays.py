@@ -17,19 +17,20 @@ still written.
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sportspose.pipeline.io.arrays import load_keypoints2d, load_poses3d
-from sportspose.protocols.errors import InputError, check_number
+from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import output_path
 from sportspose.protocols.session import Session, Trial
 
+if TYPE_CHECKING:
+    from sportspose.pipeline.camera.group import CameraGroup
+
 _F = NDArray[np.float64]
-# A camera more than this many frames off is not a timing error but a different recording.
-MAX_CAMERA_OFFSET = 10_000.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,21 +95,14 @@ def frame_range(frames: tuple[int | None, int | None], n_frames: int, *, what: s
     return range(start, stop)
 
 
-def camera_frame_offsets(trial: Trial, metadata: Mapping[str, Any], *, source: Path | None = None) -> dict[str, float]:
-    """Frame offset per camera: the trial's ``camera_frame_offsets``, else the calibration's ``frame_offsets``.
+def camera_frame_offsets(trial: Trial, calibration: "CameraGroup") -> dict[str, float]:
+    """Frame offset per camera of the calibration: the trial's ``camera_frame_offsets``, else the calibration's
+    ``[metadata] frame_offsets`` (as every reader of 2D applies them,
+    :func:`~sportspose.pipeline.reconstruction.time_offsets.session_offsets`); 0 for cameras not listed."""
+    from sportspose.pipeline.reconstruction.time_offsets import session_offsets
 
-    Cameras not listed are 0. The trial's field is read where this version of
-    the session loader gives it (FORMATS.md; added beside this module).
-    """
-    table = getattr(trial, "camera_frame_offsets", None)
-    where = f"trial {trial.name}: camera_frame_offsets"
-    if not table:
-        table = metadata.get("frame_offsets") or {}
-        where = "[metadata] frame_offsets"
-    if not isinstance(table, Mapping):
-        raise InputError(f"{source}: {where} is {table!r} but expected a table of camera = frames")
-    return {str(cam): check_number(f"{where}.{cam}", value, lo=-MAX_CAMERA_OFFSET, hi=MAX_CAMERA_OFFSET,
-                                   source=source) for cam, value in table.items()}
+    offsets, _ = session_offsets(trial, calibration, calibration.names)
+    return dict(zip(calibration.names, (float(k) for k in offsets)))
 
 
 def find_video(folder: Path, camera: str) -> Path | None:
@@ -211,6 +205,7 @@ def plan_overlays(session: Session, poses_dir: Path, out_dir: Path, *, trials: S
     """Every camera of every trial to draw, checked before anything is written."""
     from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.detection.video import video_info
+    from sportspose.pipeline.detection.video_size import padding_only
     from sportspose.pipeline.overlay.draw import camera_tracks
 
     run = OverlayRun()
@@ -231,7 +226,7 @@ def plan_overlays(session: Session, poses_dir: Path, out_dir: Path, *, trials: S
     jobs = []
     for name, joints in poses.items():
         trial = session.trial(name)
-        offsets = camera_frame_offsets(trial, group.metadata, source=session.calibration)
+        offsets = camera_frame_offsets(trial, group)
         det: dict[str, _F] = {}
         if trial.keypoints2d is not None:
             kp = load_keypoints2d(trial.keypoints2d)
@@ -264,8 +259,13 @@ def plan_overlays(session: Session, poses_dir: Path, out_dir: Path, *, trials: S
                     run.errors.append(f"{what}: {source} has {n} frames but the poses3d has {joints.shape[0]}")
                     continue
                 if size != (int(round(cam.size[0])), int(round(cam.size[1]))):
-                    run.notes.append(f"{what}: {source.name} is {size[0]} x {size[1]} px but the calibration "
-                                     f"gives {cam.size[0]:g} x {cam.size[1]:g} px")
+                    said = (f"{source.name} is {size[0]} x {size[1]} px but the calibration gives "
+                            f"{cam.size[0]:g} x {cam.size[1]:g} px")
+                    if not padding_only(size, cam.size):      # pixels of another size mean nothing here
+                        run.errors.append(f"{what}: {said}: the video is not the calibrated camera's picture "
+                                          "(rescaled, cropped or turned)")
+                        continue
+                    run.notes.append(f"{what}: {said} (an encoder's padding to a multiple of 16 px: drawn as it is)")
             rng = frame_range(frames, n, what=what)
             sub = cam_name if fmt == "png" else f"{cam_name}.mp4"
             tracks = camera_tracks(cam, joints, detections=det.get(cam_name), marker_joints=markers.get(name),
