@@ -260,6 +260,17 @@ def test_bad_input_is_named(real_session, tmp_path, capsys):
     assert "camera cam_02" in captured.err and "cam_02.mp4" in captured.err
     assert "3 overlays written" in captured.out
     assert sorted(p.name for p in (out / "static").iterdir()) == ["cam_01.mp4", "cam_03.mp4", "cam_04.mp4"]
+    # a video of another size than the calibration's (rescaled): the camera named and skipped
+    halved = tmp_path / "halved"
+    shutil.copytree(root, halved)
+    small = np.array([cv2.resize(f, (544, 960)) for f in read_all(root / "videos" / "cam_02.mp4")[0]])
+    from sportspose.pipeline.detection.video import write_video
+    write_video(halved / "videos" / "cam_02.mp4", small[..., ::-1], fps=60.0)
+    assert main(["overlay", str(halved), "--poses", str(halved / "poses"), "--out", str(tmp_path / "out_half"),
+                 "--no-progress"]) == 2
+    captured = capsys.readouterr()
+    assert "camera cam_02: cam_02.mp4 is 544 x 960 px but the calibration gives 1088 x 1920 px" in captured.err
+    assert "3 overlays written" in captured.out
     # a videos folder that is not there: the trial named, nothing drawn on a canvas in its place
     gone = tmp_path / "gone"
     shutil.copytree(root, gone)
