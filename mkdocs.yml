@@ -28,6 +28,7 @@ nav:
   - Overlays and galleries: overlay.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
+  - Shared steps: shared-steps.md
   - API reference:
       - api/index.md
       - Protocols: api/protocols.md

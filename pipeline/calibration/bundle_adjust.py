@@ -22,14 +22,28 @@ _CAM_PARAMS = ("rx", "ry", "rz", "tx", "ty", "tz", "fx", "fy", "cx", "cy",
                "d0", "d1", "d2", "d3", "d4", "d5", "d6", "d7")
 
 
-_N_CAM = len(_CAM_PARAMS)
-_N_DIST = _N_CAM - 10
+N_CAM_PARAMS = len(_CAM_PARAMS)         # parameters per camera, the columns of ``cam_params``
+N_DIST_PARAMS = N_CAM_PARAMS - 10       # distortion coefficients a camera may have
 
 _F = NDArray[np.float64]
 _I = NDArray[np.intp]
 # The observations as the solvers pass them on: board_points, obs_cam, obs_view, obs_point, observed,
 # and the per-camera fisheye flags.
 _Observations = tuple[_F, _I, _I, _I, _F, NDArray[np.bool_]]
+
+
+def _fit_residuals(cams: _F, boards: _F, args: _Observations, scale: _F | None) -> _F:
+    """The residuals the solvers fit (n_obs, 2): px, times sqrt(weight) per observation where weighted."""
+    res = reprojection_residuals(cams, boards, *args)
+    return res if scale is None else res * scale[:, None]
+
+
+def _fit_residuals_and_jacobian(cams: _F, boards: _F, args: _Observations, scale: _F | None) -> tuple[_F, _F]:
+    """:func:`_residuals_and_jacobian`, rows times sqrt(weight) where weighted."""
+    res, J = _residuals_and_jacobian(cams, boards, *args)
+    if scale is None:
+        return res, J
+    return res * scale[:, None], J * scale[:, None, None]
 
 
 # ---------------------------------------------------------------------------
@@ -61,9 +75,9 @@ def _project_rows(Xc: _F, intr: _F, fisheye: NDArray[np.bool_], *,
     """
     n = Xc.shape[0]
     pixels = np.empty((n, 2))
-    d_points, d_focal, d_dist = (np.empty((n, 2, 3)), np.empty((n, 2)), np.zeros((n, 2, _N_DIST))) if jacobian \
+    d_points, d_focal, d_dist = (np.empty((n, 2, 3)), np.empty((n, 2)), np.zeros((n, 2, N_DIST_PARAMS))) if jacobian \
         else (None, None, None)
-    for fish, width in ((False, _N_DIST), (True, 4)):
+    for fish, width in ((False, N_DIST_PARAMS), (True, 4)):
         rows = np.flatnonzero(fisheye == fish)
         if rows.size == 0:
             continue
@@ -90,15 +104,15 @@ def _residuals_and_jacobian(cam_params: _F, board_params: _F, board_points: _F, 
     Rco = Rc[obs_cam]
     Xc = np.einsum("nij,nj->ni", Rco, W) + cam_params[obs_cam, 3:6]
     pixels, A, d_focal, d_dist = _project_rows(Xc, cam_params[obs_cam, 6:], fish, jacobian=True)
-    J = np.zeros((obs_cam.size, 2, _N_CAM + 6))                              # A: (n, 2, 3) d(u,v)/dXc
+    J = np.zeros((obs_cam.size, 2, N_CAM_PARAMS + 6))                              # A: (n, 2, 3) d(u,v)/dXc
     J[:, :, 0:3] = np.einsum("nab,nkbc,nc->nak", A, dRc[obs_cam], W)
     J[:, :, 3:6] = A
     J[:, 0, 6], J[:, 1, 7] = d_focal[:, 0], d_focal[:, 1]
     J[:, 0, 8] = J[:, 1, 9] = 1.0
-    J[:, :, 10:_N_CAM] = d_dist
+    J[:, :, 10:N_CAM_PARAMS] = d_dist
     AR = A @ Rco                                                            # d(u,v)/dW
-    J[:, :, _N_CAM:_N_CAM + 3] = np.einsum("nab,nkbc,nc->nak", AR, dRb[obs_view], P)
-    J[:, :, _N_CAM + 3:] = AR
+    J[:, :, N_CAM_PARAMS:N_CAM_PARAMS + 3] = np.einsum("nab,nkbc,nc->nak", AR, dRb[obs_view], P)
+    J[:, :, N_CAM_PARAMS + 3:] = AR
     return pixels - observed, J
 
 
@@ -163,7 +177,7 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
                   fixed_camera: int = 0, intrinsics: IntrinsicsMode = "refine", n_dist: ArrayLike = 5,
                   fisheye: ArrayLike | None = None, fixed_intrinsics: ArrayLike | None = None,
                   loss: Loss = "huber", f_scale_px: float = 1.0, solver: Solver = "schur",
-                  max_iterations: int = 100, ftol: float = 1e-9,
+                  max_iterations: int = 100, ftol: float = 1e-9, weights: ArrayLike | None = None,
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], "AdjustmentInfo"]:
     """Refine all cameras and board poses together (robust least squares on reprojection).
 
@@ -202,6 +216,10 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
     ftol : float
         Stop when the robust cost falls by less than this fraction in one
         iteration ("schur" also stops when it falls by less than 1e-6 over ten).
+    weights : ndarray, shape (n_obs,), optional
+        Relative weight of each observation (an inverse variance, >= 0): its
+        residual is multiplied by sqrt(weight) before the loss (so
+        ``f_scale_px`` applies to the weighted residual). Default: all alike.
 
     Returns
     -------
@@ -213,24 +231,30 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
     check_choice("loss", loss, LOSSES)
     check_choice("solver", solver, ("schur", "scipy"))
     n_cams = cam_params.shape[0]
-    if cam_params.shape != (n_cams, _N_CAM):
-        raise ValueError(f"cam_params has shape {cam_params.shape} but expected (n_cams, {_N_CAM})")
+    if cam_params.shape != (n_cams, N_CAM_PARAMS):
+        raise ValueError(f"cam_params has shape {cam_params.shape} but expected (n_cams, {N_CAM_PARAMS})")
     n_dist = np.broadcast_to(np.asarray(n_dist, int), (n_cams,))
     if not np.isin(n_dist, (4, 5, 8)).all():
         raise ValueError(f"n_dist is {n_dist.tolist()} but each camera refines 4, 5 or 8 coefficients")
     keep = np.zeros(n_cams, bool) if fixed_intrinsics is None else np.asarray(fixed_intrinsics, bool)
-    free = np.zeros((n_cams, _N_CAM), bool)
+    free = np.zeros((n_cams, N_CAM_PARAMS), bool)
     free[:, :6] = True
     if intrinsics == "refine":
         free[:, 6:10] = ~keep[:, None]
-        free[:, 10:] = (np.arange(_N_DIST) < n_dist[:, None]) & ~keep[:, None]
+        free[:, 10:] = (np.arange(N_DIST_PARAMS) < n_dist[:, None]) & ~keep[:, None]
     free[fixed_camera, :6] = False
     args = (board_points, obs_cam, obs_view, obs_point, observed, _fisheye_rows(fisheye, n_cams))
+    scale = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (obs_cam.size,) or not (np.isfinite(w).all() and (w >= 0).all()):
+            raise ValueError(f"weights has shape {w.shape} but expected ({obs_cam.size},) finite values >= 0")
+        scale = np.sqrt(w)
     if solver == "scipy":
         return _adjust_scipy(cam_params, board_params, free, args, loss=loss, f_scale=f_scale_px,
-                             max_nfev=2 * max_iterations, ftol=ftol)
+                             max_nfev=2 * max_iterations, ftol=ftol, scale=scale)
     return _adjust_schur(cam_params, board_params, free, args, loss=loss, f_scale=f_scale_px,
-                         max_iterations=max_iterations, ftol=ftol)
+                         max_iterations=max_iterations, ftol=ftol, scale=scale)
 
 
 def _rho(s: _F, loss: Loss) -> tuple[_F, _F]:
@@ -250,7 +274,8 @@ def _rho(s: _F, loss: Loss) -> tuple[_F, _F]:
 
 
 def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observations, *, loss: Loss,
-                  f_scale: float, max_iterations: int, ftol: float) -> tuple[_F, _F, AdjustmentInfo]:
+                  f_scale: float, max_iterations: int, ftol: float, scale: _F | None = None,
+                  ) -> tuple[_F, _F, AdjustmentInfo]:
     obs_cam, obs_view = args[1], args[2]
     n_cams, n_views, n_obs = cams0.shape[0], boards0.shape[0], obs_cam.size
     # Camera columns up to the last one any camera frees (15 for the 5-coefficient model): the
@@ -269,14 +294,14 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
         return 0.5 * f_scale ** 2 * _rho(s, loss)[0].sum()
 
     cams, boards = cams0.copy(), boards0.copy()
-    res, J = _residuals_and_jacobian(cams, boards, *args)
+    res, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
     cost = cost_of(res)
     history = [cost]
     lam, message, success, it = 1e-3, "maximum number of iterations reached", False, 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
         w = _rho(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]
         Jc = np.where(fixed_obs[:, None, :], 0.0, J[:, :, :k]) * np.sqrt(w)[:, None, None]
-        Jv = J[:, :, _N_CAM:] * np.sqrt(w)[:, None, None]
+        Jv = J[:, :, N_CAM_PARAMS:] * np.sqrt(w)[:, None, None]
         rw = res * np.sqrt(w)[:, None]
         Hcc = np.zeros((n_cams, k, k))
         gc = np.zeros((n_cams, k))
@@ -307,7 +332,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
             dc[fixed_cols] = 0.0
             new_c, new_b = cams.copy(), boards + dv
             new_c[:, :k] += dc
-            new_res = reprojection_residuals(new_c, new_b, *args)
+            new_res = _fit_residuals(new_c, new_b, args, scale)
             new_cost = cost_of(new_res)
             if np.isfinite(new_cost) and new_cost <= cost:
                 break
@@ -330,7 +355,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
             stalled = (history[-11] - cost) / max(cost, 1e-300)
             message, success = f"relative cost reduction {stalled:.1e} over the last 10 iterations", True
             break
-        res, J = _residuals_and_jacobian(cams, boards, *args)
+        res, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
     return cams, boards, AdjustmentInfo(success=success, message=message, n_iterations=it, cost=float(cost))
 
 
@@ -348,7 +373,8 @@ def _block_diag(blocks: _F) -> _F:
 
 
 def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observations, *, loss: Loss,
-                  f_scale: float, max_nfev: int, ftol: float) -> tuple[_F, _F, AdjustmentInfo]:
+                  f_scale: float, max_nfev: int, ftol: float, scale: _F | None = None,
+                  ) -> tuple[_F, _F, AdjustmentInfo]:
     obs_cam, obs_view = args[1], args[2]
     n_views, n_obs = boards0.shape[0], obs_cam.size
     col = np.full(free.shape, -1)
@@ -356,7 +382,7 @@ def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
     n_cam_free = int(free.sum())
     # Jacobian layout: each residual pair depends on its camera's free parameters and its view's 6.
     cols = np.concatenate([col[obs_cam], n_cam_free + 6 * obs_view[:, None] + np.arange(6)], axis=1)
-    cols = np.broadcast_to(cols[:, None, :], (n_obs, 2, _N_CAM + 6))
+    cols = np.broadcast_to(cols[:, None, :], (n_obs, 2, N_CAM_PARAMS + 6))
     rows = np.broadcast_to(2 * np.arange(n_obs)[:, None, None] + np.arange(2)[None, :, None], cols.shape)
     keep = cols >= 0
     rows, cols = rows[keep], cols[keep]
@@ -369,11 +395,11 @@ def _adjust_scipy(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
 
     def fun(x: _F) -> _F:
         cams, boards = unpack(x)
-        return reprojection_residuals(cams, boards, *args).ravel()
+        return _fit_residuals(cams, boards, args, scale).ravel()
 
     def jac(x: _F) -> csr_matrix:
         cams, boards = unpack(x)
-        _, J = _residuals_and_jacobian(cams, boards, *args)
+        _, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
         return csr_matrix((J[keep], (rows, cols)), shape=shape)
 
     x0 = np.concatenate([cams0[free], boards0.ravel()])

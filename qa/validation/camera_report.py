@@ -34,7 +34,7 @@ _METRIC_LABEL = {HELDOUT: "held-out error (px)", "total_mean_error_mm": "Table-2
 
 
 def _png(fig: "Figure") -> bytes:
-    from sportspose.qa.validation.plots import _png as png   # matplotlib: imported when a figure is drawn
+    from sportspose.qa.validation.plots import png_bytes as png   # matplotlib: imported when a figure is drawn
     return png(fig)
 
 
