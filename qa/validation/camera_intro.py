@@ -38,7 +38,7 @@ def intro_html(session: "Session", check: "CameraCheck", cameras: "CameraGroup")
         "detection on the wrong limb, a swapped side, a timing offset or a bad "
         f"calibration (the median image diagonal here is {diag:.0f} px; the synthetic lab's detector, fitted to "
         "real OpenPose detections, gives a median of about 14 px on 1920 x 1200 images). A calibration fault shows "
-        "as a systematic offset: the same shift in every frame (the 'offset px' column; flagged when significant "
-        "and more than twice the other cameras'), a timing fault as an offset that follows the motion. The "
+        "as a systematic offset: the same shift in every frame (the 'offset px' column; the flag says which cameras "
+        "the check finds off, by the rule below), a timing fault as an offset that follows the motion. The "
         "overlay videos (sportspose overlay) use the same colours: residual lines green below "
         f"{lo:g} px, orange to {hi:g} px, red above.</p>")
