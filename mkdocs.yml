@@ -22,8 +22,12 @@ markdown_extensions:
 nav:
   - Home: index.md
   - Tutorial: tutorial.md
+  - Command-line options: options.md
   - File formats: formats.md
   - Datasets and clusters: batch.md
+  - Calibration boards: boards.md
+  - Comparing calibrations: calibration_compare.md
+  - Scene points: scene_points.md
   - QA results and reports: qa-results.md
   - Overlays and galleries: overlay.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
