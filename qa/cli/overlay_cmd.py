@@ -3,6 +3,8 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from sportspose.qa.cli.options import option
+
 if TYPE_CHECKING:
     from sportspose.qa.cli.options import Subparsers
 
@@ -23,22 +25,23 @@ def add_parser(subparsers: "Subparsers") -> None:
                     "cannot be drawn is named and the others are written (exit status 2). The session folder is "
                     "not modified.")
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
-    p.add_argument("--poses", required=True, metavar="DIR",
-                   help="reconstructions: DIR/<trial>/poses3d.npz (the output of 'sportspose reconstruct'); a "
-                        "trial without one there falls back to the session's poses3d")
+    option(p, "--poses", required=True, metavar="DIR", help="read DIR/<trial>/poses3d.npz (reconstruct's output)",
+           doc="the reconstructions to draw: DIR/<trial>/poses3d.npz, the output of 'sportspose reconstruct'; a "
+               "trial without one there falls back to the session's own poses3d")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--trial", action="append", metavar="NAME",
                    help="only this trial (repeatable; default: every trial with a reconstruction)")
     p.add_argument("--camera", action="append", metavar="NAME",
                    help="only this camera (repeatable; default: every camera of the calibration)")
-    p.add_argument("--frames", metavar="A:B",
-                   help="only video frames A to B-1 (either side may be left empty: 100: or :50); default all")
-    p.add_argument("--format", choices=("mp4", "png"), default="mp4",
-                   help="mp4: OUT/<trial>/<camera>.mp4 (default); png: OUT/<trial>/<camera>/frame_NNNNNN.png, "
-                        "lossless")
-    p.add_argument("--keypoints", metavar="DIR",
-                   help="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
-                        "session's keypoints2d")
+    option(p, "--frames", metavar="A:B", help="only video frames A to B-1 (100: and :50 too; default: all)",
+           doc="only video frames A to B-1 of each camera; either side may be left empty (100: from frame 100 "
+               "to the end, :50 the first 50). A range outside the recording is refused, naming its frame count")
+    option(p, "--format", choices=("mp4", "png"), default="mp4", help="mp4 video or lossless PNG frames (default mp4)",
+           doc="mp4: OUT/<trial>/<camera>.mp4, H.264 (avc1) where OpenCV's FFmpeg encodes it, else mp4v (named "
+               "on stdout); png: OUT/<trial>/<camera>/frame_NNNNNN.png, one lossless image per frame")
+    option(p, "--keypoints", metavar="DIR", help="read DIR/<trial>/keypoints2d.npz (detect's output) instead",
+           doc="read DIR/<trial>/keypoints2d.npz (the output of 'sportspose detect') in place of the "
+               "session's keypoints2d")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
