@@ -101,11 +101,15 @@ def test_our_trc_lands_near_pose2sims(tutorial):
 def test_rig_check_and_stats(tutorial):
     work, _ = tutorial
     check = (work / "check.txt").read_text()
-    assert "flagged: none" in check and "the calibration as a whole may not fit" in check
+    # the QTM calibration does not fit this footage: three cameras sit 24-33 px off against ~12 px of noise
+    assert "flagged: cam_01, cam_03, cam_04" in check and "verdict: FAIL" in check
+    assert "calibration refine" in check
     with open(work / "rig_check" / "camera_check.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert {r["camera"] for r in rows} == {"cam_01", "cam_02", "cam_03", "cam_04"}
     assert {r["trial"] for r in rows} >= {"static", "walk_p1", "walk_p2"}
+    flagged = {r["camera"] for r in rows if r["flag"] != "ok"}
+    assert flagged == {"cam_01", "cam_03", "cam_04"}                   # the rows agree with the console
     with open(work / "stats" / "kinematics.csv", newline="") as fh:
         kin = list(csv.DictReader(fh))
     assert {(r["dataset"], r["joint"]) for r in kin} == {(d, j) for d in ("P1", "P2") for j in ("wrist", "ankle", "hip")}
