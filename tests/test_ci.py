@@ -115,3 +115,23 @@ def test_the_constraints_file_pins_every_runtime_test_and_docs_dependency():
               for line in (root / "constraints.txt").read_text().splitlines() if "==" in line}
     names = {re.match(r"[A-Za-z0-9_.\-]+", spec)[0].lower().replace("_", "-") for spec in wanted}
     assert names - pinned == set()
+
+
+def test_the_pinned_versions_satisfy_pyprojects_ranges():
+    """A fresh install (constraints.txt) lies inside pyproject's ranges, and every range has a lower bound."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+    from packaging.version import Version
+    root = Path(__file__).resolve().parents[1]
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    pinned = {}
+    for line in (root / "constraints.txt").read_text().splitlines():
+        if "==" in line and not line.startswith("#"):
+            name, version = line.split("==")
+            pinned[name.lower().replace("_", "-")] = Version(version)
+    specs = project["dependencies"] + [s for extra in project["optional-dependencies"].values() for s in extra]
+    for spec in map(Requirement, specs):
+        tested = pinned[spec.name.lower().replace("_", "-")]
+        assert spec.specifier.contains(tested), (spec, tested)
+        assert any(s.operator == ">=" for s in spec.specifier), spec
