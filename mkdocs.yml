@@ -29,6 +29,7 @@ nav:
   - Comparing calibrations: calibration_compare.md
   - Scene points: scene_points.md
   - QA results and reports: qa-results.md
+  - Overlays and galleries: overlay.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
   - Hostile and broken input: hostile-input.md

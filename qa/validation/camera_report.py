@@ -141,7 +141,7 @@ def ablation_plot(ablation: "Ablation") -> bytes:
     """PNG: the error of every rig against its number of cameras, best and worst joined."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7, 3.6))
+    fig = Figure(figsize=(7, 3.6), layout="constrained")      # laid out when drawn: the x-label stays inside
     ax = fig.add_subplot()
     rigs = ablation.rigs
     ax.scatter(rigs["cameras"], rigs["value"], s=10, color="#999999", alpha=0.6, label="every rig")
@@ -230,9 +230,11 @@ def _frames(row: Any) -> str:
     return f"{row.frame_offset:+.2f} \u00b1 {row.frame_offset_se:.2f}"
 
 
-def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPath, *, title: str) -> Path:
-    """A report.html of the camera section alone (``sportspose check-cameras``)."""
-    write_text_atomic(path, page(title, f"<h1>{escape(title)}</h1>\n{section_html(check, ablation)}"))
+def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPath, *, title: str, intro: str = "",
+                 extra: str = "") -> Path:
+    """A report.html of the camera section alone (``sportspose check-cameras``), ``intro`` HTML above it and
+    ``extra`` HTML (the worst-frame gallery) below."""
+    write_text_atomic(path, page(title, f"<h1>{escape(title)}</h1>\n{intro}{section_html(check, ablation)}{extra}"))
     return Path(path)
 
 
@@ -365,6 +367,13 @@ def check_session_cameras(session: "Session", out_dir: StrPath, *, trials: Seque
     """
     check, result, files = run_camera_check(session, out_dir, trials=trials, min_confidence=min_confidence,
                                             ablation=ablation, progress=progress)
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.qa.validation.camera_intro import intro_html
+    from sportspose.qa.validation.gallery import heldout_section
+
+    cameras = CameraGroup.from_toml(session.require_calibration("the rig check")).subset(check.heldout[0].cameras)
     files["report"] = write_report(check, result, Path(out_dir) / "report.html",
-                                   title=f"Camera check: subject {session.subject}")
+                                   title=f"Camera check: subject {session.subject}",
+                                   intro=intro_html(session, check, cameras),
+                                   extra=heldout_section(session, check, report_dir=Path(out_dir)))
     return check, result, files
