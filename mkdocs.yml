@@ -30,8 +30,10 @@ nav:
   - Refining a calibration: calibration_refine.md
   - Scene points: scene_points.md
   - QA results and reports: qa-results.md
+  - Overlays and galleries: overlay.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
+  - Hostile and broken input: hostile-input.md
   - Shared steps: shared-steps.md
   - API reference:
       - api/index.md

@@ -9,10 +9,12 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import zipfile
 from pathlib import Path
@@ -148,16 +150,16 @@ def test_out_may_not_be_or_hold_an_input(session, command, where, capsys):
     assert tree_hashes(session) == before
 
 
-def test_out_inside_the_session_folder(session, capsys):
-    # detect never writes into the session folder; reconstruct may add a new folder there, beside the inputs
-    code, err = run_cli(["detect", session, "--out", session / "kp2d"], capsys)
-    assert code == 2 and "lies inside the input folder" in err[0]
+@pytest.mark.parametrize("command", ["detect", "reconstruct", "qa", "check-cameras", "stats"])
+@pytest.mark.parametrize("where", ["derived", "trials/new", "link/sub"])
+def test_out_inside_the_session_folder_is_refused_by_every_command(session, tmp_path, command, where, capsys):
+    # issue 26: no command writes into a session it reads, however the path gets there (a link to it included)
+    (tmp_path / "link").symlink_to(session, target_is_directory=True)
+    out = (tmp_path if where.startswith("link") else session) / where
     before = tree_hashes(session)
-    code, _ = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", session / "derived", "--no-progress"],
-                      capsys)
-    assert code == 0 and (session / "derived" / "jump_01" / "poses3d.npz").is_file()
-    after = tree_hashes(session)
-    assert {k: v for k, v in after.items() if k.parts[0] != "derived"} == before
+    code, err = run_cli([command, session, "--out", out], capsys)
+    assert code == 2 and len(err) == 1 and "lies inside the input folder" in err[0] and str(session) in err[0], err
+    assert tree_hashes(session) == before and not (session / "derived").exists()
 
 
 def test_decoder_log_level_is_set_for_the_command_only(monkeypatch, tmp_path):
@@ -362,7 +364,7 @@ def _kp_arrays():
     (lambda a: {**a, "fps": np.float64(np.inf)}, r"key 'fps' is inf but expected a finite number"),
     (lambda a: {**a, "fps": np.float64(-5)}, r"key 'fps' is -5 but expected > 0"),
     (lambda a: {**a, "cameras": np.arange(7)}, r"key 'cameras' has dtype int64 but expected string"),
-    (lambda a: {**a, "cameras": np.array(["cam_01"] * 7)}, r"camera names must be unique; cam_01"),
+    (lambda a: {**a, "cameras": np.array(["cam_01"] * 7)}, r"camera name .cam_01. appears more than once; camera names must be unique"),
     (lambda a: {**a, "cameras": np.array(["../up"] + [f"cam_0{i}" for i in range(2, 8)])},
      r"cameras entry|camera name '../up' starts with '.'"),
 ])
@@ -710,3 +712,780 @@ def test_image_decoder_chatter_is_silenced(tmp_path):
                           env={**os.environ, "SPORTSPOSE_VERBOSE": "1"})
     assert "libpng" in loud.stderr
     assert camera_frames                          # the module the child imports exists here too
+
+
+# -- never PASS on less than was asked (issue 26) -------------------------------------
+
+def _drop_markers_key(session_dir, trial):
+    _replace(session_dir / "session.toml", f'markers = "trials/{trial}/markers.c3d"\n', "")
+
+
+def _cut_c3d(path, keep):
+    from test_qa import write_c3d
+
+    from sportspose.qa.validation.c3d import Markers
+    m = Markers.from_c3d(path)
+    write_c3d(path, m.positions[:keep], m.labels)
+
+
+def test_an_activity_without_markers_is_a_row_that_says_so_and_incomplete(scene_copy, tmp_path, capsys):
+    import pandas as pd
+
+    _drop_markers_key(scene_copy, "tennis_01")
+    code, out, html = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0
+    assert (f"warning: not scored: evaluation trial tennis_01 (tennis): not scored at all, {scene_copy / 'session.toml'} "
+            "gives it no 'markers' (frames 0..159 have no reference)") in out
+    assert "Total averages 1 of 2 activities: tennis scored on no frame" in out
+    verdict = out.split("All errors in mm.")[1]
+    assert "PASS" not in verdict and "INCOMPLETE: every check within its threshold, but 2 finding(s)" in verdict
+    table = pd.read_csv(tmp_path / "out" / "per_activity.csv")
+    tennis = table[table["activity"] == "tennis"].iloc[0]
+    assert tennis["n_trials"] == 0 and tennis["n_frames"] == 0 and np.isnan(tennis["mean_error_mm"])
+    jump = table[table["activity"] == "jump"].iloc[0]
+    total = table[table["activity"] == "Total"].iloc[0]
+    assert total["mean_error_mm"] == pytest.approx(jump["mean_error_mm"])     # Total of the one scored row
+    # the Table-2 text and the report both carry the row and say it is not scored
+    assert re.search(r"Tennis\s+not scored\s+not scored\s+not scored", out)
+    assert re.search(r"<tr class=\"bad\"><td>Tennis</td><td>0</td><td>0</td><td>not scored</td>", html)
+    assert 'class="verdict incomplete"' in html
+
+
+def test_markers_that_end_early_are_partly_scored_and_incomplete(scene_copy, tmp_path, capsys):
+    # 160 markerless frames at marker_frame_offset 3 need marker frames 3..162; the C3D keeps 0..99
+    _cut_c3d(scene_copy / "trials" / "jump_01" / "markers.c3d", 100)
+    code, out, html = _qa(scene_copy, tmp_path / "out", capsys)
+    c3d = scene_copy / "trials" / "jump_01" / "markers.c3d"
+    line = (f"warning: partly scored: evaluation trial jump_01: {c3d} (100 frames, marker_frame_offset 3) covers 97 "
+            "of its 160 markerless frames; frames 97..159 (63: 63 beyond the C3D) have no markers and are not scored")
+    assert code == 0 and line in out.splitlines()
+    assert "INCOMPLETE: every check within its threshold, but 1 finding(s)" in out and "PASS" not in out
+    assert "warning: partly scored: evaluation trial jump_01" in html and 'class="verdict incomplete"' in html
+
+
+def test_markers_that_start_late_name_the_frames_before_them(scene_copy, tmp_path, capsys):
+    _replace(scene_copy / "session.toml", 'markers = "trials/rom_01/markers.c3d"\nmarker_frame_offset = 3',
+             'markers = "trials/rom_01/markers.c3d"\nmarker_frame_offset = -20')
+    code, out, _ = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0 and "PASS" not in out
+    assert ("warning: partly scored: calibration trial rom_01: " in out and
+            "covers 140 of its 160 markerless frames; frames 0..19 (20: 20 beyond the C3D) have no markers and are "
+            "not used by the "
+            "joint-protocol fit" in out)
+
+
+def test_coverage_ranges_are_exact():
+    from sportspose.qa.validation.coverage import _ranges, overlap_gaps
+
+    assert _ranges(np.array([0, 1, 2, 5, 7, 8])) == "0..2, 5, 7..8"
+    assert overlap_gaps("t", "evaluation", 10, n_marker_frames=10, offset=0, source="m.c3d") == []
+    assert overlap_gaps("t", "evaluation", 10, n_marker_frames=5, offset=20, source="m.c3d") == []   # no overlap
+    (msg,) = overlap_gaps("t", "evaluation", 10, n_marker_frames=6, offset=-2, source="m.c3d")
+    assert "covers 6 of its 10 markerless frames; frames 0..1, 8..9 (4: 4 beyond the C3D)" in msg
+    synced = np.ones((10, 3, 3))
+    synced[4:6] = np.nan                                    # every marker a gap in frames 4 and 5
+    (msg,) = overlap_gaps("t", "evaluation", 10, n_marker_frames=6, offset=-2, source="m.c3d", synced=synced)
+    assert "covers 4 of its 10 markerless frames; frames 0..1, 4..5, 8..9 (6: 4 beyond the C3D, 2 where every " \
+           "marker is a gap)" in msg
+
+
+def test_batch_says_incomplete_for_the_same_cases(scene, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    lab = tmp_path / "lab"
+    for name in ("S01", "S02"):
+        shutil.copytree(scene, lab / name)
+    _replace(lab / "S01" / "session.toml", 'subject = "T1"', 'subject = "S01"')
+    _replace(lab / "S02" / "session.toml", 'subject = "T1"', 'subject = "S02"')
+    _drop_markers_key(lab / "S01", "tennis_01")
+    _cut_c3d(lab / "S02" / "trials" / "jump_01" / "markers.c3d", 100)
+    out = tmp_path / "out"
+    code = main(["batch", str(lab), "--out", str(out), "--steps", "qa", "--workers", "1", "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 0 and "Traceback" not in captured.err
+    tasks = json.loads((out / "batch_manifest.json").read_text())["tasks"]
+    summaries = {r["summary"]["subject"]: r["summary"] for r in tasks.values() if r.get("summary", {}).get("verdict")}
+    assert {s: v["verdict"] for s, v in summaries.items()} == {"S01": "INCOMPLETE", "S02": "INCOMPLETE"}
+    assert any("evaluation trial tennis_01 (tennis): not scored at all" in w for w in summaries["S01"]["not_scored"])
+    assert any(w.startswith("partly scored: evaluation trial jump_01") and "frames 97..159 (63: " in w
+               for w in summaries["S02"]["not_scored"])
+    report = (out / "dataset_report.html").read_text(encoding="utf-8")
+    assert "partly scored: evaluation trial jump_01" in report and "tennis_01 (tennis): not scored at all" in report
+
+
+# -- bounded work for any file (issue 26) ---------------------------------------------
+
+_LAUNCH = textwrap.dedent("""
+    import resource, runpy, sys
+    memory, cpu, report = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu))
+    sys.argv = ["sportspose", *sys.argv[4:]]
+    try:
+        runpy.run_module("sportspose.qa", run_name="__main__")
+    finally:  # VmHWM is this process image's own peak RSS (wait4's ru_maxrss also counts the parent's, copied at fork)
+        with open("/proc/self/status") as status, open(report, "w") as out:
+            out.write(next(line.split()[1] for line in status if line.startswith("VmHWM:")))
+""")
+
+
+def bounded_run(argv, *, cwd, memory_mib=2048, cpu_s=60):
+    """(exit code, stderr, peak RSS MiB, CPU s) of the CLI in a child held by resource limits.
+
+    The child sets its own address-space and CPU limits before it imports
+    anything (a blow-up ends there instead of in the machine's memory) and
+    reports its peak RSS (VmHWM) as it exits; a child that never reports
+    counts as infinitely large. CPU time comes from wait4, not a wall clock:
+    the machine may be loaded.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "vmhwm"
+        proc = subprocess.Popen([sys.executable, "-c", _LAUNCH, str(memory_mib * 2**20), str(cpu_s), str(report),
+                                 *map(str, argv)], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
+        err = proc.stderr.read().decode()
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        rss_mib = int(report.read_text()) / 1024 if report.is_file() else float("inf")
+    return proc.returncode, err, rss_mib, usage.ru_utime + usage.ru_stime
+
+
+def _pkl_shared_nest(levels=60):
+    import pickle
+    x = [1.0]
+    for _ in range(levels):
+        x = [x, x]                     # one list referenced twice per level: 2^60 elements to walk
+    return pickle.dumps({"cam_01": {"f": x, "c": [960.0, 600.0], "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 3.0]}},
+                        protocol=4)
+
+
+def _pkl_huge_memo():
+    import pickle
+    # EMPTY_LIST, LONG_BINPUT 2^32 - 2 (CPython's unpickler grows its memo to that many slots), STOP
+    return pickle.PROTO + b"\x04" + pickle.EMPTY_LIST + pickle.LONG_BINPUT + struct_le(2**32 - 2) + pickle.STOP
+
+
+def struct_le(n):
+    import struct
+    return struct.pack("<I", n)
+
+
+def _pkl_deep(levels=400):
+    import pickle
+    return pickle.PROTO + b"\x02" + pickle.EMPTY_LIST * levels + pickle.APPEND * (levels - 1) + pickle.STOP
+
+
+_YAML_HEAD = "%YAML:1.0\n---\n"
+BOMBS = {
+    "calib_shared.pkl": (_pkl_shared_nest, r"shared references expand it to more than [\d,]+ elements"),
+    "calib_memo.pkl": (_pkl_huge_memo, r"memo index 4,294,967,294 beyond the \d+ opcodes read"),
+    "calib_deep.pkl": (_pkl_deep, r"containers nest 33 deep"),
+    "rows.yml": (lambda: (_YAML_HEAD + "camera_matrix: !!opencv-matrix\n   rows: 1000000000\n   cols: 1000\n"
+                          "   dt: d\n   data: [ 1., 0., 0. ]\nimage_width: 10\nimage_height: 10\n").encode(),
+                 r"line 4: matrix rows is '1000000000' but expected an integer from 1 to 10000"),
+    "product.yml": (lambda: (_YAML_HEAD + "K: !!opencv-matrix\n   rows: 10000\n   cols: 10000\n   dt: d\n"
+                             "   data: [ 1. ]\n").encode(), r"a matrix claims 10000 rows x 10000 cols"),
+    "sizes.yml": (lambda: (_YAML_HEAD + "K: !!opencv-nd-matrix\n   sizes: [ 5000, 5000, 5000 ]\n   dt: d\n"
+                           "   data: [ 1. ]\n").encode(), r"matrix sizes claim 125,000,000,000 elements"),
+    "channels.yml": (lambda: (_YAML_HEAD + "K: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: \"100000000d\"\n"
+                              "   data: [ 1. ]\n").encode(), r"dt '100000000d' claims 100000000 channels"),
+    "rows.xml": (lambda: ('<?xml version="1.0"?>\n<opencv_storage>\n<K type_id="opencv-matrix"><rows>3</rows>'
+                          "<cols>999999999</cols><dt>d</dt><data>1.</data></K>\n</opencv_storage>\n").encode(),
+                 r"matrix cols is '999999999' but expected an integer from 1 to 10000"),
+    "deep.yml": (lambda: (_YAML_HEAD + "K: " + "[" * 400 + "]" * 400 + "\n").encode(), r"nested 17 deep on line 3"),
+    "deep.xml": (lambda: ('<?xml version="1.0"?>\n<opencv_storage>' + "<a>" * 100 + "</a>" * 100
+                          + "</opencv_storage>\n").encode(), r"nested 17 deep on line 2"),
+    "garbage.yml": (lambda: bytes(range(256)) * 3, r"byte 0x80 at offset 128 is not UTF-8 text"),
+    "nul.yml": (lambda: (_YAML_HEAD + "K: [1, 2]\x00\x01\n").encode(), r"control byte 0x00 on line 3"),
+    "laughs.qca.txt": (lambda: ('<?xml version="1.0"?>\n<!DOCTYPE c [<!ENTITY a "aaaaaaaaaa">'
+                                + "".join(f'<!ENTITY {chr(98 + i)} "{("&" + chr(97 + i) + ";") * 10}">'
+                                          for i in range(9))
+                                + ']>\n<calibration><cameras><camera serial="&j;"/></cameras></calibration>\n'
+                                ).encode(), r"holds a <!DOCTYPE> or <!ENTITY> declaration"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BOMBS))
+def test_a_tiny_calibration_file_that_claims_gigabytes_is_refused_in_bounded_memory(tmp_path, name):
+    make, message = BOMBS[name]
+    data = make()
+    assert len(data) < 1024
+    (tmp_path / name).write_bytes(data)
+    code, err, rss_mib, cpu_s = bounded_run(["calibration", "convert", name, "out.toml"], cwd=tmp_path)
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err[-2000:]
+    assert name in lines[0] and re.search(message, lines[0]), lines[0]
+    assert rss_mib < 500 and cpu_s < 5, (rss_mib, cpu_s)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
+def test_the_pickle_bounds_keep_an_ordinary_calibration(tmp_path):
+    import pickle
+
+    from sportspose.pipeline.camera.importers import from_calib_pkl
+    from sportspose.pipeline.camera.pickle_guard import check_pickle
+
+    shared = np.arange(3.0)
+    cams = {f"cam_{i}": {"f": np.array([1000.0, 1000.0]), "c": np.array([960.0, 600.0]), "k": np.zeros(8),
+                         "R": np.eye(3), "T": shared, "size": [1920, 1200]} for i in range(7)}
+    for protocol in range(0, pickle.HIGHEST_PROTOCOL + 1):
+        data = pickle.dumps(cams, protocol=protocol)
+        check_pickle(data, "x.pkl")                     # the same array under 7 cameras is a bounded share
+        (tmp_path / "c.pkl").write_bytes(data)
+        group = from_calib_pkl(tmp_path / "c.pkl")
+        assert [c.name for c in group] == list(cams)
+    with pytest.raises(InputError, match=r"x.pkl: refused before unpickling: a container holds itself"):
+        loop = []
+        loop.append(loop)
+        check_pickle(pickle.dumps(loop), "x.pkl")
+    with pytest.raises(InputError, match=r"shared references expand"):
+        check_pickle(pickle.dumps([[shared] * 1000] * 1000, protocol=4), "x.pkl", max_elements=100_000)
+
+
+def test_fifo_and_device_inputs_say_what_they_are(tmp_path, capsys):
+    os.mkfifo(tmp_path / "calib.pkl")
+    code, err = run_cli(["calibration", "convert", tmp_path / "calib.pkl", tmp_path / "c.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: calibration file {tmp_path / 'calib.pkl'} is a FIFO "
+                                 "(named pipe), not a regular file"]
+    code, err = run_cli(["calibration", "convert", "/dev/zero", tmp_path / "c.toml", "--from", "yaml"], capsys)
+    assert code == 2 and "calibration file /dev/zero is a device, not a regular file" in err[0]
+    (tmp_path / "s").mkdir()
+    os.mkfifo(tmp_path / "s" / "session.toml")
+    code, err = run_cli(["reconstruct", tmp_path / "s", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "is a FIFO (named pipe), not a regular file" in err[0]
+
+
+# -- writes only inside --out (issue 26) ------------------------------------------------
+
+def _link_cases(session, tmp_path):
+    """(argv, the link inside --out that the command would write through) for every command."""
+    res = tmp_path / "res.json"
+    res.write_text(json.dumps([{"image_id": i, "keypoints": [10.0, 20.0, 0.9] * 17, "score": 1.0} for i in range(4)]))
+    out = tmp_path / "out"
+    from sportspose.pipeline.io.arrays import save_poses3d
+    poses3d = tmp_path / "walk.npz"
+    t = np.linspace(0, 2, 180)[:, None, None]
+    save_poses3d(poses3d, np.random.default_rng(0).normal(0, 50, (1, 17, 3)) + 1000 * np.sin(t) + [0, 0, 1000],
+                 fps=90.0)
+    return {
+        "reconstruct": (["reconstruct", session, "--trial", "jump_01", "--out", out, "--no-progress"], out / "jump_01"),
+        "qa": (["qa", session, "--out", out, "--no-camera-check"], out / "poses3d"),
+        "stats": (["stats", poses3d, "--out", out], out / "kinematics.csv"),
+        "board": (["board", "--out", out / "b.png", "--dpi", "20"], out / "b.png"),
+        "calibration": (["calibration", "convert", session / "calibration.toml", out / "c.toml"], out / "c.toml"),
+        "keypoints": (["keypoints", "import", "--from", "coco", f"cam_01={res}", "--out", out / "k.npz"],
+                      out / "k.npz"),
+        "batch": (["batch", tmp_path / "lab", "--out", out, "--steps", "reconstruct", "--workers", "1",
+                   "--no-progress"], out / "sessions"),
+        "check-cameras": (["check-cameras", session, "--trial", "jump_01", "--no-ablation", "--out", out,
+                           "--no-progress"], out / "camera_check.csv"),
+    }
+
+
+@pytest.mark.parametrize("command", ["reconstruct", "qa", "stats", "board", "calibration", "keypoints", "batch",
+                                     "check-cameras"])
+def test_no_command_writes_through_a_link_that_leaves_out(session, tmp_path, command, capsys):
+    if command == "batch":
+        pytest.importorskip("distributed")
+        (tmp_path / "lab").mkdir()
+        (tmp_path / "lab" / "S01").symlink_to(session, target_is_directory=True)
+    argv, link = _link_cases(session, tmp_path)[command]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    link.parent.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(elsewhere / link.name if link.suffix else elsewhere, target_is_directory=not link.suffix)
+    before = tree_hashes(session)
+    code, err = run_cli(argv, capsys)
+    assert code == 2 and len(err) == 1, err
+    assert "outside the output folder" in err[0] or "is a symbolic link" in err[0], err[0]
+    assert list(elsewhere.iterdir()) == [] and tree_hashes(session) == before
+
+
+def test_the_output_roots_guard_every_atomic_write(tmp_path):
+    from sportspose.protocols.files import output_roots
+
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    elsewhere.mkdir()
+    (out / "sub").symlink_to(elsewhere, target_is_directory=True)
+    with output_roots(out):
+        write_text_atomic(out / "a" / "b.txt", "ok")                  # a new folder inside is fine
+        for target in (out / "sub" / "x.txt", out / "sub" / "deeper" / "x.txt", tmp_path / "x.txt"):
+            with pytest.raises(InputError, match=r"outside the output folder .*refusing to write there"):
+                write_text_atomic(target, "no")
+        with output_roots(elsewhere):                                 # a nested root (demo's temporary session)
+            write_text_atomic(out / "sub" / "x.txt", "yes")
+    assert (out / "a" / "b.txt").read_text() == "ok" and (elsewhere / "x.txt").read_text() == "yes"
+    assert not (elsewhere / "deeper").exists() and not (tmp_path / "x.txt").exists()
+    write_text_atomic(tmp_path / "free.txt", "no roots: anywhere")    # outside the CLI, the caller decides
+
+
+@pytest.mark.parametrize("target", ["/dev/null.png", "/dev/shm/../null.png", "/proc/self/x.png"])
+def test_device_folders_are_never_outputs(target, capsys):
+    code, err = run_cli(["board", "--out", target, "--dpi", "20"], capsys)
+    assert code == 2 and len(err) == 1 and "devices and kernel files" in err[0], err
+    assert not Path("/dev/null.png").exists()
+
+
+def test_check_cameras_with_a_read_only_out_fails_before_its_work(session, tmp_path, capsys):
+    import time
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        start = time.process_time()
+        code, err = run_cli(["check-cameras", session, "--out", out / "check", "--no-progress"], capsys)
+        assert code == 2 and "is not writable (Permission denied); nothing was done" in err[0]
+        assert time.process_time() - start < 5
+    finally:
+        out.chmod(0o755)
+
+
+def test_a_full_disk_names_the_file(tmp_path):
+    from sportspose.protocols.files import atomic_path
+
+    with pytest.raises(OSError) as info:
+        with atomic_path(tmp_path / "table.csv"):
+            raise OSError(28, "No space left on device")             # as write() raises it: no filename
+    assert info.value.filename == str(tmp_path / "table.csv") and info.value.strerror == "No space left on device"
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- filter and solver bounds (issue 26) ------------------------------------------------
+
+def test_a_cutoff_the_trial_cannot_realise_is_refused_naming_the_floor(session, tmp_path, capsys):
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "r", "--cutoff-hz", "1e-8",
+                         "--no-progress"], capsys)
+    kp = session / "trials" / "jump_01" / "keypoints2d.npz"
+    assert code == 2 and err == [f"sportspose reconstruct: error: trial jump_01 ({kp}): --cutoff-hz 1e-08 is below "
+                                 "0.5357 Hz, the lowest frequency its 150 frames at 90 Hz hold (one cycle over them "
+                                 "and the filter's padding); give at least 0.5357 Hz"]   # 90 Hz / (150 + 2 x 9)
+    assert not (tmp_path / "r").exists()
+    assert run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "r", "--cutoff-hz", "0.536",
+                    "--no-progress"], capsys)[0] == 0                # the floor itself is realised
+    poses = tmp_path / "r" / "jump_01" / "poses3d.npz"
+    code, err = run_cli(["stats", poses, "--out", tmp_path / "s", "--cutoff", "1e-8"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "dataset 'poses3d', sequence 'jump_01': cutoff 1e-08 Hz is below 0.5357 Hz, the lowest frequency a " \
+           "150-frame series at 90 Hz holds" in err[0]
+
+
+def test_the_filter_floor_against_scipy():
+    from scipy.signal import butter, sosfiltfilt
+
+    from sportspose.pipeline.reconstruction.filtering import butterworth_filter
+
+    x = np.random.default_rng(1).normal(size=(200, 3))
+    np.testing.assert_allclose(butterworth_filter(x, 0.45, fs=90.0),
+                               sosfiltfilt(butter(2, 0.45, fs=90.0, output="sos"), x, axis=0), atol=1e-12)
+    from sportspose.pipeline.reconstruction.filtering import lowest_cutoff, min_filter_length
+    assert lowest_cutoff(200, fs=90.0) == pytest.approx(90.0 / (200 + 2 * (min_filter_length() - 1)))
+    with pytest.raises(InputError, match=r"cutoff 1e-08 Hz at 90 Hz is numerically singular; a 200-frame series "
+                                         r"needs at least 0.4128 Hz"):
+        butterworth_filter(x, 1e-8, fs=90.0)
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--loss-scale", "1e-300", "loss_scale_px is 1e-300 px but must be at least 0.01 px"),
+    ("--outlier-px", "1e-3", "outlier_px is 0.001 px but must be at least 0.1 px"),
+])
+def test_tiny_loss_scales_and_outlier_thresholds_are_refused_with_the_reason(tmp_path, option, value, message,
+                                                                             capsys):
+    code, err = run_cli(["calibrate", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "c.toml", option, value],
+                        capsys)
+    assert code == 2 and len(err) == 1 and message in err[0] and "0.03" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_loss_scale_floor_still_converges():
+    from test_calibrate import _corner_problem
+
+    from sportspose.pipeline.calibration.bundle_adjust import bundle_adjust, reprojection_residuals
+    from sportspose.pipeline.calibration.params import MIN_LOSS_SCALE_PX
+
+    rig, board, R, T, px, seen, noise = _corner_problem()
+    ci, vi, pi = np.nonzero(seen)
+    obs = px[ci, vi, pi] + noise[ci, vi, pi]
+    cams = np.array([np.r_[c.rotation, c.translation, c.matrix[0, 0], c.matrix[1, 1], c.matrix[0, 2], c.matrix[1, 2],
+                           c.distortion, np.zeros(8 - c.distortion.size)] for c in rig])
+    start = cams.copy()
+    start[1:, 3:6] += 15.0
+    c, b, info = bundle_adjust(start, np.c_[R, T], board.points_3d, ci, vi, pi, obs, f_scale_px=MIN_LOSS_SCALE_PX)
+    err = np.linalg.norm(reprojection_residuals(c, b, board.points_3d, ci, vi, pi, obs), axis=1)
+    assert info.success and err.mean() < 0.3
+
+
+# -- names that work everywhere (issue 26) -----------------------------------------------
+
+@pytest.mark.parametrize("name, problem", [
+    ("CON", "is the device name CON on Windows"),
+    ("nul", "is the device name NUL on Windows"),
+    ("com7.trial", "is the device name COM7 on Windows"),
+    ("LPT1 ", "starts or ends with whitespace"),
+    ("jump.", "ends with '.'"),
+    ("jump\u00a001", "holds U+00A0 NO-BREAK SPACE, which prints like a space"),
+    ("jump\u200b01", "holds a control character"),                       # zero-width space (format character)
+    ("jump\u202f01", "holds U+202F NARROW NO-BREAK SPACE"),
+    ("jump\u300001", "holds U+3000 IDEOGRAPHIC SPACE"),
+    ("\U0001f3be" * 100, "is 400 bytes in UTF-8 (a file name holds at most 255)"),
+])
+def test_trial_names_that_fail_on_some_system_are_refused_before_any_write(session, tmp_path, name, problem, capsys):
+    _replace(session / "session.toml", 'name = "jump_01"', f'name = "{name}"')
+    code, err = run_cli(["reconstruct", session, "--out", tmp_path / "out", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and problem in err[0] and str(session / "session.toml") in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_plain_names_still_pass():
+    from sportspose.protocols.errors import check_plain_name
+
+    for name in ("jump_01", "Tennis serve 2", "CONSOLE", "con-1", "NULL", "COM10", "sprint.v2", "Søren_01", "跳_01",
+                 "\U0001f3be" * 63):
+        assert check_plain_name("trial name", name) == name
+
+
+def test_trial_names_differing_only_in_case_are_refused_naming_both(session, tmp_path, capsys):
+    _replace(session / "session.toml", 'name = "tennis_01"', 'name = "Jump_01"')
+    code, err = run_cli(["reconstruct", session, "--out", tmp_path / "out", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1
+    assert "trial name 'jump_01' and 'Jump_01' differ only in case or Unicode form" in err[0] or \
+        "trial name 'Jump_01' and 'jump_01' differ only in case or Unicode form" in err[0], err[0]
+    from sportspose.protocols.errors import check_unique_names
+    with pytest.raises(InputError, match=r"camera name 'cam_\u00c5' and 'cam_A\u030a' differ only in case"):
+        check_unique_names("camera name", ["cam_A\u030a", "cam_\u00c5"])   # decomposed and composed: one on APFS
+
+
+def test_duplicate_camera_names_name_the_file(tmp_path, capsys):
+    calib = (DATA_SAMPLES / "calibration.toml").read_text()
+    (tmp_path / "c.toml").write_text(calib.replace('name = "cam_02"', 'name = "CAM_01"'))
+    code, err = run_cli(["calibration", "convert", tmp_path / "c.toml", tmp_path / "d.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: {tmp_path / 'c.toml'}: camera name 'CAM_01' and "
+                                 "'cam_01' differ only in case or Unicode form (one file on macOS and Windows); "
+                                 "camera names must be unique"]
+
+
+def test_a_dataset_listing_one_session_twice_is_refused_naming_both(session, tmp_path, capsys):
+    (tmp_path / "dataset.toml").write_text(f'[[session]]\npath = "{session}"\nname = "S01"\n\n'
+                                           f'[[session]]\npath = "{session}/../session/"\nname = "S02"\n')
+    code, err = run_cli(["batch", tmp_path / "dataset.toml", "--out", tmp_path / "out", "--steps", "stats"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"sessions 'S01' ({session}) and 'S02' ({session}/../session) are the same folder" in err[0], err[0]
+
+
+# -- impossible rigs are named (issue 26) ------------------------------------------------
+
+def _turned(cam):
+    """The camera turned 180 deg about its own y axis, at the same place: it faces away from the scene."""
+    import dataclasses
+
+    from sportspose.pipeline.camera.rotation import matrix_to_rodrigues
+    R = np.diag([-1.0, 1.0, -1.0]) @ cam.R
+    return dataclasses.replace(cam, rotation=matrix_to_rodrigues(R), translation=-R @ cam.center)
+
+
+def _rig_case(session, change_cameras=None, change_keypoints=None):
+    import dataclasses
+
+    rig = CameraGroup.from_toml(session / "calibration.toml")
+    if change_cameras:
+        CameraGroup(tuple(change_cameras(rig, dataclasses.replace)), rig.metadata).to_toml(session / "calibration.toml")
+    if change_keypoints:
+        path = session / "trials" / "jump_01" / "keypoints2d.npz"
+        kp = load_keypoints2d(path)
+        save_keypoints2d(path, change_keypoints(kp.keypoints.copy(), rig), kp.cameras, fps=kp.fps)
+
+
+@pytest.mark.parametrize("case, message", [
+    ("behind", r"the rig cannot triangulate: fewer than 2 of its 7 cameras can contribute \(cam_01: only 0% of the "
+               r"[\d,]+ points triangulated from the detections lie in front of it"),
+    ("identical", r"cameras cam_01, .*, cam_07 are too close together to triangulate: the widest pair \(cam_01, "
+                  r"cam_02, 0 mm apart, 3000 mm from the scene\) sees it under 0.000 deg, but 2 px of detector noise"),
+    ("outside", r"fewer than 2 of its 7 cameras can contribute \(cam_01: 100% of its [\d,]+ detections \(sampled\) "
+                r"lie outside its 1920 x 1200 px image"),
+    ("fold", r"fewer than 2 of its 7 cameras can contribute \(cam_01: its lens model folds back over 9\d% of the "
+             r"image \(distortion -5,"),
+])
+def test_an_impossible_rig_is_an_error_before_any_reconstruction(session, tmp_path, case, message, capsys):
+    cases = {
+        "behind": dict(change_cameras=lambda rig, _: [_turned(c) for c in rig]),
+        "identical": dict(change_cameras=lambda rig, rep: [rep(rig.cameras[0], name=c.name) for c in rig]),
+        "outside": dict(change_keypoints=lambda kp, rig: kp + np.r_[1.2 * 1920, 0, 0]),
+        "fold": dict(change_cameras=lambda rig, rep: [rep(c, distortion=np.r_[-5.0, c.distortion[1:]]) for c in rig]),
+    }
+    _rig_case(session, **cases[case])
+    for argv in (["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "out", "--no-progress"],
+                 ["check-cameras", session, "--trial", "jump_01", "--out", tmp_path / "check", "--no-progress"]):
+        code, err = run_cli(argv, capsys)
+        assert code == 2 and len(err) == 1 and "jump_01/keypoints2d.npz: " in err[0], err
+        assert re.search(message, err[0]), err[0]
+    assert not (tmp_path / "out" / "jump_01").exists()
+
+
+def test_one_camera_facing_away_is_named_and_the_others_reconstruct(session, tmp_path, capsys):
+    _rig_case(session, change_cameras=lambda rig, _: [_turned(c) if c.name == "cam_03" else c for c in rig])
+    code = main(["reconstruct", str(session), "--trial", "jump_01", "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 0 and "jump_01: camera cam_03: only 0% of the" in err and "lie in front of it" in err
+    poses = load_poses3d(tmp_path / "out" / "jump_01" / "poses3d.npz")
+    assert np.isfinite(poses.joints).mean() > 0.95
+
+
+def test_the_rig_check_on_a_synthetic_rig_against_its_geometry():
+    from sportspose.pipeline.reconstruction.rig_check import MAX_DEPTH_ERROR, check_rig
+    from sportspose.qa.synth.rig import make_rig
+
+    rig = make_rig(seed=0)
+    X = np.random.default_rng(0).normal(0, 300, (40, 17, 3)) + [0, 0, 1000]
+    kp = np.concatenate([np.moveaxis(rig.project(X), 2, 1), np.ones((40, len(rig), 17, 1))], axis=-1)
+    result = check_rig(kp, rig)
+    assert result.unusable == {} and result.warnings == ()
+    # the widest pair's angle, computed independently: the cameras' directions from the scene's median point
+    centre = np.median(X.reshape(-1, 3), axis=0)
+    d = rig.centers - centre
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    widest = np.degrees(np.arccos(np.clip(d @ d.T, -1, 1)).max())
+    assert result.best_angle_deg == pytest.approx(widest, abs=0.5)
+    # noise that the widest pair cannot overcome: sqrt(2) sigma / (f angle) > MAX_DEPTH_ERROR
+    f = float(np.median([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in rig]))
+    sigma = 1.01 * np.radians(widest) * f * MAX_DEPTH_ERROR / np.sqrt(2)
+    with pytest.raises(InputError, match="too close together to triangulate"):
+        check_rig(kp, rig, noise_px=sigma)
+    check_rig(kp, rig, noise_px=0.97 * sigma)
+
+
+def test_check_cameras_never_says_none_above_the_ceiling_and_ablation_drops_absurd_values():
+    import pandas as pd
+
+    from sportspose.qa.validation.camera_ablation import HELDOUT, MAX_VALUE, drop_absurd
+    from sportspose.qa.validation.camera_check import ALL_TRIALS, CameraCheck, HeldOut
+
+    rows = [{"camera": c, "trial": ALL_TRIALS, "median_px": v, "flag": "ok"} for c, v in (("a", 2000.0), ("b", 20.0))]
+    check = CameraCheck((HeldOut("t", ("a", "b"), np.zeros((2, 1, 17, 2))),), pd.DataFrame(rows), pd.DataFrame(),
+                        ceilings_px=(56.6, 56.6))
+    assert check.flagged == () and check.above_ceiling == {"a": 2000.0}
+    assert check.flag_line() == ("flagged: none; above the ceiling (2.5% of the image diagonal) of the median held-out "
+                                 "error: a 2000 px: the calibration or the keypoints do not fit this footage")
+    assert not check.passed and check.verdict.startswith("FAIL: held-out error above 2.5% of the image diagonal for a")
+    notes = []
+    values = drop_absurd({(1, 1): 12.0, (1, 0): 3.05e17}, {(1, 1): "a+b", (1, 0): "a"}, HELDOUT, notes)
+    assert values[(1, 1)] == 12.0 and np.isnan(values[(1, 0)]) and MAX_VALUE < 3.05e17
+    assert notes == [f"1 rig(s) judged beyond {MAX_VALUE:g} px (first a: 3.05e+17 px): not a measurement, the rig "
+                     "cannot triangulate; left empty"]
+
+
+# -- silent all-missing cameras are errors naming the camera (issue 26) ---------------------
+
+def test_a_person_beyond_every_files_people_names_the_camera(tmp_path, capsys):
+    for cam in ("cam_01", "cam_02"):
+        folder = tmp_path / cam
+        folder.mkdir()
+        for f in range(3):
+            (folder / f"t_{f:012d}_keypoints.json").write_text(json.dumps(
+                {"version": 1.3, "people": [{"pose_keypoints_2d": [10.0, 20.0, 0.9] * 17}]}))
+    argv = ["keypoints", "import", "--from", "openpose", f"cam_01={tmp_path / 'cam_01'}",
+            f"cam_02={tmp_path / 'cam_02'}", "--out", tmp_path / "kp.npz"]
+    code, err = run_cli([*argv, "--person", "100000"], capsys)
+    assert code == 2 and err == [f"sportspose keypoints: error: {tmp_path / 'cam_01'}: camera cam_01 has no detection "
+                                 "in any of its 3 frames (person 100000 is beyond every file's 'people' or has no "
+                                 "keypoints in any); it would be an all-missing camera"]
+    assert not (tmp_path / "kp.npz").exists()
+    assert run_cli([*argv, "--person", "0"], capsys)[0] == 0
+
+
+def test_an_empty_coco_results_list_names_the_camera(tmp_path, capsys):
+    full, empty = tmp_path / "a.json", tmp_path / "b.json"
+    full.write_text(json.dumps([{"image_id": i, "keypoints": [10.0, 20.0, 0.9] * 17, "score": 1.0} for i in range(4)]))
+    empty.write_text("[]")
+    code, err = run_cli(["keypoints", "import", "--from", "coco", f"cam_01={full}", f"cam_02={empty}", "--out",
+                         tmp_path / "kp.npz"], capsys)
+    assert code == 2 and len(err) == 1
+    assert f"{empty}: camera cam_02 has no detection in any of its 4 frames (its results file lists no result" in err[0]
+
+
+def test_a_model_that_returns_nan_names_the_camera(tmp_path):
+    from test_detect import make_session
+
+    from sportspose.pipeline.detection.detect import detect_videos
+
+    class NanForCam03:
+        def reset(self):
+            pass
+
+        def detect(self, frames, cameras):
+            out = np.full((len(cameras), 17, 3), 0.9)
+            out[..., :2] = 10.0
+            out[list(cameras).index("cam_03")] = np.nan          # a broken model: NaN for one view
+            return out
+
+    root = make_session(tmp_path)
+    videos = {c: root / "trials" / "t1" / "videos" / f"{c}.avi" for c in ("cam_01", "cam_03")}
+    with pytest.raises(InputError, match=r"cam_03.avi: camera cam_03 has no detection in any of its 3 frames \(the "
+                                         r"model found no person, or returned NaN"):
+        detect_videos(videos, NanForCam03())
+
+
+def test_stats_on_an_all_missing_input_is_an_error_not_tables_of_zero(tmp_path, capsys):
+    from sportspose.pipeline.io.arrays import save_poses3d
+
+    save_poses3d(tmp_path / "void.npz", np.full((50, 17, 3), np.nan), fps=90.0)
+    code, err = run_cli(["stats", tmp_path / "void.npz", "--out", tmp_path / "out"], capsys)
+    assert code == 2 and err == ["sportspose stats: error: dataset 'void': none of its 50 frames gives a wrist, ankle "
+                                 "or hip position in consecutive frames (all missing?): every table would hold "
+                                 "n_samples 0"]
+    assert not (tmp_path / "out" / "kinematics.csv").exists()
+
+
+def test_an_npz_with_two_members_of_one_name_is_refused(tmp_path, capsys):
+    import warnings as _warnings
+
+    good = io.BytesIO()
+    np.save(good, np.zeros((2, 1, 17, 3)))
+    other = io.BytesIO()
+    np.save(other, np.ones((2, 1, 17, 3)))
+    path = tmp_path / "kp.npz"
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore", UserWarning)          # zipfile: "Duplicate name"
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("keypoints.npy", good.getvalue())
+            zf.writestr("keypoints.npy", other.getvalue())
+            zf.writestr("cameras.npy", b"")
+    with pytest.raises(InputError, match=r"kp.npz: the zip holds 2 members named 'keypoints.npy'; an .npz has one"):
+        load_keypoints2d(path)
+
+
+def test_fifo_and_device_npz_inputs_say_what_they_are(tmp_path):
+    os.mkfifo(tmp_path / "kp.npz")
+    with pytest.raises(InputError, match=r"kp.npz is a FIFO \(named pipe\), not a regular file"):
+        load_keypoints2d(tmp_path / "kp.npz")
+    with pytest.raises(InputError, match=r"/dev/zero is a device, not a regular file"):
+        load_keypoints2d("/dev/zero")
+
+
+def test_a_huge_max_lag_costs_no_more_than_the_recording_allows():
+    import tracemalloc
+
+    from sportspose.qa.validation.sync import cross_correlate_lag
+
+    rng = np.random.default_rng(4)
+    ref = rng.normal(size=(68, 17, 3))
+    sig = ref[3:63] + rng.normal(0, 0.01, (60, 17, 3))          # markerless frame i = marker frame i + 3
+    tracemalloc.start()
+    lag, corr = cross_correlate_lag(ref, sig, offset=0, max_lag=100_000, min_overlap=20)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20 * 2**20          # 89 lags scored; all 200,001 would hold 200,001 x 60 x 51 floats (4.9 GB)
+    assert lag == 3 and corr > 0.99
+    assert cross_correlate_lag(ref, sig, offset=0, max_lag=10, min_overlap=20) == (lag, corr)
+    assert cross_correlate_lag(ref, sig, offset=500, max_lag=10, min_overlap=20)[0] is None   # no overlap at all
+
+
+@pytest.mark.parametrize("target, command", [
+    ("trials/jump_01/markers.c3d", "qa"),
+    ("calibration.toml", "reconstruct"),
+    ("trials/jump_01/keypoints2d.npz", "reconstruct"),
+    ("session.toml", "reconstruct"),
+])
+@pytest.mark.parametrize("kind", ["fifo", "dev_zero"])
+def test_every_session_input_that_is_a_fifo_or_device_says_what_it_is(session, tmp_path, target, command, kind,
+                                                                      capsys):
+    path = session / target
+    path.unlink()
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    extra = ["--no-camera-check"] if command == "qa" else ["--trial", "jump_01", "--no-progress"]
+    code, err = run_cli([command, session, "--out", tmp_path / "out", *extra], capsys)
+    what = "a FIFO (named pipe)" if kind == "fifo" else "a device"
+    assert code == 2 and len(err) == 1 and f"{path} is {what}, not a regular file" in err[0], err
+
+
+def test_an_out_under_a_file_fails_before_the_rig_check_does_any_work(session, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    code, err = run_cli(["check-cameras", session, "--out", tmp_path / "file" / "check", "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and "is not writable" in err[0] and "nothing was done" in err[0], err
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--noise-px", "1e-300", "noise_px is 1e-300 px but must be at least 0.05 px"),
+    ("--outlier-significance", "1e-300", "outlier_significance is 1e-300 but must be at least 1e-12"),
+])
+def test_tiny_reconstruction_noise_and_significance_are_refused_with_the_reason(session, tmp_path, option, value,
+                                                                                message, capsys):
+    from scipy.stats import chi2
+
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "o", option, value,
+                         "--no-progress"], capsys)
+    assert code == 2 and len(err) == 1 and message in err[0] and not (tmp_path / "o").exists()
+    if option == "--outlier-significance":          # the 7.4 sigma the message states, from scipy
+        assert np.sqrt(chi2.isf(1e-12, 2)) == pytest.approx(7.4, abs=0.05)
+
+
+def test_duplicate_cameras_of_an_imported_calibration_name_the_file(tmp_path, capsys):
+    import pickle
+
+    cams = [{"name": n, "f": [1000.0, 1000.0], "c": [960.0, 600.0], "R": [0.0, 0.0, 0.0], "T": [0.0, 0.0, 3.0]}
+            for n in ("cam_01", "cam_01")]
+    (tmp_path / "c.pkl").write_bytes(pickle.dumps(cams))
+    code, err = run_cli(["calibration", "convert", tmp_path / "c.pkl", tmp_path / "c.toml"], capsys)
+    assert code == 2 and err == [f"sportspose calibration: error: {tmp_path / 'c.pkl'}: camera name 'cam_01' appears "
+                                 "more than once; camera names must be unique"]
+
+
+def test_every_command_declares_the_output_root_the_guard_holds_it_to():
+    """Each subcommand writes under an option the CLI hands to output_roots (--out, OUT, --poses3d-dir)."""
+    import argparse
+
+    from sportspose.qa.cli import COMMANDS, _output_roots, build_parser
+
+    def leaves(parser, prefix=()):
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            yield prefix, parser
+        for action in subs:
+            for name, sub in action.choices.items():
+                yield from leaves(sub, prefix + (name,))
+
+    found = {}
+    for path, parser in leaves(build_parser()):
+        dests = {a.dest for a in parser._actions}
+        found[path] = dests & {"out", "output"}
+        assert found[path], f"sportspose {' '.join(path)} has no output option the guard knows"
+    assert {p[0] for p in found} == set(COMMANDS)
+    ns = argparse.Namespace(out="/data/o", poses3d_dir="/data/p")
+    assert _output_roots(ns) == ["/data/o", "/data/p"]
+    assert _output_roots(argparse.Namespace(out="/data/b.png")) == ["/data"]      # a file: its folder
+    assert _output_roots(argparse.Namespace(output="/data/calib")) == ["/data"]    # OUT is always a file
+
+
+def test_markers_that_stop_tracking_are_partly_scored(scene_copy, tmp_path, capsys):
+    def stop(p, _):
+        p[120:] = np.nan                         # every marker invalid from marker frame 120 on (file length kept)
+        return p
+    _rewrite_markers(scene_copy / "trials" / "tennis_01" / "markers.c3d", stop)
+    code, out, _ = _qa(scene_copy, tmp_path / "out", capsys)
+    assert code == 0 and "PASS" not in out.split("All errors in mm.")[1]
+    assert ("warning: partly scored: evaluation trial tennis_01: " in out and "covers 117 of its 160 markerless "
+            "frames; frames 117..159 (43: 43 where every marker is a gap)" in out), out
+
+
+def test_bounded_run_measures_the_child_not_this_process():
+    ballast = np.ones(300 * 2**20 // 8)                   # 300 MiB here: a forked child would start with them
+    code, err, rss_mib, cpu_s = bounded_run(["--version"], cwd=REPO)
+    assert code == 0 and rss_mib < 250 and ballast.sum() > 0, (rss_mib, err)
+
+
+def test_a_one_camera_trial_names_its_file(session, tmp_path, capsys):
+    path = session / "trials" / "jump_01" / "keypoints2d.npz"
+    kp = load_keypoints2d(path)
+    save_keypoints2d(path, kp.keypoints[:, :1], kp.cameras[:1], fps=kp.fps)
+    code, err = run_cli(["reconstruct", session, "--trial", "jump_01", "--out", tmp_path / "o", "--no-progress"],
+                        capsys)
+    assert code == 2 and err == [f"sportspose reconstruct: error: {path}: keypoints has 1 camera(s) but a "
+                                 "reconstruction needs 2 to 63 cameras"]
+    from sportspose.pipeline.reconstruction.reconstruct import reconstruct_trial
+    rig = CameraGroup.from_toml(session / "calibration.toml")
+    with pytest.raises(InputError, match=r"^k.npz: keypoints has 1 camera\(s\) \(cam_01\) but a reconstruction "
+                                         r"needs 2 to 63 cameras$"):
+        reconstruct_trial(kp.keypoints[:, :1], rig.subset(["cam_01"]), fps=90.0, source="k.npz")

@@ -40,13 +40,13 @@ def add_parser(subparsers: "Subparsers") -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from sportspose.protocols.files import check_output_dir
+    from sportspose.protocols.files import check_output_dir, check_writable_dir
     from sportspose.qa.cli.keypoints_dir import session_from_args
     from sportspose.qa.validation.camera_check import ALL_TRIALS
     from sportspose.qa.validation.camera_report import check_session_cameras
 
     session = session_from_args(args, "check-cameras")
-    out = check_output_dir(Path(args.out), session.inputs)
+    out = check_writable_dir(check_output_dir(Path(args.out), session.protected))
     check, ablation, files = check_session_cameras(session, out, trials=args.trial,
                                                    min_confidence=args.min_confidence,
                                                    ablation=not args.no_ablation, progress=not args.no_progress)
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         where = f" (in {', '.join(trials)})" if r.flag != "ok" and trials else ""
         print(f"{r.camera:10s} {r.points:7d} {r.median_px:10.1f} {r.p90_px:8.1f} {r.offset_px:10.1f} {frames:>12s}  "
               f"{r.flag}{where}")
-    print("flagged: " + (", ".join(check.flagged) if check.flagged else "none"))
+    print(check.flag_line())
     if check.out_of_sync:
         print("out of sync: " + ", ".join(check.out_of_sync))
     print(f"verdict: {check.verdict}")

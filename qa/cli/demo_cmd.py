@@ -12,6 +12,7 @@ import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 
+from sportspose.protocols.files import output_roots
 from sportspose.qa.cli.options import number, option
 
 #: Where to look for the sample session instead of the source tree and the working folder.
@@ -65,10 +66,13 @@ def run(args: argparse.Namespace) -> int:
     from sportspose.qa.validation.workbench import SyncWarning, run_qa
 
     out = Path(args.out)
+    label = None
     with ExitStack() as stack:
         session = Path(args.session) if args.session else default_session()
         if session is None:
             session = _synthetic_session(stack, args.frames)
+            label = (f"synthetic, written for this demo into a temporary folder removed after it ('sportspose "
+                     f"synth DIR --seed {DEMO_SEED} --frames {args.frames}' writes it again)")
         elif args.frames != DEMO_FRAMES:
             print(f"demo: note: --frames applies to a synthetic session only; {session} is used as it is",
                   file=sys.stderr)
@@ -76,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", SyncWarning)
             result = run_qa(session, out / "qa", poses3d_dir=out / "poses3d", progress=True)
+        if label is not None:       # the report must not send a reader to the deleted folder
+            from sportspose.qa.validation.report import write_report
+            write_report(result, result.files["report"], session_label=label)
     print_result(result)
     return 0
 
@@ -90,6 +97,7 @@ def _synthetic_session(stack: ExitStack, frames: int) -> Path:
     if os.environ.get(SAMPLES_ENV):
         where = f"in ${SAMPLES_ENV} ({os.environ[SAMPLES_ENV]})"
     folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sportspose_demo_"))) / "session"
+    stack.enter_context(output_roots(folder.parent))      # the synthetic session is this command's to write
     print(f"demo: no sample session (data_samples/session.toml) {where}; writing a synthetic session into "
           f"{folder} ('sportspose synth {folder} --seed {DEMO_SEED} --frames {frames}'), removed after the run",
           file=sys.stderr)

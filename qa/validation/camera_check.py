@@ -74,6 +74,10 @@ OFFSET_RATIO = 2.0
 NOISE_RATIO = 1.5
 SIGNIFICANCE = 0.001
 REFINE_HINT = "try `sportspose calibration refine`"
+# A camera's pooled median held-out error above this share of its image diagonal (48 px at 1920 x 1200) is
+# named whatever the flags say: a calibrated rig with a 2D pose detector holds 5-30 px (Pose2Sim's real
+# 4-camera demo: 19-27 px mean).
+HELDOUT_CEILING = 0.025
 ALL_TRIALS = "all"
 CHECK_COLUMNS = ("camera", "trial", "points", "mean_px", "median_px", "p90_px", "flag",
                  "frame_offset", "frame_offset_se", "offset_px", "offset_u_px", "offset_v_px", "offset_se_px")
@@ -148,8 +152,10 @@ def heldout_residuals(keypoints: ArrayLike, cameras: "CameraGroup", *, fps: floa
     out = np.full((n_cams,) + kp.shape[:1] + kp.shape[2:3] + (2,), np.nan)
     for c in (range(n_cams) if held is None else held):
         others = [i for i in range(n_cams) if i != c and i not in exclude]
+        # The full rig was checked where the trial was read (camera_report.session_trials); a held-out subset
+        # that leaves a bad camera among few good ones is what this check is there to show, not to refuse.
         rec = reconstruct_trial(kp[:, others], cameras.subset([cameras.names[i] for i in others]),
-                                fps=fps, params=params, source=source)
+                                fps=fps, params=params, source=source, rig_check=False)
         cam = cameras[c]
         det = kp[:, c]
         with np.errstate(invalid="ignore"):
@@ -314,6 +320,7 @@ class CameraCheck:
     time_offsets: Mapping[tuple[str, str], OffsetEstimate] = field(default_factory=dict)
     misfit: bool = False
     noise_ratio: float = NOISE_RATIO
+    ceilings_px: tuple[float, ...] = ()          # per camera of ``heldout[0].cameras``: HELDOUT_CEILING x diagonal
 
     @property
     def flagged(self) -> tuple[str, ...]:
@@ -334,8 +341,8 @@ class CameraCheck:
 
     @property
     def passed(self) -> bool:
-        """No row flagged and the calibration fits the footage."""
-        return not self.misfit and bool((self.cameras["flag"] == "ok").all())
+        """No row flagged, no camera above the held-out ceiling, and the calibration fits the footage."""
+        return not self.misfit and bool((self.cameras["flag"] == "ok").all()) and not self.above_ceiling
 
     @property
     def verdict(self) -> str:
@@ -349,7 +356,33 @@ class CameraCheck:
         if self.out_of_sync:
             parts.append(f"out of time: {', '.join(self.out_of_sync)} (set camera_frame_offsets in session.toml, "
                          "see frame_offset in camera_check.csv, or reconstruct --sync auto)")
+        if self.above_ceiling:       # none stands out because all are off: never a PASS
+            parts.append(f"held-out error above {HELDOUT_CEILING:.1%} of the image diagonal for "
+                         f"{', '.join(self.above_ceiling)} (the calibration or the keypoints do not fit this footage)")
         return "FAIL: " + "; ".join(parts) if parts else "PASS: no camera flagged"
+
+    @property
+    def above_ceiling(self) -> dict[str, float]:
+        """Cameras (not flagged) whose pooled median held-out error exceeds :data:`HELDOUT_CEILING` of their image.
+
+        The flag compares cameras with each other; when the whole rig is off
+        (every camera far from the others' reconstruction) none stands out,
+        and "none flagged" would read as a healthy rig.
+        """
+        pooled = self.cameras[(self.cameras["trial"] == ALL_TRIALS) & (self.cameras["flag"] == "ok")]
+        ceiling = dict(zip(self.heldout[0].cameras, self.ceilings_px)) if self.heldout else {}
+        return {r.camera: float(r.median_px) for r in pooled.itertuples(index=False)
+                if np.isfinite(r.median_px) and r.median_px > ceiling.get(r.camera, np.inf)}
+
+    def flag_line(self) -> str:
+        """``flagged: ...`` as the commands print it: never "none" while cameras are above the ceiling."""
+        flagged = ", ".join(self.flagged) or "none"
+        above = self.above_ceiling
+        if not above:
+            return f"flagged: {flagged}"
+        listed = ", ".join(f"{c} {v:.0f} px" for c, v in above.items())
+        return (f"flagged: {flagged}; above the ceiling ({HELDOUT_CEILING:.1%} of the image diagonal) of the median "
+                f"held-out error: {listed}: the calibration or the keypoints do not fit this footage")
 
 
 def check_trials(trials: Sequence[CheckedTrial], *, fps: float, params: ReconstructionParams | None = None,
@@ -510,5 +543,6 @@ def _tables(trials: Sequence[CheckedTrial], final: Mapping[str, _F], trial_index
         notes.insert(0, f"the calibration does not fit this footage: {len(off)} of {len(names)} cameras "
                         f"({', '.join(off)}) are off; {REFINE_HINT}")
     heldouts = tuple(HeldOut(name, names, final[name]) for name, _, _ in trials)
+    ceilings = tuple(HELDOUT_CEILING * float(np.hypot(*cam.size)) for cam in trials[0][2])
     return CameraCheck(heldouts, table, pd.DataFrame(joint_rows, columns=list(JOINT_COLUMNS)), min_confidence,
-                       notes=tuple(notes), time_offsets=dict(times), misfit=misfit)
+                       notes=tuple(notes), time_offsets=dict(times), misfit=misfit, ceilings_px=ceilings)

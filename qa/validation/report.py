@@ -98,20 +98,24 @@ def evaluate_thresholds(per_activity: "pd.DataFrame", fit: "ProtocolFit", syncs:
     return Verdict(tuple(checks), tuple(not_scored))
 
 
-def write_report(result: "QAScores", path: StrPath) -> Path:
-    """Write ``report.html`` of :func:`~sportspose.qa.validation.workbench.score_session`'s results atomically."""
-    write_text_atomic(path, build_html(result))
+def write_report(result: "QAScores", path: StrPath, *, session_label: str | None = None) -> Path:
+    """Write ``report.html`` of :func:`~sportspose.qa.validation.workbench.score_session`'s results atomically.
+
+    ``session_label`` names the session in place of its path (a folder that does not outlive the run).
+    """
+    write_text_atomic(path, build_html(result, session_label=session_label, report_dir=Path(path).parent))
     return Path(path)
 
 
-def build_html(result: "QAScores") -> str:
-    """The report as one HTML string (see module docstring for its sections)."""
+def build_html(result: "QAScores", *, session_label: str | None = None, report_dir: StrPath | None = None) -> str:
+    """The report as one HTML string (see module docstring for its sections); ``session_label`` as
+    :func:`write_report`'s, ``report_dir`` the folder it goes to (the gallery links the overlays there)."""
     from sportspose.qa.validation import plots  # matplotlib: imported when a report is built, not at CLI start-up
 
     s = result.session
     ev = result.evaluation
     parts = [f"<h1>Markerless QA report: subject {escape(s.subject)}</h1>",
-             f'<p class="note">Session {escape(s.source)}; markerless rate {s.fps:g} Hz; '
+             f'<p class="note">Session {escape(session_label or s.source)}; markerless rate {s.fps:g} Hz; '
              f"{len(result.calibration)} calibration and {len(ev)} evaluation trials. All errors in mm.</p>"]
 
     skipped = result.skipped
@@ -131,8 +135,10 @@ def build_html(result: "QAScores") -> str:
     rows, classes = [], []
     for rec in result.per_activity.itertuples(index=False):
         label = TOTAL if rec.activity == TOTAL else activity_label(rec.activity)
-        rows.append((label, rec.n_trials, rec.n_frames, *(number(getattr(rec, c)) for c in METRICS)))
-        classes.append("total" if rec.activity == TOTAL else "")
+        unscored = rec.activity != TOTAL and rec.n_frames == 0
+        rows.append((label, rec.n_trials, rec.n_frames,
+                     *(("not scored" if unscored else number(getattr(rec, c))) for c in METRICS)))
+        classes.append("total" if rec.activity == TOTAL else "bad" if unscored else "")
     parts.append("<h2>Quality assessment (Table 2 layout)</h2>")
     parts.append(table(("Sequence", "trials", "frames", "Mean error", "MPJPE", "PA-MPJPE"), rows, row_classes=classes))
     parts.append('<p class="note">Per frame over the joints present in both skeletons, then averaged over the '
@@ -143,6 +149,10 @@ def build_html(result: "QAScores") -> str:
     parts.append("<h2>Error over time</h2>" + img(
         plots.error_over_time([(t.name, {a: frame_means(t.errors[a]) for a in ALIGNMENTS}) for t in ev],
                               fps=s.fps), "error over time per trial"))
+    from sportspose.qa.validation.gallery import marker_section
+    from sportspose.qa.validation.view3d import qa_section
+    parts.append(marker_section(s, ev, report_dir=None if report_dir is None else Path(report_dir)))
+    parts.append(qa_section(result))
     pooled = {a: np.concatenate([frame_means(t.errors[a]) for t in ev]) for a in ALIGNMENTS}
     parts.append("<h2>Error distributions</h2>" + img(plots.error_distributions(pooled), "error distributions"))
     pred = np.concatenate([t.prediction for t in ev])
