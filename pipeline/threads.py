@@ -11,6 +11,8 @@ operations, which is where the time goes; the results do not depend on the
 thread count.
 """
 import os
+import queue
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
@@ -64,3 +66,57 @@ def in_background(func: Callable[[], R], *, threads: int) -> Callable[[], R]:
     future = pool.submit(func)
     pool.shutdown(wait=False)            # the thread ends with func
     return future.result
+
+
+def prefetch(items: Iterable[T], *, depth: int = 2) -> Iterator[T]:
+    """``items`` produced in a thread of their own, up to ``depth`` ahead of the consumer.
+
+    Detection decodes the next frame of every camera while the model runs on this one
+    (OpenCV and onnxruntime both release the GIL). What the producer raises is raised
+    here, in order; when the consumer stops early the producer stops and its iterator is
+    closed (so a reader's ``finally`` runs). ``depth`` < 1: plain iteration.
+    """
+    if depth < 1:
+        yield from items
+        return
+    slots: queue.Queue[tuple[int, object]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    item, error, end = 0, 1, 2
+
+    def put(kind: int, value: object) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put((kind, value), timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        it = iter(items)
+        try:
+            for value in it:
+                if not put(item, value):
+                    return
+            put(end, None)
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(error, exc)
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+
+    worker = threading.Thread(target=produce, name="sportspose-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            kind, value = slots.get()
+            if kind == end:
+                return
+            if kind == error:
+                assert isinstance(value, BaseException)
+                raise value
+            yield value  # type: ignore[misc]  # an item of ``items``
+    finally:
+        stop.set()
+        worker.join()

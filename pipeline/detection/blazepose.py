@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.detection.decoders import apply_affine, box_affine, crop_images, invert_affine
+from sportspose.pipeline.detection.runtime import Device
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.skeleton import N_JOINTS
@@ -58,6 +59,9 @@ _ROI_SCALE = 1.25           # margin the landmark model was trained with
 _NMS_IOU = 0.3
 _HEATMAP_KERNEL = 7
 _HEATMAP_MIN_CONF = 0.5
+#: The landmark model's outputs that detection reads (landmarks, presence, heatmaps); the
+#: segmentation mask and world landmarks are pruned from the graph (half its time).
+LANDMARK_OUTPUTS = ("Identity", "Identity_1", "Identity_3")
 
 
 def mediapipe_model_files() -> tuple[Path, Path]:
@@ -220,14 +224,15 @@ def refine_from_heatmaps(xy: _F, heatmaps: NDArray[np.floating]) -> _F:
     col = np.floor(xy[..., 0] * w).astype(int)
     row = np.floor(xy[..., 1] * h).astype(int)
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    conf = 1.0 / (1.0 + np.exp(-np.asarray(heatmaps, dtype=np.float64)))
-    conf = np.pad(conf, ((0, 0), (r, r), (r, r), (0, 0)))           # zero weight outside the map
+    # Only the 7 x 7 windows go through the sigmoid (not the whole map); -inf padding = zero weight outside.
+    padded = np.pad(np.asarray(heatmaps), ((0, 0), (r, r), (r, r), (0, 0)), constant_values=-np.inf)
     off = np.arange(-r, r + 1)
     rr = np.clip(row, 0, h - 1)[..., None, None] + off[:, None] + r      # (n, k, K, 1)
     cc = np.clip(col, 0, w - 1)[..., None, None] + off[None, :] + r      # (n, k, 1, K)
     nn = np.arange(n)[:, None, None, None]
     kk = np.arange(k)[None, :, None, None]
-    win = conf[nn, rr, cc, kk]                                          # (n, k, K, K)
+    logits = padded[nn, rr, cc, kk].astype(np.float64)                   # (n, k, K, K)
+    win = np.where(np.isfinite(logits), 1.0 / (1.0 + np.exp(-np.clip(logits, -100, 100))), 0.0)
     total = win.sum((-1, -2))
     rows_abs = rr - r
     cols_abs = cc - r
@@ -258,6 +263,9 @@ class BlazePoseDetector:
         Pose-presence score (0-1) below which the person is lost. Default 0.5.
     threads : int, optional
         onnxruntime intra-op threads (default: onnxruntime's choice).
+    device : {"cpu", "auto", "cuda"}
+        onnxruntime provider (:func:`sportspose.pipeline.detection.runtime.providers_for`);
+        ``provider`` names the one that runs.
 
     ``detect(frames)`` takes one RGB image per camera and returns COCO-17
     keypoints ``(n_cams, 17, 3)``: image pixels and BlazePose visibility as
@@ -268,7 +276,7 @@ class BlazePoseDetector:
 
     def __init__(self, *, detector_path: StrPath | None = None, landmark_path: StrPath | None = None,
                  cache: StrPath | None = None, min_detection_score: float = 0.5, presence_threshold: float = 0.5,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, device: Device = "cpu") -> None:
         from sportspose.pipeline.detection.runtime import onnx_session
         from sportspose.pipeline.detection.tflite_to_onnx import converted_onnx
         if detector_path is None or landmark_path is None:
@@ -277,11 +285,12 @@ class BlazePoseDetector:
             landmark_path = landmark_path or default_lm
         try:
             det_onnx = converted_onnx(detector_path, dynamic_batch=True, cache=cache)
-            lm_onnx = converted_onnx(landmark_path, dynamic_batch=True, cache=cache)
+            lm_onnx = converted_onnx(landmark_path, dynamic_batch=True, cache=cache, outputs=LANDMARK_OUTPUTS)
         except ImportError as exc:
             raise InputError(f"{INSTALL_HINT} ({exc})") from None
-        self.detector = onnx_session(det_onnx, threads=threads)
-        self.landmarks = onnx_session(lm_onnx, threads=threads)
+        self.detector = onnx_session(det_onnx, threads=threads, device=device)
+        self.landmarks = onnx_session(lm_onnx, threads=threads, device=device)
+        self.provider = self.landmarks.get_providers()[0]
         self._det_out = [o.name for o in self.detector.get_outputs()]
         self._lm_out = [o.name for o in self.landmarks.get_outputs()]
         self.anchors = ssd_anchors()

@@ -18,12 +18,14 @@ centres) with confidence in [0, 1], NaN x/y where nothing was detected.
 
 from collections.abc import Callable, Mapping, Sequence
 import warnings
+from contextlib import closing
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sportspose.pipeline.detection.runtime import Device
 from sportspose.pipeline.detection.topdown import load_detector
 from sportspose.pipeline.detection.video import SyncedVideos, find_camera_videos
 from sportspose.protocols.errors import InputError
@@ -44,7 +46,7 @@ class Detector(Protocol):
 
 
 def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_frames: int | None = None,
-                  progress: bool = False) -> tuple[NDArray[np.float64], float]:
+                  progress: bool = False, decode_thread: bool = True) -> tuple[NDArray[np.float64], float]:
     """Detect every frame of synchronised videos.
 
     Parameters
@@ -54,6 +56,9 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
     detector : Detector
         Any object with ``detect(frames, cameras)`` and ``reset()``.
     max_frames : int, optional
+    decode_thread : bool
+        Decode the next frames in a thread while the detector runs (default; only
+        with a thread budget of 2 or more). The keypoints are the same either way.
 
     Returns
     -------
@@ -62,15 +67,19 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
         As the first video's header gives it.
     """
     from tqdm import tqdm
+
+    from sportspose.pipeline.threads import prefetch, thread_budget
     detector.reset()
     with SyncedVideos(videos, max_frames=max_frames) as vids:
         cameras = vids.cameras
         # Grown frame by frame, not allocated from the container's frame count, which a corrupt header inflates.
         rows: list[NDArray[np.float64]] = []
-        bar = tqdm(vids, total=len(vids), desc="detect", unit="frame", disable=not progress or None,
-                   leave=False)
-        for _, frames in bar:
-            rows.append(np.asarray(detector.detect(frames, cameras), dtype=float))
+        # The next frames decode in a thread while the model runs on these (one core: in turn).
+        with closing(prefetch(vids, depth=2 if decode_thread and thread_budget() > 1 else 0)) as frames_in:
+            bar = tqdm(frames_in, total=len(vids), desc="detect", unit="frame", disable=not progress or None,
+                       leave=False)
+            for _, frames in bar:
+                rows.append(np.asarray(detector.detect(frames, cameras), dtype=float))
     out = np.stack(rows) if rows else np.full((0, len(cameras), N_JOINTS, 3), np.nan)
     out[..., 2] = np.clip(np.nan_to_num(out[..., 2], nan=0.0), 0.0, 1.0)
     return out, vids.fps
@@ -78,7 +87,8 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
 
 def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None = None,
                    model: StrPath | None = None, max_frames: int | None = None, progress: bool = False,
-                   detector: Detector | None = None, warn: Callable[[str], object] | None = None) -> list[Path]:
+                   detector: Detector | None = None, warn: Callable[[str], object] | None = None,
+                   device: Device = "cpu") -> list[Path]:
     """Run detection on the trials of a session that have ``videos``.
 
     Writes ``out_dir/<trial>/keypoints2d.npz`` (FORMATS.md "Detection outputs"),
@@ -102,6 +112,9 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
         Called with each warning line (a video padded against the
         calibration's size, the time offsets the readers will apply);
         default: Python's ``warnings.warn``.
+    device : {"cpu", "auto", "cuda"}
+        onnxruntime provider of a detector made here
+        (:func:`~sportspose.pipeline.detection.runtime.providers_for`).
 
     Returns
     -------
@@ -144,7 +157,7 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
                  "readers of its keypoints2d (reconstruct, check-cameras, qa); keypoints2d keeps each video's "
                  "frames")
     if detector is None:
-        detector = load_detector(model)
+        detector = load_detector(model, device=device)
     written: list[Path] = []
     for t, videos in plan:
         keypoints, _ = detect_videos(videos, detector, max_frames=max_frames, progress=progress)

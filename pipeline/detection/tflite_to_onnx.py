@@ -492,20 +492,42 @@ def converter_fingerprint() -> str:
     return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
 
-def converted_onnx(tflite_path: StrPath, *, dynamic_batch: bool = True, cache: StrPath | None = None) -> Path:
+def prune_outputs(model: "onnx.ModelProto", outputs: Sequence[str]) -> "onnx.ModelProto":
+    """The sub-graph of ``model`` that computes only ``outputs`` (names of graph outputs).
+
+    onnxruntime runs every node of a graph whatever outputs are fetched; BlazePose's
+    landmark model spends more than half its time on the segmentation mask and the
+    world landmarks, which detection never reads.
+    """
+    from onnx import utils
+    have = [o.name for o in model.graph.output]
+    missing = [o for o in outputs if o not in have]
+    if missing:
+        raise InputError(f"model has no output(s) {', '.join(missing)}; its outputs are {', '.join(have)}")
+    inputs = [i.name for i in model.graph.input]
+    return utils.Extractor(model).extract_model(inputs, list(outputs))
+
+
+def converted_onnx(tflite_path: StrPath, *, dynamic_batch: bool = True, cache: StrPath | None = None,
+                   outputs: Sequence[str] | None = None) -> Path:
     """Path of the ONNX conversion of ``tflite_path``, converting at first use.
 
     The file is keyed by the SHA-256 of the .tflite bytes, the converter
     options and :func:`converter_fingerprint` (so a changed converter converts
     again, with no version number to keep by hand), written atomically, and
-    reused on later runs.
+    reused on later runs. ``outputs``: keep only the nodes these graph outputs
+    need (:func:`prune_outputs`); default every output.
     """
     data = Path(tflite_path).read_bytes()
     options = f"|dynamic_batch={dynamic_batch}|converter={converter_fingerprint()}"
+    if outputs is not None:
+        options += f"|outputs={','.join(outputs)}"
     key = hashlib.sha256(data + options.encode()).hexdigest()[:16]
     target = Path(cache if cache is not None else cache_dir()) / f"{Path(tflite_path).stem}-{key}.onnx"
     if not target.is_file():
         model = convert_tflite(data, dynamic_batch=dynamic_batch)
+        if outputs is not None:
+            model = prune_outputs(model, outputs)
         with atomic_path(target) as tmp:
             tmp.write_bytes(model.SerializeToString())
     return target

@@ -17,7 +17,7 @@ from sportspose.pipeline.detection.decoders import (
     fit_aspect,
     invert_affine,
 )
-from sportspose.pipeline.detection.runtime import onnx_session
+from sportspose.pipeline.detection.runtime import Device, onnx_session
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.skeleton import N_JOINTS
@@ -53,6 +53,8 @@ class TopDownModel:
         Sub-cell refinement of heatmap peaks (see
         :func:`sportspose.pipeline.pose_decoders.decode_heatmaps`).
     threads : int, optional
+    device : {"cpu", "auto", "cuda"}
+        onnxruntime provider (:func:`~sportspose.pipeline.detection.runtime.providers_for`).
 
     Attributes
     ----------
@@ -64,11 +66,13 @@ class TopDownModel:
     """
 
     def __init__(self, path: StrPath, *, mean: Sequence[float] = IMAGENET_MEAN, std: Sequence[float] = IMAGENET_STD,
-                 refine: RefineMethod = "log_parabola", threads: int | None = None) -> None:
+                 refine: RefineMethod = "log_parabola", threads: int | None = None,
+                 device: Device = "cpu") -> None:
         if refine not in REFINE_METHODS:
             raise InputError(f"refine is {refine!r} but expected one of {', '.join(REFINE_METHODS)}")
         self.path = Path(path)
-        self.session = onnx_session(path, threads=threads)
+        self.session = onnx_session(path, threads=threads, device=device)
+        self.provider = self.session.get_providers()[0]
         self.refine = refine
         self.mean = np.asarray(mean, dtype=np.float32).reshape(1, 3, 1, 1)
         self.std = np.asarray(std, dtype=np.float32).reshape(1, 3, 1, 1)
@@ -168,6 +172,7 @@ class TopDownDetector:
                  lost_threshold: float = 0.2, **model_options: Any) -> None:
         self.model = model if isinstance(model, TopDownModel) else TopDownModel(model, **model_options)
         self.name = self.model.path.name
+        self.provider = self.model.provider
         self.box_margin = float(box_margin)
         self.min_box_confidence = float(min_box_confidence)
         self.lost_threshold = float(lost_threshold)

@@ -26,6 +26,11 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
                "(RTMPose). Default: BlazePose (pip install --no-deps mediapipe==0.10.21)")
     p.add_argument("--max-frames", type=number(lo=1, integer=True), metavar="N",
                    help="only the first N frames of each trial")
+    option(p, "--device", choices=("auto", "cpu", "cuda"), default="auto",
+           help="onnxruntime provider: auto (CUDA if installed), cpu or cuda",
+           doc="Where the pose model runs: 'auto' uses onnxruntime's CUDAExecutionProvider when the installed "
+               "onnxruntime has it (the gpu extra) and the CPU otherwise; 'cuda' refuses to run without it; "
+               "the provider that ran is printed on stderr. Default: auto")
     p.set_defaults(func=run)
     return p
 
@@ -34,8 +39,11 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from sportspose.pipeline.detection.detect import detect_session
+    from sportspose.pipeline.detection.topdown import load_detector
+    detector = load_detector(args.model, device=args.device)
+    print(f"detect: {detector.name} on onnxruntime {detector.provider} (--device {args.device})", file=sys.stderr)
     written = detect_session(args.session, args.out, trial=args.trial, model=args.model,
-                             max_frames=args.max_frames, progress=True,
+                             max_frames=args.max_frames, progress=True, detector=detector,
                              warn=lambda line: print(f"warning: {line}", file=sys.stderr))
     for path in written:
         print(path, file=sys.stdout)
