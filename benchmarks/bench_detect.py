@@ -1,66 +1,199 @@
-"""Speed of 2D detection on CPU: ms per frame per camera, and fps of a 7-camera trial.
+"""Speed of 2D detection (BlazePose, CPU): this code against the commit before the speed-up, in one run.
 
-Frames: the first frames of Sports2D's demo video (pip install --no-deps sports2d==0.8.34),
-the same frame given to all 7 cameras (synthetic noise frames if sports2d is absent).
-Models: the default BlazePose and any ONNX COCO-17 models given as arguments.
+`sportspose detect`'s loop, end to end (decode + detection), on:
 
-    .venv/bin/python benchmarks/bench_detect.py [MODEL.onnx ...] [--frames N] [--repeats R]
+- the shared real Pose2Sim videos (S00_P00_T00_StaticTrial, 4 cameras 1088 x 1920;
+  tests/data/pose2sim_demo or --real DIR);
+- a 7-camera rig assembled from them (the 4 views and 3 of them mirrored, frames
+  played forward then backward to --frames), written as mp4 to a temporary folder.
+
+The baseline is the BlazePose detector and detect loop of ``--baseline REV`` (default: main
+before the speed-up), read with ``git show`` and run in this same process on the same files.
+Per stage (ms per synchronised frame): decode (time the loop waits for the next frames), the
+person detector, crop and resize (warpAffine), the landmark model, the rest (conversion,
+heatmap refinement, tracking). Accuracy: the 3D triangulated from the new keypoints against
+the 3D from the baseline's, and both against Pose2Sim's TRC of the trial (median, mm).
+
+    .venv/bin/python benchmarks/bench_detect.py [--frames N] [--repeats R] [--baseline REV]
 """
 import argparse
-import os
 import importlib.util
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from sportspose.pipeline.detection.topdown import load_detector
-from sportspose.pipeline.detection.video import SyncedVideos
 
 from loadavg import load_average
 
+from sportspose.pipeline.detection import blazepose, detect
+from sportspose.pipeline.detection.video import SyncedVideos, find_camera_videos, write_video
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "acee605"     # main at the start of the speed-up (issue 25)
+TRIAL = "S00_P00_T00_StaticTrial"
+CAMERAS = ("cam01", "cam02", "cam03", "cam04")
 
 
-def demo_frames(n):
-    spec = importlib.util.find_spec("Sports2D")
-    if spec is None:
-        rng = np.random.default_rng(0)
-        return [rng.integers(0, 255, (994, 1768, 3), dtype=np.uint8) for _ in range(n)], "noise 1768x994"
-    video = Path(list(spec.submodule_search_locations)[0]) / "Demo" / "demo.mp4"
-    return [f[0] for _, f in SyncedVideos([video], max_frames=n)], "sports2d demo.mp4 1768x994"
+def baseline_module(rev, path, name):
+    """The module ``path`` as it was at ``rev`` (git show), importable under ``name``."""
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], check=True,
+                            capture_output=True, text=True).stdout
+    spec = importlib.util.spec_from_loader(name, loader=None)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)
+    return module
 
 
-def time_detector(detector, frames, n_cams, repeats):
-    """Median seconds per synchronised frame over ``repeats`` passes (tracking warm)."""
-    cams = [f"cam_{i}" for i in range(n_cams)]
-    detector.reset()
-    detector.detect([frames[0]] * n_cams, cams)            # warm-up, starts the tracks
-    runs = []
-    for _ in range(repeats):
+class Timed:
+    """An onnxruntime session (or function) that adds its run time to ``stages[key]``."""
+
+    def __init__(self, inner, stages, key):
+        self.inner, self.stages, self.key = inner, stages, key
+
+    def run(self, *a, **k):
         t = time.perf_counter()
-        for f in frames:
-            detector.detect([f] * n_cams, cams)
-        runs.append((time.perf_counter() - t) / len(frames))
-    return float(np.median(runs))
+        try:
+            return self.inner.run(*a, **k)
+        finally:
+            self.stages[self.key] += time.perf_counter() - t
+
+    def __call__(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return self.inner(*a, **k)
+        finally:
+            self.stages[self.key] += time.perf_counter() - t
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+class TimedVideos(SyncedVideos):
+    """SyncedVideos whose consumer-side wait for each frame is counted as decode."""
+
+    stages: dict = {}
+
+    def __iter__(self):
+        it = super().__iter__()
+        while True:
+            t = time.perf_counter()
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+            finally:
+                self.stages["decode"] += time.perf_counter() - t
+            yield item
+
+
+def run_once(detector, module, detect_mod, videos, stages, **kw):
+    """keypoints, seconds of one detect_videos pass with per-stage timers."""
+    for key in ("decode", "person detector", "crop/resize", "landmark model"):
+        stages[key] = 0.0
+    detector.detector = Timed(detector.detector.inner if isinstance(detector.detector, Timed) else detector.detector,
+                              stages, "person detector")
+    detector.landmarks = Timed(detector.landmarks.inner if isinstance(detector.landmarks, Timed)
+                               else detector.landmarks, stages, "landmark model")
+    crop = module.crop_images.inner if isinstance(module.crop_images, Timed) else module.crop_images
+    module.crop_images = Timed(crop, stages, "crop/resize")
+    orig = detect_mod.SyncedVideos
+    TimedVideos.stages = stages
+    detect_mod.SyncedVideos = TimedVideos
+    try:
+        t = time.perf_counter()
+        kp, _ = detect_mod.detect_videos(videos, detector, **kw)
+        total = time.perf_counter() - t
+    finally:
+        detect_mod.SyncedVideos = orig
+    return kp, total
+
+
+def seven_camera_rig(real, folder, n_frames):
+    """7 mp4 videos: the 4 real views and 3 of them mirrored, forward then backward to n_frames."""
+    with SyncedVideos(real) as v:
+        frames = [f for _, f in v]
+    order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
+    idx = [order[i % len(order)] for i in range(n_frames)]
+    paths = {}
+    for c in range(7):
+        cam = c % 4
+        seq = np.stack([frames[i][cam] for i in idx])
+        if c >= 4:
+            seq = seq[:, :, ::-1]
+        paths[f"cam_{c}"] = folder / f"cam_{c}.mp4"
+        write_video(paths[f"cam_{c}"], seq, fps=30.0)
+    return paths
+
+
+def triangulate(keypoints, calibration):
+    from sportspose.pipeline.camera.group import CameraGroup
+    from sportspose.pipeline.reconstruction.triangulation import triangulate_weighted
+    group = CameraGroup.from_toml(calibration)
+    xy = group.undistort(np.moveaxis(keypoints[..., :2], 1, 2))          # (frames, 17, cams, 2)
+    w = np.where(np.moveaxis(keypoints[..., 2], 1, 2) >= 0.3, 1.0, 0.0)
+    return triangulate_weighted(xy, w, group.extrinsics)                 # (frames, 17, 3) mm
+
+
+def bench(label, pairs, videos, repeats, n_cams):
+    print(f"\n{label}: {n_cams} cameras; median of {repeats} passes (ms per synchronised frame)")
+    stages_keys = ("decode", "person detector", "crop/resize", "landmark model", "rest")
+    print(f"{'code':10s} " + " ".join(f"{k:>15s}" for k in stages_keys) + f" {'total':>8s} {'fps':>7s}")
+    fps, keypoints = {}, {}
+    for name, (det, module, detect_mod, kw) in pairs.items():
+        runs = []
+        for _ in range(repeats):
+            stages = {}
+            kp, total = run_once(det, module, detect_mod, videos, stages, **kw)
+            # The new loop decodes in a thread of its own, overlapped: its decode time is not part of the total.
+            stages["rest"] = total - sum(v for k, v in stages.items() if name == "baseline" or k != "decode")
+            runs.append((total, stages, len(kp)))
+        total, stages, n = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
+        keypoints[name] = kp
+        fps[name] = n / total
+        print(f"{name:10s} " + " ".join(f"{1000 * stages[k] / n:15.1f}" for k in stages_keys)
+              + f" {1000 * total / n:8.1f} {fps[name]:7.2f}")
+    print(f"speed-up (frames/s new / baseline): {fps['new'] / fps['baseline']:.2f}x  "
+          "(new: decode in its own thread, overlapped with the rest)")
+    return keypoints
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("models", nargs="*", help="ONNX COCO-17 models (default model always included)")
-    ap.add_argument("--frames", type=int, default=20, help="frames per pass (default 20)")
-    ap.add_argument("--repeats", type=int, default=5, help="passes; the median is printed (default 5)")
+    ap.add_argument("--real", type=Path, default=ROOT / "tests" / "data" / "pose2sim_demo",
+                    help="Pose2Sim demo folder (default tests/data/pose2sim_demo)")
+    ap.add_argument("--frames", type=int, default=40, help="frames of the 7-camera rig (default 40)")
+    ap.add_argument("--repeats", type=int, default=3, help="passes; the median is printed (default 3)")
+    ap.add_argument("--threads", type=int, help="onnxruntime threads of the new code (default: as detect)")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git revision of the old code (default {BASELINE})")
     args = ap.parse_args()
     print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
-    frames, source = demo_frames(args.frames)
-    print(f"frames: {len(frames)} of {source}; median of {args.repeats} passes; CPU onnxruntime")
-    print(f"{'model':28s} {'1 cam ms/frame':>15s} {'7 cams ms/frame/cam':>20s} {'7-cam fps':>10s}")
-    for model in [None] + args.models:
-        det = load_detector(model)
-        one = time_detector(det, frames, 1, args.repeats)
-        seven = time_detector(det, frames, 7, args.repeats)
-        print(f"{det.name:28s} {1000 * one:15.1f} {1000 * seven / 7:20.1f} {1 / seven:10.2f}")
+    old_bp = baseline_module(args.baseline, "pipeline/detection/blazepose.py", "baseline_blazepose")
+    old_detect = baseline_module(args.baseline, "pipeline/detection/detect.py", "baseline_detect")
+    pairs = {"baseline": (old_bp.BlazePoseDetector(), old_bp, old_detect, {}),
+             "new": (blazepose.BlazePoseDetector(threads=args.threads or detect.inference_threads()), blazepose,
+                     detect, {})}
+    print(f"baseline: {args.baseline} (git show); new: working tree; onnxruntime CPU, "
+          f"{pairs['new'][0].provider}")
+    real = find_camera_videos(args.real / TRIAL / "videos", CAMERAS)
+    kps = bench(f"real Pose2Sim {TRIAL}", pairs, real, args.repeats, len(real))
+    calibration = args.real / "calibration" / "Calib_qualisys.toml"
+    if calibration.is_file():
+        new3d, old3d = triangulate(kps["new"], calibration), triangulate(kps["baseline"], calibration)
+        d = np.linalg.norm(new3d - old3d, axis=-1)
+        print(f"accuracy: 3D new vs baseline: median {np.nanmedian(d):.4f} mm, max {np.nanmax(d):.4f} mm "
+              f"({np.isfinite(d).sum()} joint-frames; 2D max |diff| "
+              f"{np.nanmax(np.abs(kps['new'][..., :2] - kps['baseline'][..., :2])):.4f} px)")
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = seven_camera_rig(real, Path(tmp), args.frames)
+        bench(f"7-camera rig from the real views ({args.frames} frames)", pairs, rig, args.repeats, 7)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"peak resident memory: {peak:.0f} MiB")
+    print(f"\npeak resident memory: {peak:.0f} MiB")
     print(f"load average after: {load_average()}")
 
 

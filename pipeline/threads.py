@@ -13,9 +13,9 @@ thread count.
 import os
 import queue
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from typing import TypeVar, cast
 
 THREADS_ENV = "SPORTSPOSE_THREADS"
 
@@ -68,7 +68,7 @@ def in_background(func: Callable[[], R], *, threads: int) -> Callable[[], R]:
     return future.result
 
 
-def prefetch(items: Iterable[T], *, depth: int = 2) -> Iterator[T]:
+def prefetch(items: Iterable[T], *, depth: int = 2) -> Generator[T, None, None]:
     """``items`` produced in a thread of their own, up to ``depth`` ahead of the consumer.
 
     Detection decodes the next frame of every camera while the model runs on this one
@@ -116,7 +116,7 @@ def prefetch(items: Iterable[T], *, depth: int = 2) -> Iterator[T]:
             if kind == error:
                 assert isinstance(value, BaseException)
                 raise value
-            yield value  # type: ignore[misc]  # an item of ``items``
+            yield cast(T, value)
     finally:
         stop.set()
         worker.join()

@@ -200,7 +200,7 @@ def test_cli_default_model_on_the_demo_video(tmp_path, detector, monkeypatch):
     shutil.copy(video, root / "trials" / "walk" / "videos" / "cam_02.mp4")
     (root / "session.toml").write_text('fps = 30.0\ncalibration = "calibration.toml"\n[[trial]]\nname = "walk"\n'
                                        'kind = "capture"\nvideos = "trials/walk/videos"\n')
-    monkeypatch.setattr("sportspose.pipeline.detection.detect.load_detector", lambda model=None: detector)
+    monkeypatch.setattr("sportspose.pipeline.detection.detect.load_detector", lambda model=None, **options: detector)
     assert main(["detect", str(root), "--out", str(tmp_path / "out"), "--max-frames", "3"]) == 0
     kp = load_keypoints2d(tmp_path / "out" / "walk" / "keypoints2d.npz")
     assert kp.cameras == ("cam_02",) and kp.keypoints.shape == (3, 1, 17, 3)

@@ -38,11 +38,10 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from sportspose.pipeline.detection.detect import detect_session
-    from sportspose.pipeline.detection.topdown import load_detector
-    detector = load_detector(args.model, device=args.device)
+    from sportspose.pipeline.detection import detect
+    detector = detect.load_detector(args.model, device=args.device, threads=detect.inference_threads())
     print(f"detect: {detector.name} on onnxruntime {detector.provider} (--device {args.device})", file=sys.stderr)
-    written = detect_session(args.session, args.out, trial=args.trial, model=args.model,
+    written = detect.detect_session(args.session, args.out, trial=args.trial, model=args.model,
                              max_frames=args.max_frames, progress=True, detector=detector,
                              warn=lambda line: print(f"warning: {line}", file=sys.stderr))
     for path in written:
