@@ -30,6 +30,7 @@ nav:
   - Scene points: scene_points.md
   - QA results and reports: qa-results.md
   - Overlays and galleries: overlay.md
+  - Detection speed and devices: detection.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
   - Shared steps: shared-steps.md

@@ -20,6 +20,7 @@ from sportspose.pipeline.detection.blazepose import (
     alignment_rect,
     detector_windows,
     mediapipe_model_files,
+    model_files,
     ssd_anchors,
 )
 from sportspose.pipeline.detection import tflite_to_onnx
@@ -58,16 +59,35 @@ def test_detector_windows_cover_wide_and_tall_frames():
     assert lo[0] == 0 and hi[-1] == 1768 and np.all(lo[1:] <= hi[:-1])
 
 
-def test_missing_mediapipe_says_how_to_install(monkeypatch):
+def test_missing_model_files_say_how_to_install(monkeypatch, tmp_path):
     real = importlib.util.find_spec
     monkeypatch.setattr(blazepose.importlib.util, "find_spec", lambda name: None if name == "mediapipe" else real(name))
     with pytest.raises(InputError, match=r"pip install --no-deps mediapipe==0.10.21"):
         mediapipe_model_files()
+    assert model_files()[0].parent == blazepose.PACKAGED_MODELS          # shipped: mediapipe not needed
+    monkeypatch.setattr(blazepose, "PACKAGED_MODELS", tmp_path)
+    with pytest.raises(InputError, match=r"model files are missing from .*reinstall sportspose"):
+        model_files()
+
+
+def test_shipped_models_are_mediapipes_with_their_licence():
+    shipped = blazepose.packaged_model_files()
+    assert shipped is not None
+    notice = (blazepose.PACKAGED_MODELS / "NOTICE").read_text()
+    assert "Apache License" in (blazepose.PACKAGED_MODELS / "LICENSE").read_text()
+    for f in shipped:      # the NOTICE names each file's SHA-256 ...
+        assert f"{f.name}   SHA-256 {hashlib.sha256(f.read_bytes()).hexdigest()}" in notice.replace("       ", "   ")
+    try:
+        wheel = mediapipe_model_files()
+    except InputError:
+        pytest.skip("mediapipe 0.10.21 wheel not installed: the shipped files' origin is not compared")
+    for f, w in zip(shipped, wheel):   # ... and they are the wheel's, unmodified
+        assert f.read_bytes() == w.read_bytes()
 
 
 def _model_files():
     try:
-        return mediapipe_model_files()
+        return model_files()
     except InputError:
         pytest.skip("mediapipe 0.10.21 wheel (BlazePose model files) not installed")
 

@@ -17,7 +17,7 @@ from sportspose.pipeline.detection import runtime
 from sportspose.pipeline.detection.blazepose import (
     LANDMARK_OUTPUTS,
     BlazePoseDetector,
-    mediapipe_model_files,
+    model_files,
     refine_from_heatmaps,
 )
 from sportspose.pipeline.detection.detect import detect_videos, inference_threads
@@ -160,9 +160,9 @@ def test_inference_threads_leave_a_core_to_the_decoder(monkeypatch):
 @pytest.fixture(scope="module")
 def real_detector(tmp_path_factory):
     try:
-        mediapipe_model_files()
+        model_files()
     except InputError:
-        pytest.skip("mediapipe 0.10.21 wheel (BlazePose model files) not installed")
+        pytest.skip("BlazePose model files neither shipped nor installed (mediapipe 0.10.21)")
     return BlazePoseDetector(cache=tmp_path_factory.mktemp("cache"), threads=1)
 
 
@@ -173,7 +173,7 @@ def test_pruned_landmark_graph_and_decode_thread_keep_the_real_keypoints(real_de
     fast, _ = detect_videos(videos, real_detector)
     assert fast.shape == (11, 4, 17, 3) and np.isfinite(fast[..., :2]).all()       # the person, every view
     assert [o.name for o in real_detector.landmarks.get_outputs()] == list(LANDMARK_OUTPUTS)
-    _, landmark_tflite = mediapipe_model_files()
+    _, landmark_tflite = model_files()
     whole = converted_onnx(landmark_tflite, cache=tmp_path)
     assert len(onnx.load(whole).graph.node) > 1.15 * len(onnx.load(
         converted_onnx(landmark_tflite, cache=tmp_path, outputs=LANDMARK_OUTPUTS)).graph.node)

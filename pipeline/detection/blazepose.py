@@ -1,9 +1,9 @@
 """BlazePose (MediaPipe Pose, "full" model) on onnxruntime, mapped to COCO-17.
 
-The default 2D detector, usable without network: the two TFLite models ship in
-the PyPI wheel of mediapipe 0.10.21 (Apache-2.0); install the files with
-``pip install --no-deps mediapipe==0.10.21`` (mediapipe itself is never
-imported). They are converted to ONNX by :mod:`sportspose.pipeline.tflite_to_onnx`
+The default 2D detector, usable without network: the two TFLite models of the
+PyPI wheel of mediapipe 0.10.21 (Apache-2.0) ship in this package's ``models/``
+folder with their LICENSE and NOTICE (mediapipe itself is never needed; an
+installed wheel is the fallback). They are converted to ONNX by :mod:`sportspose.pipeline.tflite_to_onnx`
 at first use and cached.
 
 Two stages, as in MediaPipe's pose graph:
@@ -45,9 +45,11 @@ BLAZEPOSE_TO_COCO = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 
 MEDIAPIPE_VERSION = "0.10.21"
 DETECTOR_FILE = "modules/pose_detection/pose_detection.tflite"
 LANDMARK_FILE = "modules/pose_landmark/pose_landmark_full.tflite"
-INSTALL_HINT = (f"the default BlazePose model needs the model files of mediapipe {MEDIAPIPE_VERSION} "
-                f"and the converter's packages: pip install --no-deps mediapipe=={MEDIAPIPE_VERSION} && "
-                f"pip install 'sportspose[blazepose]'; or pass --model PATH to an ONNX COCO-17 model")
+#: The .tflite files shipped in the package (Apache-2.0: LICENSE and NOTICE beside them).
+PACKAGED_MODELS = Path(__file__).resolve().parent / "models"
+INSTALL_HINT = (f"the default BlazePose model files are missing from {PACKAGED_MODELS} (reinstall sportspose), "
+                f"or install them from mediapipe {MEDIAPIPE_VERSION}: "
+                f"pip install --no-deps mediapipe=={MEDIAPIPE_VERSION}; or pass --model PATH to an ONNX COCO-17 model")
 
 # Detector settings of MediaPipe's pose_detection graph.
 DETECTOR_SIZE = 224
@@ -64,6 +66,12 @@ _HEATMAP_MIN_CONF = 0.5
 LANDMARK_OUTPUTS = ("Identity", "Identity_1", "Identity_3")
 
 
+def packaged_model_files() -> tuple[Path, Path] | None:
+    """Paths of the two BlazePose .tflite files shipped in this package (``models/``), or None."""
+    files = PACKAGED_MODELS / Path(DETECTOR_FILE).name, PACKAGED_MODELS / Path(LANDMARK_FILE).name
+    return files if all(f.is_file() for f in files) else None
+
+
 def mediapipe_model_files() -> tuple[Path, Path]:
     """Paths of the two BlazePose .tflite files inside the installed mediapipe wheel."""
     spec = importlib.util.find_spec("mediapipe")
@@ -75,6 +83,11 @@ def mediapipe_model_files() -> tuple[Path, Path]:
         if not f.is_file():
             raise InputError(f"{f} not found: {INSTALL_HINT}")
     return files
+
+
+def model_files() -> tuple[Path, Path]:
+    """The BlazePose .tflite files: those shipped in the package, else the mediapipe wheel's."""
+    return packaged_model_files() or mediapipe_model_files()
 
 
 def ssd_anchors() -> _F:
@@ -253,7 +266,7 @@ class BlazePoseDetector:
     Parameters
     ----------
     detector_path, landmark_path : path, optional
-        The .tflite files; default: those of the installed mediapipe wheel.
+        The .tflite files; default: those shipped in the package (:func:`model_files`).
     cache : path, optional
         Folder for the converted ONNX files (default
         :func:`sportspose.pipeline.tflite_to_onnx.cache_dir`).
@@ -280,7 +293,7 @@ class BlazePoseDetector:
         from sportspose.pipeline.detection.runtime import onnx_session
         from sportspose.pipeline.detection.tflite_to_onnx import converted_onnx
         if detector_path is None or landmark_path is None:
-            default_det, default_lm = mediapipe_model_files()
+            default_det, default_lm = model_files()
             detector_path = detector_path or default_det
             landmark_path = landmark_path or default_lm
         try:

@@ -13,7 +13,7 @@ DEVICES = ("auto", "cpu", "cuda")
 Device = Literal["auto", "cpu", "cuda"]
 CUDA_PROVIDER = "CUDAExecutionProvider"
 CPU_PROVIDER = "CPUExecutionProvider"
-CUDA_HINT = "install onnxruntime with CUDA (pip install 'sportspose[gpu]') on a machine with an NVIDIA GPU"
+CUDA_HINT = "install onnxruntime-gpu in place of onnxruntime, on a machine with an NVIDIA driver"
 
 
 def available_providers() -> list[str]:

@@ -15,7 +15,7 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
                     "(one <camera>.<ext> per camera of calibration.toml, read in lockstep) and write "
                     "DIR/<trial>/keypoints2d.npz: x, y in image pixels and confidence in [0, 1], NaN where "
                     "no person was found, cameras in calibration order. The session folder is not "
-                    "modified. Default model: BlazePose (full) from the mediapipe 0.10.21 wheel, "
+                    "modified. Default model: BlazePose (full), shipped in the package (Apache-2.0), "
                     "converted to ONNX at first use; no network is used.")
     p.add_argument("session", metavar="SESSION", help="session folder or its session.toml")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; outside SESSION)")
@@ -23,7 +23,7 @@ def add_parser(subparsers: "Subparsers") -> argparse.ArgumentParser:
     option(p, "--model", metavar="PATH", help="ONNX COCO-17 top-down model (default: BlazePose)",
            doc="ONNX COCO-17 top-down model: input (N, 3, H, W) RGB with ImageNet normalisation, "
                "output heatmaps (N, 17, h, w) (HRNet) or SimCC (N, 17, W*k), (N, 17, H*k) "
-               "(RTMPose). Default: BlazePose (pip install --no-deps mediapipe==0.10.21)")
+               "(RTMPose). Default: BlazePose (full), whose model files ship in the package")
     p.add_argument("--max-frames", type=number(lo=1, integer=True), metavar="N",
                    help="only the first N frames of each trial")
     option(p, "--device", choices=("auto", "cpu", "cuda"), default="auto",
