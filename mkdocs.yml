@@ -33,6 +33,7 @@ nav:
   - Detection speed and devices: detection.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Architecture: architecture.md
+  - Hostile and broken input: hostile-input.md
   - Shared steps: shared-steps.md
   - API reference:
       - api/index.md

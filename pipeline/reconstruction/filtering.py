@@ -35,7 +35,8 @@ def butterworth_sos(cutoff_hz: float, *, fs: float, order: int = 4) -> NDArray[n
         raise InputError(f"cutoff {cutoff_hz} Hz must lie between 0 and the Nyquist frequency {fs / 2} Hz (fs={fs})")
     from scipy.signal import butter  # scipy.signal takes ~0.5 s to import: not at CLI start-up
 
-    return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
+    with np.errstate(divide="ignore", invalid="ignore"):     # a gain of 0/0 far below any realisable cutoff
+        return butter(order // 2, cutoff_hz, btype="low", fs=fs, output="sos")
 
 
 def min_filter_length(*, order: int = 4) -> int:
@@ -48,6 +49,18 @@ def min_filter_length(*, order: int = 4) -> int:
     needs 10 frames.
     """
     return _sosfiltfilt_min_length(butterworth_sos(0.25, fs=1.0, order=order))
+
+
+def lowest_cutoff(n_frames: int, *, fs: float, order: int = 4) -> float:
+    """The lowest cutoff (Hz) a series of ``n_frames`` can realise: one cycle over it and ``sosfiltfilt``'s padding.
+
+    ``sosfiltfilt`` extends the series by ``padlen`` reflected frames at each end
+    (:func:`min_filter_length` - 1); below one cycle over that length a cutoff
+    means nothing, and far below it the design is numerically singular
+    (scipy's ``lfilter_zi``: ``LinAlgError`` at 1e-8 Hz).
+    """
+    padlen = min_filter_length(order=order) - 1
+    return fs / (n_frames + 2 * padlen)
 
 
 def _sosfiltfilt_min_length(sos: NDArray[np.float64]) -> int:
@@ -72,7 +85,9 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
     -------
     ndarray, same shape as ``x``
         NaN where ``x`` is NaN. Fewer frames than the filter needs raise
-        InputError.
+        InputError. A cutoff below :func:`lowest_cutoff` is the caller's to
+        refuse where the user chose it (the reconstruction, ``stats``); here
+        it filters, and only a numerically singular design raises.
     """
     x = np.asarray(x, dtype=float)
     sos = butterworth_sos(cutoff_hz, fs=fs, order=order)
@@ -90,7 +105,11 @@ def butterworth_filter(x: ArrayLike, cutoff_hz: float, *, fs: float, order: int 
         finite = np.isfinite(part)
         some = np.flatnonzero(finite.any(axis=0))
         if some.size:
-            filtered = sosfiltfilt(sos, bridge_gaps(part[:, some]), axis=0)
+            try:
+                filtered = sosfiltfilt(sos, bridge_gaps(part[:, some]), axis=0)
+            except np.linalg.LinAlgError:    # the initial conditions of a design far below what n frames hold
+                raise InputError(f"cutoff {cutoff_hz:g} Hz at {fs:g} Hz is numerically singular; a {n}-frame series "
+                                 f"needs at least {lowest_cutoff(n, fs=fs, order=order):.4g} Hz") from None
             out[:, cols.start + some] = np.where(finite[:, some], filtered, np.nan)
     return np.moveaxis(out.reshape(moved.shape), 0, axis)
 

@@ -70,16 +70,17 @@ def print_result(result: "QAResult", *, stream: TextIO | None = None) -> None:
     stream = stream or sys.stdout
     print(result.table2, file=stream)
     print(f"\n{result.verdict.line()}", file=stream)
+    from sportspose.qa.validation.coverage import warning_line
+
     for warning in result.verdict.not_scored:
-        print(f"warning: not scored: {warning}", file=stream)
+        print(warning_line(warning), file=stream)
     for note in result.warnings:
         print(f"note: {note}", file=stream)
     for part in result.skipped:
         print(f"note: skipped: {part}", file=stream)
     check = result.camera_check
     if check is not None:
-        flagged = ", ".join(check.flagged) or "none"
-        print(f"cameras held out in turn: flagged {flagged} (camera_check.csv, camera_ablation.csv)", file=stream)
+        print(f"cameras held out in turn: {check.flag_line()} (camera_check.csv, camera_ablation.csv)", file=stream)
         print(f"rig check: {check.verdict}", file=stream)
     elif result.camera_check_skipped and not result.skipped:
         print(f"note: camera check not run: {result.camera_check_skipped}", file=stream)

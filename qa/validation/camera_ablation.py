@@ -90,6 +90,8 @@ References: TypeAlias = Mapping[str, tuple[_F, str]]
 
 ABLATION_COLUMNS = ("cameras", "rig", "which", "metric", "value")
 HELDOUT, MARKERS = "heldout_px", "total_mean_error_mm"
+# A rig's value beyond this (px or mm) is no measurement but a rig that cannot triangulate; it is left empty.
+MAX_VALUE = 1e5
 _BLOCK = 128              # frames per block through the batched paths (bounds memory)
 
 
@@ -281,6 +283,7 @@ def ablation(trials: "Sequence[CheckedTrial]", *, fps: float, params: Reconstruc
         notes.append(f"the full rig of {n_cams} cameras is not in the table: with every camera in the rig none is "
                      f"left to hold out, so rigs of 2 to {n_cams - 1} cameras are judged by their held-out error")
     labels = {rig: "+".join(np.asarray(names)[np.asarray(rig)]) for rig in values}
+    values = drop_absurd(values, labels, metric, notes)
     rigs_df = pd.DataFrame([{"cameras": int(sum(rig)), "rig": labels[rig], "value": v} for rig, v in values.items()],
                            columns=["cameras", "rig", "value"])
     rows = []
@@ -298,6 +301,29 @@ def ablation(trials: "Sequence[CheckedTrial]", *, fps: float, params: Reconstruc
                 rows.append({"cameras": int(k), "rig": row["rig"], "which": which, "metric": metric,
                              "value": row["value"]})
     return Ablation(pd.DataFrame(rows, columns=list(ABLATION_COLUMNS)), rigs_df, metric, tuple(notes))
+
+
+def drop_absurd(values: dict[Rig, float], labels: Mapping[Rig, str], metric: str,
+                notes: list[str]) -> dict[Rig, float]:
+    """``values`` with every rig's value beyond :data:`MAX_VALUE` set to NaN, and a note (appended) saying so.
+
+    A rig that cannot triangulate (no baseline, a camera facing away) scores
+    kilometres or megapixels: not a figure to print in a table.
+
+    Parameters
+    ----------
+    values : dict rig -> float
+    labels : dict rig -> str
+    metric : str
+    notes : list of str
+    """
+    absurd = [rig for rig, v in values.items() if np.isfinite(v) and abs(v) > MAX_VALUE]
+    if not absurd:
+        return values
+    unit = "px" if metric == HELDOUT else "mm"
+    notes.append(f"{len(absurd)} rig(s) judged beyond {MAX_VALUE:g} {unit} (first {labels[absurd[0]]}: "
+                 f"{values[absurd[0]]:.3g} {unit}): not a measurement, the rig cannot triangulate; left empty")
+    return {rig: (np.nan if rig in absurd else v) for rig, v in values.items()}
 
 
 def _backward_search(judge: "_Judge", n_cams: int,
