@@ -131,13 +131,21 @@ def seven_camera_rig(real, folder, n_frames):
     return paths
 
 
-def triangulate(keypoints, calibration):
-    from sportspose.pipeline.camera.group import CameraGroup
+def triangulate(keypoints, group):
     from sportspose.pipeline.reconstruction.triangulation import triangulate_weighted
-    group = CameraGroup.from_toml(calibration)
     xy = group.undistort(np.moveaxis(keypoints[..., :2], 1, 2))          # (frames, 17, cams, 2)
     w = np.where(np.moveaxis(keypoints[..., 2], 1, 2) >= 0.3, 1.0, 0.0)
     return triangulate_weighted(xy, w, group.extrinsics)                 # (frames, 17, 3) mm
+
+
+def pose2sim_demo():
+    """tests/pose2sim_demo.py (the demo's QTM calibration and Pose2Sim's TRC), or None."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    try:
+        import pose2sim_demo
+    except ImportError:
+        return None
+    return pose2sim_demo
 
 
 def bench(label, pairs, videos, repeats, n_cams):
@@ -145,16 +153,17 @@ def bench(label, pairs, videos, repeats, n_cams):
     stages_keys = ("decode", "person detector", "crop/resize", "landmark model", "rest")
     print(f"{'code':10s} " + " ".join(f"{k:>15s}" for k in stages_keys) + f" {'total':>8s} {'fps':>7s}")
     fps, keypoints = {}, {}
-    for name, (det, module, detect_mod, kw) in pairs.items():
-        runs = []
-        for _ in range(repeats):
+    runs = {name: [] for name in pairs}
+    for _ in range(repeats):            # interleaved, so that both see the same load
+        for name, (det, module, detect_mod, kw) in pairs.items():
             stages = {}
             kp, total = run_once(det, module, detect_mod, videos, stages, **kw)
             # The new loop decodes in a thread of its own, overlapped: its decode time is not part of the total.
             stages["rest"] = total - sum(v for k, v in stages.items() if name == "baseline" or k != "decode")
-            runs.append((total, stages, len(kp)))
-        total, stages, n = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
-        keypoints[name] = kp
+            runs[name].append((total, stages, len(kp)))
+            keypoints[name] = kp
+    for name in pairs:
+        total, stages, n = sorted(runs[name], key=lambda r: r[0])[len(runs[name]) // 2]
         fps[name] = n / total
         print(f"{name:10s} " + " ".join(f"{1000 * stages[k] / n:15.1f}" for k in stages_keys)
               + f" {1000 * total / n:8.1f} {fps[name]:7.2f}")
@@ -169,26 +178,32 @@ def main():
                     help="Pose2Sim demo folder (default tests/data/pose2sim_demo)")
     ap.add_argument("--frames", type=int, default=40, help="frames of the 7-camera rig (default 40)")
     ap.add_argument("--repeats", type=int, default=3, help="passes; the median is printed (default 3)")
-    ap.add_argument("--threads", type=int, help="onnxruntime threads of the new code (default: as detect)")
+    ap.add_argument("--threads", type=int, help="onnxruntime threads of the new code (default: as detect's)")
     ap.add_argument("--baseline", default=BASELINE, help=f"git revision of the old code (default {BASELINE})")
     args = ap.parse_args()
     print(f"load average before: {load_average()} ({os.cpu_count()} CPUs)")
     old_bp = baseline_module(args.baseline, "pipeline/detection/blazepose.py", "baseline_blazepose")
     old_detect = baseline_module(args.baseline, "pipeline/detection/detect.py", "baseline_detect")
     pairs = {"baseline": (old_bp.BlazePoseDetector(), old_bp, old_detect, {}),
-             "new": (blazepose.BlazePoseDetector(threads=args.threads or detect.inference_threads()), blazepose,
-                     detect, {})}
+             "new": (blazepose.BlazePoseDetector(threads=args.threads), blazepose, detect, {})}
     print(f"baseline: {args.baseline} (git show); new: working tree; onnxruntime CPU, "
           f"{pairs['new'][0].provider}")
     real = find_camera_videos(args.real / TRIAL / "videos", CAMERAS)
     kps = bench(f"real Pose2Sim {TRIAL}", pairs, real, args.repeats, len(real))
-    calibration = args.real / "calibration" / "Calib_qualisys.toml"
-    if calibration.is_file():
-        new3d, old3d = triangulate(kps["new"], calibration), triangulate(kps["baseline"], calibration)
+    demo = pose2sim_demo()
+    if demo is not None:
+        group = demo.calibration()           # the QTM calibration of the demo (Calib.qca.txt), mm
+        new3d, old3d = triangulate(kps["new"], group), triangulate(kps["baseline"], group)
         d = np.linalg.norm(new3d - old3d, axis=-1)
         print(f"accuracy: 3D new vs baseline: median {np.nanmedian(d):.4f} mm, max {np.nanmax(d):.4f} mm "
               f"({np.isfinite(d).sum()} joint-frames; 2D max |diff| "
               f"{np.nanmax(np.abs(kps['new'][..., :2] - kps['baseline'][..., :2])):.4f} px)")
+        trc = demo.trc_joints("static")
+        n = min(len(trc), len(new3d))
+        err = {k: np.nanmedian(np.linalg.norm(v[:n] - trc[:n], axis=-1)) for k, v in
+               (("new", new3d), ("baseline", old3d))}
+        print(f"accuracy: against Pose2Sim's TRC ({n} frames, 13 joints): median {err['new']:.2f} mm new, "
+              f"{err['baseline']:.2f} mm baseline")
     with tempfile.TemporaryDirectory() as tmp:
         rig = seven_camera_rig(real, Path(tmp), args.frames)
         bench(f"7-camera rig from the real views ({args.frames} frames)", pairs, rig, args.repeats, 7)

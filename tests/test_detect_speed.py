@@ -20,7 +20,7 @@ from sportspose.pipeline.detection.blazepose import (
     model_files,
     refine_from_heatmaps,
 )
-from sportspose.pipeline.detection.detect import detect_videos, inference_threads
+from sportspose.pipeline.detection.detect import detect_videos
 from sportspose.pipeline.detection.runtime import CPU_PROVIDER, CUDA_PROVIDER, onnx_session, providers_for
 from sportspose.pipeline.detection.tflite_to_onnx import converted_onnx, prune_outputs
 from sportspose.pipeline.detection.video import find_camera_videos
@@ -150,11 +150,10 @@ def test_cli_device_cuda_without_cuda_exits_2(tmp_path, capsys):
     assert f"on onnxruntime {CPU_PROVIDER} (--device auto)" in capsys.readouterr().err
 
 
-def test_inference_threads_leave_a_core_to_the_decoder(monkeypatch):
-    monkeypatch.setenv("SPORTSPOSE_THREADS", "4")
-    assert inference_threads() == 3
-    monkeypatch.setenv("SPORTSPOSE_THREADS", "1")
-    assert inference_threads() == 1
+def test_sessions_do_not_spin(tmp_path):
+    two_branch_model(tmp_path / "m.onnx")
+    options = onnx_session(tmp_path / "m.onnx").get_session_options()
+    assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
 
 
 @pytest.fixture(scope="module")

@@ -46,14 +46,6 @@ class Detector(Protocol):
         ...
 
 
-def inference_threads() -> int:
-    """onnxruntime threads of a detector fed by :func:`detect_videos`: the thread budget less the
-    decode thread's core (at least 1). On 2 cores, 2 inference threads beside the decoder ran
-    the landmark model 2-3x slower than 1 (oversubscribed, benchmarks/bench_detect.py)."""
-    from sportspose.pipeline.threads import thread_budget
-    return max(1, thread_budget() - 1)
-
-
 def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_frames: int | None = None,
                   progress: bool = False, decode_thread: bool = True) -> tuple[NDArray[np.float64], float]:
     """Detect every frame of synchronised videos.
@@ -169,7 +161,7 @@ def detect_session(session_path: StrPath, out_dir: StrPath, *, trial: str | None
                  "readers of its keypoints2d (reconstruct, check-cameras, qa); keypoints2d keeps each video's "
                  "frames")
     if detector is None:
-        detector = load_detector(model, device=device, threads=inference_threads())
+        detector = load_detector(model, device=device)
     written: list[Path] = []
     for t, videos in plan:
         keypoints, _ = detect_videos(videos, detector, max_frames=max_frames, progress=progress)

@@ -51,6 +51,9 @@ def onnx_session(path: StrPath, *, threads: int | None = None,
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     opts.intra_op_num_threads = int(threads) if threads else thread_budget()
+    # Idle workers sleep instead of spinning: detection decodes in a thread beside the model, and
+    # spinning workers took its core (7 cameras on 2 cores: 22 frames/s without spinning, 12 with).
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), sess_options=opts, providers=providers)
     except Exception as exc:  # onnxruntime raises its own exception types

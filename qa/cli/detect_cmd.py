@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from sportspose.pipeline.detection import detect
-    detector = detect.load_detector(args.model, device=args.device, threads=detect.inference_threads())
+    detector = detect.load_detector(args.model, device=args.device)
     print(f"detect: {detector.name} on onnxruntime {detector.provider} (--device {args.device})", file=sys.stderr)
     written = detect.detect_session(args.session, args.out, trial=args.trial, model=args.model,
                              max_frames=args.max_frames, progress=True, detector=detector,
