@@ -11,8 +11,8 @@ The baseline is the BlazePose detector and detect loop of ``--baseline REV`` (de
 before the speed-up), read with ``git show`` and run in this same process on the same files.
 Per stage (ms per synchronised frame): decode (time the loop waits for the next frames), the
 person detector, crop and resize (warpAffine), the landmark model, the rest (conversion,
-heatmap refinement, tracking). Accuracy: the 3D triangulated from the new keypoints against
-the 3D from the baseline's, and both against Pose2Sim's TRC of the trial (median, mm).
+heatmap refinement, tracking). Accuracy: the 3D triangulated (the demo's QTM calibration) from
+the new keypoints against the 3D from the baseline's (median and max, mm).
 
     .venv/bin/python benchmarks/bench_detect.py [--frames N] [--repeats R] [--baseline REV]
 """
@@ -132,10 +132,9 @@ def seven_camera_rig(real, folder, n_frames):
 
 
 def triangulate(keypoints, group):
-    from sportspose.pipeline.reconstruction.triangulation import triangulate_weighted
-    xy = group.undistort(np.moveaxis(keypoints[..., :2], 1, 2))          # (frames, 17, cams, 2)
-    w = np.where(np.moveaxis(keypoints[..., 2], 1, 2) >= 0.3, 1.0, 0.0)
-    return triangulate_weighted(xy, w, group.extrinsics)                 # (frames, 17, 3) mm
+    """All-camera DLT of keypoints (frames, cams, 17, 3) with confidence >= 0.3: (frames, 17, 3) mm."""
+    pixels = np.where((keypoints[..., 2] >= 0.3)[..., None], keypoints[..., :2], np.nan)
+    return group.triangulate(np.swapaxes(pixels, 1, 2))
 
 
 def pose2sim_demo():
@@ -198,12 +197,8 @@ def main():
         print(f"accuracy: 3D new vs baseline: median {np.nanmedian(d):.4f} mm, max {np.nanmax(d):.4f} mm "
               f"({np.isfinite(d).sum()} joint-frames; 2D max |diff| "
               f"{np.nanmax(np.abs(kps['new'][..., :2] - kps['baseline'][..., :2])):.4f} px)")
-        trc = demo.trc_joints("static")
-        n = min(len(trc), len(new3d))
-        err = {k: np.nanmedian(np.linalg.norm(v[:n] - trc[:n], axis=-1)) for k, v in
-               (("new", new3d), ("baseline", old3d))}
-        print(f"accuracy: against Pose2Sim's TRC ({n} frames, 13 joints): median {err['new']:.2f} mm new, "
-              f"{err['baseline']:.2f} mm baseline")
+        # Not against Pose2Sim's TRC: it triangulates OpenPose JSON in another pixel frame than these videos'
+        # (frame 0, cam01: nose at (1021, 602) in the JSON, (555, 433) detected here).
     with tempfile.TemporaryDirectory() as tmp:
         rig = seven_camera_rig(real, Path(tmp), args.frames)
         bench(f"7-camera rig from the real views ({args.frames} frames)", pairs, rig, args.repeats, 7)
