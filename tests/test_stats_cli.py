@@ -122,7 +122,8 @@ def test_very_different_sizes_without_subsampling_are_refused():
         compute_stats([big, small], subsample=False)
     no_wrists = swinging_poses(300)
     no_wrists[:, [J["left_wrist"], J["right_wrist"]]] = np.nan
-    with pytest.warns(UserWarning, match=r"'nowrists' has no pose with shoulders, elbows, wrists"):
+    with pytest.warns(UserWarning, match=r"'nowrists': no wrist samples"), \
+            pytest.warns(UserWarning, match=r"'nowrists' has no pose with shoulders, elbows, wrists"):
         r = compute_stats([big, Dataset("nowrists", (Sequence("take", no_wrists, FPS),))], n_sides=5)
     assert np.isnan(r.local_movement["auc"].iloc[2:]).all()
     ok = compute_stats([big, dataset("similar", 600)], subsample=False, n_sides=5)
