@@ -18,7 +18,6 @@ import os
 import pickle
 import resource
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,15 +28,7 @@ from sportspose.pipeline.reconstruction.rig_check import check_rig
 from sportspose.qa.synth.rig import make_rig
 
 from loadavg import load_average
-
-
-def median_time(fn, runs):
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+from timing import median_time
 
 
 def main():

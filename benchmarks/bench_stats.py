@@ -9,7 +9,6 @@ whole ``compute_stats`` of two datasets; frames per second and peak memory.
 import argparse
 import os
 import resource
-import time
 
 import numpy as np
 from sportspose.qa.stats.compute import compute_stats, valid_poses
@@ -18,6 +17,7 @@ from sportspose.qa.stats.local_movement import local_movement
 from sportspose.qa.stats.speed import dataset_kinematics
 
 from loadavg import load_average
+from timing import median_time
 
 
 
@@ -29,15 +29,6 @@ def random_walk_dataset(name, n_frames, *, seq_len=900, seed=0):
         n = min(seq_len, n_frames - k)
         seqs.append(Sequence(f"s{k}", base + rng.normal(0, 5, (n, 17, 3)).cumsum(axis=0), 90.0))
     return Dataset(name, tuple(seqs))
-
-
-def median_time(fn, runs):
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main():
