@@ -183,3 +183,26 @@ def test_pruned_landmark_graph_and_decode_thread_keep_the_real_keypoints(real_de
     finally:
         real_detector.landmarks = pruned_session
     np.testing.assert_allclose(fast, old, atol=1e-4)
+
+
+def test_threaded_decode_leaves_stderr_alone(monkeypatch):
+    """The fd-2 redirect is process-wide: reads in the decode thread must not swallow the main thread's stderr."""
+    from sportspose.pipeline.detection import video
+    from sportspose.pipeline.detection.video import SyncedVideos
+    calls = []
+    real = video.quiet_native_stderr
+
+    def counting():
+        calls.append(threading.current_thread().name)
+        return real()
+    monkeypatch.setattr(video, "quiet_native_stderr", counting)
+    paths = find_camera_videos(VIDEOS, CAMERAS[:2])
+    with SyncedVideos(paths, max_frames=3, quiet_reads=False) as v:
+        before = len(calls)                      # opening the files (video_info) stays quiet
+        assert len(list(v)) == 3
+    n_open = len(calls) - before
+    assert n_open == 2                           # only the two files' opening, no read
+    with SyncedVideos(paths, max_frames=3) as v:
+        start = len(calls)
+        list(v)
+    assert len(calls) - start == n_open + 3 * 2  # the plain reader: every read of every camera redirected

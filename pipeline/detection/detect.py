@@ -71,12 +71,13 @@ def detect_videos(videos: Mapping[str, StrPath], detector: Detector, *, max_fram
 
     from sportspose.pipeline.threads import prefetch, thread_budget
     detector.reset()
-    with SyncedVideos(videos, max_frames=max_frames) as vids:
+    threaded = decode_thread and thread_budget() > 1
+    with SyncedVideos(videos, max_frames=max_frames, quiet_reads=not threaded) as vids:
         cameras = vids.cameras
         # Grown frame by frame, not allocated from the container's frame count, which a corrupt header inflates.
         rows: list[NDArray[np.float64]] = []
         # The next frames decode in a thread while the model runs on these (one core: in turn).
-        with closing(prefetch(vids, depth=2 if decode_thread and thread_budget() > 1 else 0)) as frames_in:
+        with closing(prefetch(vids, depth=2 if threaded else 0)) as frames_in:
             bar = tqdm(frames_in, total=len(vids), desc="detect", unit="frame", disable=not progress or None,
                        leave=False)
             for _, frames in bar:

@@ -5,6 +5,7 @@ calibration (FORMATS.md). The rig is hardware-synchronised, so frame ``i`` of
 every file is the same instant; the files must therefore have the same number
 of frames, which is checked before anything is decoded and again while reading.
 """
+import contextlib
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Self, cast
@@ -85,13 +86,19 @@ class SyncedVideos:
         sequence is given).
     max_frames : int, optional
         Stop after this many frames.
+    quiet_reads : bool
+        Point descriptor 2 at /dev/null around each frame's read (default). Off where the
+        frames are read in a thread beside other work (detection's decode thread): the
+        redirect is process-wide and would swallow that work's stderr (its progress bar);
+        FFmpeg's own log level (set by the CLI) still keeps the decoder quiet.
 
     Iterating yields ``(index, frames)`` with ``frames`` a list of RGB uint8
     arrays, shape (H_c, W_c, 3), one per camera. ``len()`` is the number of
     frames that will be yielded. Use as a context manager to release files.
     """
 
-    def __init__(self, paths: Mapping[str, StrPath] | Iterable[StrPath], *, max_frames: int | None = None) -> None:
+    def __init__(self, paths: Mapping[str, StrPath] | Iterable[StrPath], *, max_frames: int | None = None,
+                 quiet_reads: bool = True) -> None:
         if not isinstance(paths, dict):
             paths = {Path(p).stem: p for p in paths}
         if not paths:
@@ -110,6 +117,7 @@ class SyncedVideos:
         self.fps = infos[0][1]
         self.sizes = tuple(info[2] for info in infos)
         self._caps: list[cv2.VideoCapture] | None = None
+        self.quiet_reads = bool(quiet_reads)
 
     def __len__(self) -> int:
         return self.n_frames
@@ -132,7 +140,7 @@ class SyncedVideos:
             for index in range(self.n_frames):
                 frames = []
                 for cam, path, cap in zip(self.cameras, self.paths, self._caps):
-                    with quiet_native_stderr():
+                    with quiet_native_stderr() if self.quiet_reads else contextlib.nullcontext():
                         ok, bgr = cap.read()
                     if not ok:
                         raise InputError(f"{path}: camera {cam} ended at frame {index} although its "
