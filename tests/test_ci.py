@@ -135,3 +135,14 @@ def test_the_pinned_versions_satisfy_pyprojects_ranges():
         tested = pinned[spec.name.lower().replace("_", "-")]
         assert spec.specifier.contains(tested), (spec, tested)
         assert any(s.operator == ">=" for s in spec.specifier), spec
+
+
+def test_every_package_folder_is_listed_for_installation():
+    """pyproject lists the sub-packages by hand (package-dir maps the top-level folders), so a new
+    folder left out would be missing from every non-editable install."""
+    import tomllib
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"sportspose." + ".".join(init.parent.relative_to(root).parts)
+             for top in ("protocols", "pipeline", "qa") for init in (root / top).rglob("__init__.py")}
+    assert found - listed == set()
