@@ -13,11 +13,13 @@ names each camera that cannot contribute, and the rig when fewer than two
 cameras remain or no pair has the baseline that the detector noise needs.
 """
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
+from sportspose.pipeline.camera.model import Camera
 from sportspose.protocols.errors import InputError
 from sportspose.protocols.files import StrPath
 
@@ -54,6 +56,21 @@ class RigCheck:
 
 def _sample(n_frames: int) -> NDArray[np.intp]:
     return np.unique(np.linspace(0, n_frames - 1, min(n_frames, SAMPLE_FRAMES)).round().astype(np.intp))
+
+
+def _folded_share(cam: Camera) -> float:
+    """The share of ``cam``'s image (a :data:`_FOLD_GRID` of pixels) that its lens model cannot undistort."""
+    return _folded_share_of(cam.size, cam.matrix.tobytes(), cam.distortion.tobytes(), cam.fisheye)
+
+
+@lru_cache(maxsize=256)
+def _folded_share_of(size: tuple[float, float], matrix: bytes, distortion: bytes, fisheye: bool) -> float:
+    # A pure function of the lens: cached, so the trials of a session pay for each camera once.
+    cam = Camera("lens", size, np.frombuffer(matrix).reshape(3, 3).copy(), np.frombuffer(distortion).copy(),
+                 np.zeros(3), np.zeros(3), fisheye=fisheye)
+    gx, gy = np.meshgrid(np.linspace(0, 1, _FOLD_GRID[0]), np.linspace(0, 1, _FOLD_GRID[1]))
+    grid = np.stack([gx * (size[0] - 1), gy * (size[1] - 1)], axis=-1)
+    return float((~cam.undistortable(grid)).mean())
 
 
 def check_rig(keypoints: NDArray[np.float64], cameras: CameraGroup, *, source: StrPath | None = None,
@@ -105,10 +122,8 @@ def check_rig(keypoints: NDArray[np.float64], cameras: CameraGroup, *, source: S
             warnings.append(f"camera {name}: {what}")
 
     # A lens model that folds: no ray for most of the image.
-    gx, gy = np.meshgrid(np.linspace(0, 1, _FOLD_GRID[0]), np.linspace(0, 1, _FOLD_GRID[1]))
     for c, cam in enumerate(cameras):
-        grid = np.stack([gx * (size[c, 0] - 1), gy * (size[c, 1] - 1)], axis=-1)
-        folded = float((~cam.undistortable(grid)).mean())
+        folded = _folded_share(cam)
         what = (f"its lens model folds back over {folded:.0%} of the image (distortion "
                 f"{', '.join(f'{v:g}' for v in cam.distortion[:5])}): points there get no valid ray")
         if folded > MAX_FOLDED:
