@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -62,7 +63,14 @@ def build_session(root):
 
     t0 = time.perf_counter()
     write_session(root, seed=SEED, reps=REPS, overwrite=True)
-    paths = reconstruct_session(root, root / "poses3d", progress=True)
+    # reconstruct refuses an --out inside the session it reads: write beside it, then move the
+    # poses into the session, where the session.toml written below points at them
+    beside = root.parent / f"{root.name}_poses3d"
+    shutil.rmtree(beside, ignore_errors=True)
+    made = reconstruct_session(root, beside, progress=True)
+    shutil.rmtree(root / "poses3d", ignore_errors=True)
+    shutil.move(beside, root / "poses3d")
+    paths = {name: root / "poses3d" / p.relative_to(beside) for name, p in made.items()}
     text = (root / "session.toml").read_text()
     with_poses, only_poses = [], []
     for line in text.splitlines():
