@@ -10,8 +10,6 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))
 PACKAGES = {"protocols": ROOT / "protocols", "pipeline": ROOT / "pipeline", "qa": ROOT / "qa"}
-# Pages another line of work adds (the options explained): built when they land, named in the nav then.
-WRITTEN_ELSEWHERE = {"options.md"}
 
 
 def _nav_pages(nav):
@@ -43,8 +41,20 @@ def test_every_page_is_in_the_nav_and_the_build_is_strict():
     pages = {str(p.relative_to(ROOT / "docs")) for p in (ROOT / "docs").rglob("*.md")}
     nav = set(_nav_pages(CONFIG["nav"]))
     assert nav <= pages, nav - pages
-    assert pages - nav <= WRITTEN_ELSEWHERE, pages - nav
+    assert pages - nav == set(), pages - nav
     assert CONFIG["strict"] is True and CONFIG["site_dir"] == "site"
     handler = CONFIG["plugins"][1]["mkdocstrings"]["handlers"]["python"]
     assert handler["options"]["docstring_style"] == "numpy"
     assert "/site/" in (ROOT / ".gitignore").read_text().splitlines()
+
+
+def test_the_layout_map_names_every_module():
+    """docs/architecture.md's map stays true to the tree: each module (bar the one-per-command CLI modules)
+    is named in it."""
+    import re
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "architecture.md").read_text(encoding="utf-8")
+    words = set(re.findall(r"\w+", text))
+    modules = {p for top in ("protocols", "pipeline", "qa") for p in (root / top).rglob("*.py")
+               if p.stem not in ("__init__", "__main__") and not p.stem.endswith("_cmd")}
+    assert sorted(str(p.relative_to(root)) for p in modules if p.stem not in words) == []

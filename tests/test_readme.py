@@ -13,7 +13,6 @@ ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 PAGES = {"README.md": README} | {f"docs/{p.name}": p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md")}
 # Pages that another line of work writes (the options explained); linked from here before they land.
-WRITTEN_ELSEWHERE = {"docs/options.md"}
 
 
 def blocks(text, lang):
@@ -31,7 +30,7 @@ def test_relative_links_lead_to_files(page):
         if re.match(r"[a-z]+://", target):
             continue
         path = (base / target).resolve()
-        assert path.exists() or str(path.relative_to(ROOT)) in WRITTEN_ELSEWHERE, f"{page} links {target}"
+        assert path.exists(), f"{page} links {target}"
 
 
 def _subparser(parser, name):
