@@ -12,7 +12,6 @@ from sportspose.qa.cli import build_parser
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 PAGES = {"README.md": README} | {f"docs/{p.name}": p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md")}
-# Pages that another line of work writes (the options explained); linked from here before they land.
 
 
 def blocks(text, lang):
