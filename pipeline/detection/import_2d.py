@@ -8,7 +8,9 @@ detected) and the camera names, ready for
 Where a frame holds several people, the one with the highest summed
 confidence is kept (a single-subject lab), or, for JSON already associated
 across cameras (Pose2Sim's ``pose-associated``: the people in the same order in
-every camera), the one at a given index (``person=``).
+every camera), the one at a given index (``person=``). The ``*_people`` loaders
+keep every person as well, NaN-padded to ``(n_frames, n_cams, max_people, 17, 3)``
+(keypoints2d.npz's optional ``people``), for association across views.
 """
 import json
 from collections.abc import Iterable, Mapping
@@ -18,7 +20,7 @@ from typing import Any, Literal, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sportspose.pipeline.io.arrays import MAX_ABS_PIXEL, check_camera_names, validate_keypoints
+from sportspose.pipeline.io.arrays import MAX_ABS_PIXEL, MAX_PEOPLE, check_camera_names, validate_keypoints
 from sportspose.protocols.errors import InputError, check_finite, check_number
 from sportspose.protocols.files import StrPath, read_utf8
 from sportspose.protocols.skeleton import N_JOINTS
@@ -131,6 +133,8 @@ def _openpose_frame(path: Path, layout: Layout | None,
     people = data.get("people") if isinstance(data, dict) else None
     if not isinstance(people, list):
         raise InputError(f"{path}: 'people' is {_short(people)}, not a list (not OpenPose JSON)")
+    if len(people) > MAX_PEOPLE:
+        raise InputError(f"{path}: 'people' lists {len(people)} people but at most {MAX_PEOPLE} per view are kept")
     flat = []
     for i, p in enumerate(people):
         if person is not None and i != person:
@@ -146,6 +150,49 @@ def _openpose_frame(path: Path, layout: Layout | None,
     if len(lengths) > 1:
         raise InputError(f"{path}: people have different numbers of keypoint values ({', '.join(map(str, lengths))})")
     return _to_coco17(np.stack(flat), layout, path)
+
+
+def _pad_people(per_frame: list[list[NDArray[np.float64]]], where: str) -> NDArray[np.float64]:
+    """Per camera, per frame (n_people, 17, 3) -> (n_frames, n_cams, max_people, 17, 3), NaN-padded."""
+    n_frames, n_cams = len(per_frame[0]), len(per_frame)
+    most = max((p.shape[0] for cam in per_frame for p in cam), default=0)
+    if most > MAX_PEOPLE:
+        raise InputError(f"{where}: a frame lists {most} people but at most {MAX_PEOPLE} per view are kept")
+    out = np.full((n_frames, n_cams, max(most, 1), N_JOINTS, 3), np.nan)
+    out[..., 2] = 0.0
+    for c, cam in enumerate(per_frame):
+        for f, p in enumerate(cam):
+            out[f, c, :p.shape[0]] = p
+    return out
+
+
+def _openpose_people(folders: Mapping[str, StrPath] | Iterable[StrPath], layout: Layout | None,
+                     person: int | None) -> tuple[list[list[NDArray[np.float64]]], tuple[str, ...]]:
+    """Per camera, per frame, the people of each file as (n_people, 17, 3)."""
+    by_camera: Mapping[str, StrPath] = folders if isinstance(folders, dict) else {Path(f).name: f for f in folders}
+    if not by_camera:
+        raise InputError("no OpenPose folders given")
+    if person is not None and (isinstance(person, bool) or not isinstance(person, int) or person < 0):
+        raise InputError(f"person is {person!r} but expected an index >= 0 into each file's 'people'")
+    check_camera_names(list(by_camera))
+    per_cam = []
+    for cam, folder in by_camera.items():
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise InputError(f"OpenPose folder for camera {cam!r} not found: {folder}")
+        files = sorted(folder.glob("*_keypoints.json")) or sorted(folder.glob("*.json"))
+        if not files:
+            raise InputError(f"{folder}: no OpenPose *_keypoints.json files for camera {cam!r}")
+        frames = []
+        for f in files:
+            coco, layout = _openpose_frame(f, layout, person)
+            frames.append(coco)
+        per_cam.append(frames)
+    counts = {cam: len(k) for cam, k in zip(by_camera, per_cam)}
+    if len(set(counts.values())) > 1:
+        raise InputError("cameras are frame-synchronised but their OpenPose folders hold different numbers "
+                         "of frames: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
+    return per_cam, tuple(by_camera)
 
 
 def load_openpose(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout: Layout | None = None,
@@ -171,40 +218,37 @@ def load_openpose(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout:
     keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
     cameras : tuple of str
     """
-    by_camera: Mapping[str, StrPath] = folders if isinstance(folders, dict) else {Path(f).name: f for f in folders}
-    if not by_camera:
-        raise InputError("no OpenPose folders given")
-    if person is not None and (isinstance(person, bool) or not isinstance(person, int) or person < 0):
-        raise InputError(f"person is {person!r} but expected an index >= 0 into each file's 'people'")
-    check_camera_names(list(by_camera))
-    per_cam = []
-    for cam, folder in by_camera.items():
-        folder = Path(folder)
-        if not folder.is_dir():
-            raise InputError(f"OpenPose folder for camera {cam!r} not found: {folder}")
-        files = sorted(folder.glob("*_keypoints.json")) or sorted(folder.glob("*.json"))
-        if not files:
-            raise InputError(f"{folder}: no OpenPose *_keypoints.json files for camera {cam!r}")
-        frames = []
-        for f in files:
-            coco, layout = _openpose_frame(f, layout, person)
-            frames.append(_best_person(coco))
-        per_cam.append(np.stack(frames))
-    counts = {cam: k.shape[0] for cam, k in zip(by_camera, per_cam)}
-    if len(set(counts.values())) > 1:
-        raise InputError("cameras are frame-synchronised but their OpenPose folders hold different numbers "
-                         "of frames: " + ", ".join(f"{c} {n}" for c, n in counts.items()))
-    keypoints = validate_keypoints(np.stack(per_cam, axis=1), source="OpenPose JSON")
-    return keypoints, tuple(by_camera)
+    per_cam, cameras = _openpose_people(folders, layout, person)
+    keypoints = np.stack([np.stack([_best_person(p) for p in frames]) for frames in per_cam], axis=1)
+    return validate_keypoints(keypoints, source="OpenPose JSON"), cameras
 
 
-def _coco_results(path: StrPath, layout: Layout, first_image_id: int) -> dict[int, tuple[float, NDArray[np.float64]]]:
-    """{frame: (score, (17, 3) pose)} of one results file, the best-scoring person per image."""
+def load_openpose_people(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout: Layout | None = None
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+    """Read OpenPose folders as :func:`load_openpose`, keeping every person of each file.
+
+    Returns
+    -------
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+        The most confident person of each file.
+    people : ndarray, shape (n_frames, n_cams, max_people, 17, 3)
+        Every person, in the file's order, NaN-padded (confidence 0).
+    cameras : tuple of str
+    """
+    per_cam, cameras = _openpose_people(folders, layout, None)
+    keypoints = np.stack([np.stack([_best_person(p) for p in frames]) for frames in per_cam], axis=1)
+    people = _pad_people(per_cam, "OpenPose JSON")
+    return validate_keypoints(keypoints, source="OpenPose JSON"), people, cameras
+
+
+def _coco_results(path: StrPath, layout: Layout,
+                  first_image_id: int) -> dict[int, list[tuple[float, NDArray[np.float64]]]]:
+    """{frame: [(score, (17, 3) pose), ...]} of one results file, every person of each image in file order."""
     data = _read_json(path, "COCO results file")
     if not isinstance(data, list):
         raise InputError(f"{path}: expected a list of results (COCO keypoint-results format), got "
                          f"{type(data).__name__}")
-    best: dict[int, tuple[float, NDArray[np.float64]]] = {}
+    found: dict[int, list[tuple[float, NDArray[np.float64]]]] = {}
     for i, res in enumerate(data):
         if not isinstance(res, dict) or "image_id" not in res or "keypoints" not in res:
             raise InputError(f"{path}: result {i} lacks 'image_id' or 'keypoints'")
@@ -220,9 +264,12 @@ def _coco_results(path: StrPath, layout: Layout, first_image_id: int) -> dict[in
             score = float(coco[0, :, 2].sum())
         elif isinstance(score, bool) or not isinstance(score, (int, float)) or not np.isfinite(score):
             raise InputError(f"{path}: result {i} has score {_short(score)} but expected a finite number")
-        if frame not in best or score > best[frame][0]:
-            best[frame] = (float(score), coco[0])
-    return best
+        listed = found.setdefault(frame, [])
+        if len(listed) == MAX_PEOPLE:
+            raise InputError(f"{path}: image_id {image_id} lists more than {MAX_PEOPLE} people; "
+                             f"at most {MAX_PEOPLE} per view are kept")
+        listed.append((float(score), coco[0]))
+    return found
 
 
 def load_coco_results(files: Mapping[str, StrPath], *, layout: Layout = "COCO-17", first_image_id: int = 0,
@@ -246,7 +293,26 @@ def load_coco_results(files: Mapping[str, StrPath], *, layout: Layout = "COCO-17
     Returns
     -------
     keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
-        Frames without a result are missing (NaN x/y, confidence 0).
+        The best-scoring person of each image; frames without a result are
+        missing (NaN x/y, confidence 0).
+    cameras : tuple of str
+    """
+    keypoints, _, cameras = load_coco_results_people(files, layout=layout, first_image_id=first_image_id,
+                                                     n_frames=n_frames)
+    return keypoints, cameras
+
+
+def load_coco_results_people(files: Mapping[str, StrPath], *, layout: Layout = "COCO-17", first_image_id: int = 0,
+                             n_frames: int | None = None
+                             ) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[str, ...]]:
+    """Read COCO results as :func:`load_coco_results`, keeping every person of each image.
+
+    Returns
+    -------
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+        The best-scoring person of each image.
+    people : ndarray, shape (n_frames, n_cams, max_people, 17, 3)
+        Every person of each image, in the file's order, NaN-padded (confidence 0).
     cameras : tuple of str
     """
     if not files:
@@ -266,9 +332,13 @@ def load_coco_results(files: Mapping[str, StrPath], *, layout: Layout = "COCO-17
     n = last + 1 if n_frames is None else check_number("n_frames", n_frames, lo=1, integer=True)
     keypoints = np.full((n, len(files), N_JOINTS, 3), np.nan)
     keypoints[..., 2] = 0.0
-    for c, best in enumerate(per_cam.values()):
-        for frame, (_, pose) in best.items():
+    most = max((len(v) for found in per_cam.values() for f, v in found.items() if f < n), default=1)
+    people = np.full((n, len(files), most, N_JOINTS, 3), np.nan)
+    people[..., 2] = 0.0
+    for c, found in enumerate(per_cam.values()):
+        for frame, poses in found.items():
             if frame < n:
-                keypoints[frame, c] = pose
+                keypoints[frame, c] = max(poses, key=lambda sp: sp[0])[1]   # the first of equal scores
+                people[frame, c, :len(poses)] = np.stack([pose for _, pose in poses])
     keypoints = validate_keypoints(keypoints, source="COCO results")
-    return keypoints, tuple(files)
+    return keypoints, people, tuple(files)

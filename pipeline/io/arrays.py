@@ -29,11 +29,15 @@ class Keypoints2D:
         x, y in distorted pixels, confidence in [0, 1]; NaN x/y where missed.
     cameras : tuple of str, length n_cams
     fps : float or None
+    people : ndarray, shape (n_frames, n_cams, max_people, 17, 3), optional
+        Every person detected in each view, NaN-padded, in no particular
+        order; None where the file has no ``people`` key.
     """
 
     keypoints: NDArray[np.float64]
     cameras: tuple[str, ...]
     fps: float | None = None
+    people: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +122,35 @@ def validate_keypoints(keypoints: ArrayLike, *, source: StrPath | None = None) -
     return keypoints
 
 
+# More candidates per view than this is not a lab's scene but a broken (or hostile) file.
+MAX_PEOPLE = 64
+
+
+def validate_people(people: ArrayLike, keypoints_shape: tuple[int, ...], *,
+                    source: StrPath | None = None) -> NDArray[np.float64]:
+    """Check the optional ``people`` array against ``keypoints``' shape.
+
+    Parameters
+    ----------
+    people : array_like, shape (n_frames, n_cams, max_people, 17, 3)
+        Values as :func:`validate_keypoints` checks them.
+    keypoints_shape : tuple of int
+        ``(n_frames, n_cams, 17, 3)`` of the file's ``keypoints``.
+    """
+    arr = np.asarray(people)
+    where = f"{source}: " if source else ""
+    n_frames, n_cams = keypoints_shape[:2]
+    if arr.ndim != 5 or arr.shape[:2] != (n_frames, n_cams) or arr.shape[3:] != (N_JOINTS, 3):
+        raise InputError(f"{where}people has shape {arr.shape} but expected "
+                         f"({n_frames}, {n_cams}, max_people, {N_JOINTS}, 3) to match keypoints {tuple(keypoints_shape)}")
+    if arr.shape[2] > MAX_PEOPLE:
+        raise InputError(f"{where}people holds {arr.shape[2]} candidates per view but at most {MAX_PEOPLE} are read")
+    if arr.dtype.kind not in NUMERIC:
+        raise InputError(f"{where}people has dtype {arr.dtype} but expected float or integer values")
+    flat = arr.reshape(n_frames, n_cams * arr.shape[2], N_JOINTS, 3)
+    return validate_keypoints(flat, source=f"{source} (people)" if source else "people").reshape(arr.shape)
+
+
 def check_pixels_in_images(keypoints: NDArray[np.float64], cameras: "Sequence[Camera]", *,
                            source: StrPath | None = None) -> None:
     """Refuse detections farther than one image size outside their camera's image.
@@ -148,15 +181,16 @@ def load_keypoints2d(path: StrPath) -> Keypoints2D:
         keypoints = validate_keypoints(npz.read("keypoints"), source=path)
         cameras = check_camera_names(_read_names(npz, "cameras", path), source=path)
         fps = _read_fps(npz, path)
+        people = validate_people(npz.read("people"), keypoints.shape, source=path) if "people" in npz else None
     if len(cameras) != keypoints.shape[1]:
         raise InputError(f"{path}: keypoints has {keypoints.shape[1]} cameras on axis 1 "
                          f"but 'cameras' names {len(cameras)}")
-    return Keypoints2D(keypoints, cameras, fps)
+    return Keypoints2D(keypoints, cameras, fps, people)
 
 
 def save_keypoints2d(path: StrPath, keypoints: ArrayLike, cameras: Iterable[str], *, fps: float | None = None,
-                     within: StrPath | None = None) -> None:
-    """Write keypoints2d.npz atomically; see :class:`Keypoints2D` for the arrays."""
+                     within: StrPath | None = None, people: ArrayLike | None = None) -> None:
+    """Write keypoints2d.npz atomically; see :class:`Keypoints2D` for the arrays (``people`` optional)."""
     keypoints = validate_keypoints(keypoints)
     names = np.array([str(c) for c in cameras])
     if names.shape != (keypoints.shape[1],):
@@ -164,6 +198,8 @@ def save_keypoints2d(path: StrPath, keypoints: ArrayLike, cameras: Iterable[str]
     arrays: dict[str, ArrayLike] = {"keypoints": keypoints, "cameras": names}
     if fps is not None:
         arrays["fps"] = np.float64(check_number("fps", fps, lo=0.0, lo_open=True, hi=MAX_FPS))
+    if people is not None:
+        arrays["people"] = validate_people(people, keypoints.shape)
     save_npz(path, arrays, within=within)
 
 

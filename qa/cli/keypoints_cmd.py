@@ -9,6 +9,7 @@ from sportspose.protocols.session import MAX_FPS
 from sportspose.qa.cli.options import number, option
 
 if TYPE_CHECKING:
+    from sportspose.pipeline.detection.import_2d import Layout
     from sportspose.qa.cli.options import Subparsers
 
 _FORMATS = ("openpose", "coco")
@@ -39,6 +40,11 @@ def add_parser(subparsers: "Subparsers") -> None:
                 help="OpenPose: keep the N-th person of each file (default: most confident)",
                 doc="OpenPose: keep the N-th person (0-based) of each file's 'people', for JSON "
                  "associated across cameras (default: the most confident person)")
+    option(imp, "--people", choices=("best", "all"), default="best",
+           help="'all' also keeps every person of each file as the key 'people'",
+           doc="'all': also write every person of each file (OpenPose and COCO results) as keypoints2d.npz's "
+               "optional key 'people', shape (frames, cams, max_people, 17, 3), NaN-padded, for "
+               "`reconstruct --person` to associate across views; 'keypoints' stays the chosen person")
     imp.add_argument("--first-image-id", type=number(lo=0, integer=True), default=0, metavar="N",
                      help="COCO results: image id of frame 0 (default 0)")
     imp.add_argument("--fps", type=number(lo=0, lo_open=True, hi=MAX_FPS, unit="Hz"), default=None, metavar="HZ",
@@ -60,19 +66,32 @@ def _pairs(inputs: Iterable[str]) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sportspose.pipeline.detection.import_2d import load_coco_results, load_openpose
+    from sportspose.pipeline.detection.import_2d import (load_coco_results, load_coco_results_people,
+                                                         load_openpose, load_openpose_people)
     from sportspose.pipeline.io.arrays import save_keypoints2d
 
     pairs = _pairs(args.inputs)
     check_output_dir(args.out, pairs.values())
+    keep_all = getattr(args, "people", "best") == "all"
+    if keep_all and args.person is not None:
+        raise InputError("--person and --people all exclude each other (all keeps every person)")
+    people = None
     if args.fmt == "openpose":
-        keypoints, cameras = load_openpose(pairs, layout=args.layout, person=args.person)
+        if keep_all:
+            keypoints, people, cameras = load_openpose_people(pairs, layout=args.layout)
+        else:
+            keypoints, cameras = load_openpose(pairs, layout=args.layout, person=args.person)
     else:
         if args.person is not None:
             raise InputError("--person applies to OpenPose JSON only")
-        keypoints, cameras = load_coco_results(pairs, layout=args.layout or "COCO-17",
-                                               first_image_id=args.first_image_id)
-    save_keypoints2d(args.out, keypoints, cameras, fps=args.fps)
+        coco_layout: Layout = args.layout or "COCO-17"
+        if keep_all:
+            keypoints, people, cameras = load_coco_results_people(pairs, layout=coco_layout,
+                                                                  first_image_id=args.first_image_id)
+        else:
+            keypoints, cameras = load_coco_results(pairs, layout=coco_layout, first_image_id=args.first_image_id)
+    save_keypoints2d(args.out, keypoints, cameras, fps=args.fps, people=people)
     n_frames, n_cams = keypoints.shape[:2]
-    print(f"wrote {args.out}: {n_frames} frames x {n_cams} cameras ({', '.join(cameras)}) x 17 joints")
+    extra = f", every person kept (up to {people.shape[2]} per view)" if people is not None else ""
+    print(f"wrote {args.out}: {n_frames} frames x {n_cams} cameras ({', '.join(cameras)}) x 17 joints{extra}")
     return 0
