@@ -12,6 +12,7 @@ from sportspose.pipeline.reconstruction.triangulation import (
     EXHAUSTIVE_MAX_CAMERAS,
     GENERATORS,
 )
+from sportspose.protocols.errors import InputError
 from sportspose.protocols.settings import check_settings, setting
 
 __all__ = ["EXHAUSTIVE_MAX_CAMERAS", "METHODS", "PATH_COSTS", "ReconstructionParams"]
@@ -129,8 +130,30 @@ class ReconstructionParams:
         doc="A memory bound, not a result setting: the trial streams through the candidates and the path in "
             "blocks of this many frames, fewer where a block would exceed the working-set budget.")
 
+    person: str = setting(
+        "auto", metavar="auto|all|K", help="several people per view: which one to reconstruct",
+        doc="Used where keypoints2d.npz holds 'people' (every person of each view: `keypoints import --people "
+            "all`); without it the file's 'keypoints' are reconstructed as always. The people of the views "
+            "are matched in each frame by triangulation consistency and tracked over time (docs/people.md). "
+            "'auto': the person seen longest inside the capture volume (where two thirds of the views "
+            "overlap) is DIR/<trial>/poses3d.npz. 'all': that one too, and every person tracked for at "
+            "least --min-track frames as DIR/<trial>/people/<k>/poses3d.npz. K: the K-th person tracked "
+            "(0-based, in the order they first appear).")
+    min_track: int = setting(
+        10, integer=True, lo=1, hi=10**7, unit="frames", metavar="N",
+        help="--person: fewest frames tracked for a person to count",
+        doc="With --person: a track (a person matched in at least two views) shorter than this many frames "
+            "is taken for a false detection and is neither written nor counted for K.")
+    association_px: float = setting(
+        30.0, lo=0, lo_open=True, hi=1e4, unit="px", metavar="PX",
+        help="--person: most px from a person's reprojection",
+        doc="With --person: a candidate of a view belongs to a person where the median distance of its "
+            "joints to the person's reprojection (from a two-view triangulation) is below this, px.")
+
     def __post_init__(self) -> None:
         check_settings(self)
+        if self.person not in ("auto", "all") and not (self.person.isascii() and self.person.isdigit()):
+            raise InputError(f"person is {self.person!r} but expected auto, all or a person index K >= 0")
 
     def to_json(self) -> str:
         """The parameters as a JSON object string (stored in poses3d.npz as ``params``)."""

@@ -798,31 +798,70 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         assert trial.keypoints2d is not None
         kp = load_keypoints2d(trial.keypoints2d)
         cams = calibration.subset(kp.cameras, source=trial.keypoints2d)
-        keypoints, applied, estimated = _synced(kp.keypoints, cams, trial, calibration, sync, fps=session.fps,
-                                                params=params)
-        rec = reconstruct_trial(keypoints, cams, fps=session.fps, params=params, progress=progress,
-                                source=trial.keypoints2d, desc=trial.name)
-        findings = list(rec.log)
-        if applied.describe():
-            findings.insert(0, str(applied.describe()))
-        findings[:0] = estimated
-        if kp.fps is not None and abs(kp.fps - session.fps) > 1e-6:
-            findings.insert(0, f"keypoints2d says fps {kp.fps} but the session's {session.fps} Hz is used")
-        path = output_path(out_dir, trial.name, "poses3d.npz")
-        extras = rec.npz_extras()
-        extras["log"] = np.array(findings, dtype=str)
-        extras["frame_offsets"] = applied.offsets
-        extras["frame_offsets_source"] = np.array(applied.source)
-        record = json.loads(str(extras["params"]))
-        record["sync"] = sync
-        record["frame_offsets"] = {n: float(k) for n, k in zip(applied.cameras, applied.offsets)}
-        extras["params"] = np.array(json.dumps(record, sort_keys=True))
-        save_poses3d(path, rec.joints, fps=session.fps, within=out_dir, **extras)
+        if kp.people is None:
+            if params.person != "auto":
+                raise InputError(f"{trial.keypoints2d}: --person {params.person} needs every person of each view, "
+                                 "the key 'people' (keypoints import --people all), which the file lacks")
+            written[trial.name] = _reconstruct_one(kp.keypoints, cams, trial, calibration, sync, session.fps, params,
+                                                   progress, kp.fps, out_dir, [("poses3d.npz",)], {}, log, trial.name)
+            continue
+        from sportspose.pipeline.reconstruction.association import select_people
+        found = select_people(kp.people, cams, fps=session.fps, person=params.person, min_track=params.min_track,
+                              max_px=params.association_px, max_gap=params.max_gap_frames, trial=trial.name)
         if log is not None:
-            for line in findings:
-                log(f"{trial.name}: {line}")
-        written[trial.name] = path
+            log(f"{trial.name}: {len(found.keypoints)} people tracked for at least {params.min_track} frames "
+                f"(frames inside the capture volume: {', '.join(map(str, found.in_volume))}); "
+                f"person {found.chosen} is poses3d.npz")
+        ks = range(len(found.keypoints)) if params.person == "all" else [found.chosen]
+        for k in ks:
+            extras = {"person": np.int64(k), "frames_tracked": found.frames_tracked[k]}
+            parts: tuple[str, ...] = ("people", str(k), "poses3d.npz")
+            if k == found.chosen:       # poses3d.npz as today, and with --person all its people/<k> too
+                targets = [("poses3d.npz",)] + ([parts] if params.person == "all" else [])
+                written[trial.name] = _reconstruct_one(found.keypoints[k], cams, trial, calibration, sync,
+                                                       session.fps, params, progress, kp.fps, out_dir, targets,
+                                                       extras, log, trial.name)
+            else:
+                _reconstruct_one(found.keypoints[k], cams, trial, calibration, sync, session.fps, params,
+                                 progress, kp.fps, out_dir, [parts], extras, log, f"{trial.name} person {k}")
     return written
+
+
+def _reconstruct_one(keypoints: NDArray[np.float64], cams: CameraGroup, trial: "Trial", calibration: CameraGroup,
+                     sync: str, fps: float, params: ReconstructionParams, progress: bool, file_fps: float | None,
+                     out_dir: Path, targets: list[tuple[str, ...]], more: dict[str, Any],
+                     log: Callable[[str], object] | None, name: str) -> Path:
+    """Reconstruct one person's keypoints of a trial; write ``out_dir/<trial>/<target>`` of each target.
+
+    Returns the first path written.
+    """
+    assert trial.keypoints2d is not None
+    keypoints, applied, estimated = _synced(keypoints, cams, trial, calibration, sync, fps=fps, params=params)
+    rec = reconstruct_trial(keypoints, cams, fps=fps, params=params, progress=progress,
+                            source=trial.keypoints2d, desc=name)
+    findings = list(rec.log)
+    if applied.describe():
+        findings.insert(0, str(applied.describe()))
+    findings[:0] = estimated
+    if file_fps is not None and abs(file_fps - fps) > 1e-6:
+        findings.insert(0, f"keypoints2d says fps {file_fps} but the session's {fps} Hz is used")
+    extras = rec.npz_extras()
+    extras["log"] = np.array(findings, dtype=str)
+    extras["frame_offsets"] = applied.offsets
+    extras["frame_offsets_source"] = np.array(applied.source)
+    record = json.loads(str(extras["params"]))
+    record["sync"] = sync
+    record["frame_offsets"] = {n: float(k) for n, k in zip(applied.cameras, applied.offsets)}
+    extras["params"] = np.array(json.dumps(record, sort_keys=True))
+    extras.update(more)
+    paths = [output_path(out_dir, trial.name, *parts) for parts in targets]
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_poses3d(path, rec.joints, fps=fps, within=out_dir, **extras)
+    if log is not None:
+        for line in findings:
+            log(f"{name}: {line}")
+    return paths[0]
 
 
 def _synced(keypoints: NDArray[np.float64], cameras: CameraGroup, trial: "Trial", calibration: CameraGroup,

@@ -1,0 +1,338 @@
+"""Several people per view: association across views by triangulation consistency, identity over time.
+
+Per frame, every camera pair and every pair of their candidates is a hypothesis
+of one person: its two-view DLT, reprojected into every camera, is matched to
+the nearest candidate of each view (median joint distance). The hypothesis with
+the most views within ``max_px`` (ties: the least error) is taken as a person,
+its candidates are removed, and the next is chosen, until no hypothesis has two
+views left. Everything is vectorised over frames and hypotheses; only the
+people found in a frame are a loop (a handful).
+
+Over time each person found is linked to the tracks by the Hungarian
+assignment of the median joint distance to each track's constant-velocity
+prediction, gated by a speed no person reaches: at a crossing, where the views
+cannot tell two people apart, their motion does.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sportspose.pipeline.camera.group import CameraGroup
+from sportspose.pipeline.reconstruction.triangulation import normal_terms, solve_normal
+from sportspose.protocols.errors import InputError
+
+# Joints a candidate pair must share for its triangulation to count as a person.
+MIN_JOINTS = 5
+# Working set of one block of frames (the reprojection errors of every hypothesis).
+BLOCK_BYTES = 256 * 2**20
+# mm/s no person moves at, and a margin for the detector's noise (mm): the gate of the tracker.
+MAX_SPEED_MM_S = 12_000.0
+GATE_MARGIN_MM = 300.0
+_NEVER = 1e18           # an assignment the Hungarian solver must not take
+
+
+@dataclass(frozen=True, eq=False)
+class Association:
+    """People found in each frame and their identities over time.
+
+    Attributes
+    ----------
+    candidate : ndarray of int, shape (n_frames, n_tracks, n_cams)
+        Index into ``people``'s candidate axis of each track's detection in
+        each view; -1 where the track is not seen there.
+    tracked : ndarray of bool, shape (n_frames, n_tracks)
+        The track is associated in at least two views in that frame.
+    points : ndarray, shape (n_frames, n_tracks, 17, 3)
+        Each track's all-view DLT (mm; NaN where not tracked): the rough 3D
+        the association used, not the reconstruction.
+    """
+
+    candidate: NDArray[np.int64]
+    tracked: NDArray[np.bool_]
+    points: NDArray[np.float64]
+
+    @property
+    def n_tracks(self) -> int:
+        return int(self.tracked.shape[1])
+
+    def keypoints(self, people: NDArray[np.float64], track: int) -> NDArray[np.float64]:
+        """One track's detections as keypoints2d holds them, shape (n_frames, n_cams, 17, 3)."""
+        n_frames, n_cams = people.shape[:2]
+        idx = self.candidate[:, track]                                     # (F, C)
+        out = np.take_along_axis(people, np.maximum(idx, 0)[:, :, None, None, None], axis=2)[:, :, 0].copy()
+        out[idx < 0] = np.nan
+        out[..., 2][idx < 0] = 0.0
+        return out
+
+
+def _lower_median(values: NDArray[np.float64], axis: int, min_count: int) -> NDArray[np.float64]:
+    """Lower median of the finite values along ``axis``; inf where fewer than ``min_count`` (no warnings)."""
+    finite = np.isfinite(values)
+    n = finite.sum(axis=axis)
+    ordered = np.sort(np.where(finite, values, np.inf), axis=axis)
+    med = np.take_along_axis(ordered, np.expand_dims(np.maximum(n - 1, 0) // 2, axis), axis=axis).squeeze(axis)
+    return np.where(n >= min_count, med, np.inf)
+
+
+def _views(people: NDArray[np.float64], cameras: CameraGroup) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels (F, C, P, J, 2), NaN where unseen, and the per-camera DLT terms (F, C, P, J, 10)."""
+    pix = people[..., :2]
+    conf = np.nan_to_num(people[..., 2], nan=0.0)
+    seen = np.isfinite(pix).all(axis=-1) & (conf > 0)
+    pix = np.where(seen[..., None], pix, np.nan)
+    per_cam_last = np.moveaxis(pix, 1, 3)                                 # (F, P, J, C, 2)
+    xy = cameras.undistort(per_cam_last)
+    terms = normal_terms(xy, np.moveaxis(np.where(seen, conf, 0.0), 1, 3), cameras.extrinsics)
+    return pix, np.moveaxis(terms, 3, 1)                                  # (F, C, P, J, 10)
+
+
+def _frame_people(pix: NDArray[np.float64], terms: NDArray[np.float64], cameras: CameraGroup,
+                  max_px: float) -> NDArray[np.int64]:
+    """Greedy association of one block of frames: candidate (F, M, C) per person found, -1 where none."""
+    n_frames, n_cams, n_cand = pix.shape[:3]
+    a, b = np.triu_indices(n_cams, k=1)                                   # camera pairs (Q,)
+    # Two-view terms of every (pair, candidate in a, candidate in b): (F, Q, P, P, J, 10).
+    pair_terms = terms[:, a][:, :, :, None] + terms[:, b][:, :, None, :]
+    X = solve_normal(np.moveaxis(pair_terms, -1, 0))                      # (F, Q, P, P, J, 3)
+    n_hyp = a.size * n_cand * n_cand
+    X = X.reshape(n_frames, n_hyp, -1, 3)
+    ext = cameras.extrinsics
+    depth = np.einsum("ck,fhjk->fhjc", ext[:, 2, :3], X) + ext[:, 2, 3]  # (F, H, J, C)
+    solved = np.asarray(np.isfinite(X).all(axis=-1))                     # (F, H, J)
+    proj = cameras.project(np.where(solved[..., None], X, 0.0))           # (F, H, J, C, 2)
+    proj = np.where((solved[..., None] & (depth > 0))[..., None], proj, np.nan)
+    diff = np.moveaxis(proj, 3, 2)[:, :, :, None] - pix[:, None]          # (F, H, C, P, J, 2)
+    err = _lower_median(np.sqrt((diff * diff).sum(axis=-1)), axis=-1, min_count=MIN_JOINTS)   # (F, H, C, P)
+    qa, ia, ib = (g.ravel() for g in np.meshgrid(np.arange(a.size), np.arange(n_cand), np.arange(n_cand),
+                                                  indexing="ij"))
+    cam_a, cam_b = a[qa], b[qa]                                          # (H,) generating cameras
+    used = np.zeros((n_frames, n_cams, n_cand), dtype=bool)
+    found = []
+    h_all = np.arange(n_hyp)
+    for _ in range(n_cams * n_cand // 2):
+        e = np.where(used[:, None], np.inf, err)                          # (F, H, C, P)
+        best = e.argmin(axis=-1)                                          # (F, H, C)
+        e_best = np.take_along_axis(e, best[..., None], axis=-1)[..., 0]
+        # the generating views must be the hypothesis' own candidates, within max_px
+        best[:, h_all, cam_a] = ia
+        best[:, h_all, cam_b] = ib
+        e_best[:, h_all, cam_a] = e[:, h_all, cam_a, ia]
+        e_best[:, h_all, cam_b] = e[:, h_all, cam_b, ib]
+        inlier = e_best < max_px
+        own = inlier[:, h_all, cam_a] & inlier[:, h_all, cam_b]           # (F, H)
+        n_in = inlier.sum(axis=-1)
+        mean_e = np.where(inlier, e_best, 0.0).sum(axis=-1) / np.maximum(n_in, 1)
+        score = np.where(own, n_in - mean_e / max_px, -np.inf)
+        pick = score.argmax(axis=1)                                       # (F,)
+        ok = np.isfinite(score[np.arange(n_frames), pick])
+        if not ok.any():
+            break
+        chosen = np.where(inlier[np.arange(n_frames), pick], best[np.arange(n_frames), pick], -1)   # (F, C)
+        chosen[~ok] = -1
+        found.append(chosen)
+        f, c = np.nonzero(chosen >= 0)
+        used[f, c, chosen[f, c]] = True
+    if not found:
+        return np.full((n_frames, 0, n_cams), -1, dtype=np.int64)
+    return np.stack(found, axis=1).astype(np.int64)
+
+
+def _triangulate(terms: NDArray[np.float64], candidate: NDArray[np.int64]) -> NDArray[np.float64]:
+    """All-view DLT of each person: terms (F, C, P, J, 10), candidate (F, M, C) -> (F, M, J, 3)."""
+    idx = np.maximum(candidate, 0)                                         # (F, M, C)
+    f = np.arange(terms.shape[0])[:, None, None]
+    c = np.arange(terms.shape[1])[None, None, :]
+    picked = terms[f, c, idx]                                              # (F, M, C, J, 10)
+    picked = np.where((candidate >= 0)[..., None, None], picked, 0.0)
+    return solve_normal(np.moveaxis(picked.sum(axis=2), -1, 0))
+
+
+def _centre(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Mean of the finite joints, (..., J, 3) -> (..., 3); NaN where none (no warnings)."""
+    ok = np.asarray(np.isfinite(points).all(axis=-1))
+    n = ok.sum(axis=-1)
+    total = np.where(ok[..., None], points, 0.0).sum(axis=-2)
+    return np.where((n > 0)[..., None], total / np.maximum(n, 1)[..., None], np.nan)
+
+
+def _track(points: NDArray[np.float64], present: NDArray[np.bool_], fps: float,
+           max_gap: int) -> NDArray[np.int64]:
+    """Track id (F, M) of each person found, -1 where none: Hungarian on the distance to the prediction."""
+    from scipy.optimize import linear_sum_assignment
+    n_frames, n_found = present.shape
+    ids = np.full((n_frames, n_found), -1, dtype=np.int64)
+    last_pose: list[NDArray[np.float64]] = []
+    last_frame: list[int] = []
+    velocity: list[NDArray[np.float64]] = []          # mm per frame of each track's centre
+    for f in range(n_frames):   # sequential by nature: each frame links to the tracks so far
+        dets = np.flatnonzero(present[f])
+        if dets.size == 0:
+            continue
+        alive = [t for t in range(len(last_frame)) if f - last_frame[t] <= max_gap + 1]
+        cost = np.full((dets.size, len(alive)), np.inf)
+        for k, t in enumerate(alive):
+            dt = f - last_frame[t]
+            predicted = last_pose[t] + velocity[t] * dt
+            d = np.sqrt(((points[f, dets] - predicted) ** 2).sum(axis=-1))          # (n_dets, J)
+            cost[:, k] = _lower_median(d, axis=-1, min_count=1)
+            cost[cost[:, k] > MAX_SPEED_MM_S * dt / fps + GATE_MARGIN_MM, k] = np.inf
+        # Each detection may also start a track, at the cost of the gate's margin: a detection is
+        # never forced onto a track (a false one onto a real person's, the person onto another's).
+        new = np.full((dets.size, dets.size), _NEVER)
+        np.fill_diagonal(new, GATE_MARGIN_MM)
+        rows, cols = linear_sum_assignment(np.concatenate([np.where(np.isfinite(cost), cost, _NEVER), new], axis=1))
+        matched = {int(r): alive[c] for r, c in zip(rows, cols) if c < len(alive) and np.isfinite(cost[r, c])}
+        for r, m in enumerate(dets):
+            pose = points[f, m]
+            if r in matched:
+                t = matched[r]
+                step = (_centre(pose) - _centre(last_pose[t])) / (f - last_frame[t])
+                velocity[t] = np.where(np.isfinite(step), step, 0.0)
+                # joints unseen now keep their last position (the prediction of the next frame)
+                last_pose[t] = np.where(np.isfinite(pose), pose, last_pose[t] + velocity[t])
+            else:
+                t = len(last_frame)
+                last_pose.append(pose.copy())
+                velocity.append(np.zeros(3))
+                last_frame.append(f)
+            last_frame[t] = f
+            ids[f, m] = t
+    return ids
+
+
+def associate_people(people: NDArray[np.float64], cameras: CameraGroup, *, fps: float, max_px: float = 30.0,
+                     max_gap: int = 10) -> Association:
+    """Match the people of the views in each frame and carry their identities through time.
+
+    Parameters
+    ----------
+    people : ndarray, shape (n_frames, n_cams, max_people, 17, 3)
+        Every candidate of each view (keypoints2d.npz's ``people``): distorted
+        pixels and confidence, NaN-padded, in no particular order.
+    cameras : CameraGroup
+        In ``people``'s camera order.
+    fps : float
+        Frame rate, Hz (the tracker's speed gate).
+    max_px : float
+        A view belongs to a person where the median distance of its joints to
+        the person's reprojection is below this, px.
+    max_gap : int
+        Frames a track may go unseen and still be continued.
+
+    Returns
+    -------
+    Association
+        Tracks in the order they first appear.
+    """
+    people = np.asarray(people, dtype=float)
+    n_frames, n_cams, n_cand = people.shape[:3]
+    if n_cams != len(cameras):
+        raise InputError(f"people has {n_cams} cameras but the calibration given has {len(cameras)}")
+    pix, terms = _views(people, cameras)
+    per_frame = n_cams * (n_cams - 1) // 2 * n_cand * n_cand * n_cams * n_cand * people.shape[3] * 8 * 6
+    block = max(1, min(n_frames, BLOCK_BYTES // max(per_frame, 1)))
+    parts = [_frame_people(pix[s:s + block], terms[s:s + block], cameras, max_px) for s in range(0, n_frames, block)]
+    width = max(p.shape[1] for p in parts)
+    candidate = np.full((n_frames, width, n_cams), -1, dtype=np.int64)
+    s = 0
+    for p in parts:
+        candidate[s:s + p.shape[0], :p.shape[1]] = p
+        s += p.shape[0]
+    points = _triangulate(terms, candidate)                                # (F, M, J, 3)
+    present = (candidate >= 0).sum(axis=-1) >= 2
+    ids = _track(points, present, fps, max_gap)
+    n_tracks = int(ids.max()) + 1 if ids.size else 0
+    track_cand = np.full((n_frames, n_tracks, n_cams), -1, dtype=np.int64)
+    track_pts = np.full((n_frames, n_tracks) + points.shape[2:], np.nan)
+    f, m = np.nonzero(ids >= 0)
+    track_cand[f, ids[f, m]] = candidate[f, m]
+    track_pts[f, ids[f, m]] = points[f, m]
+    return Association(track_cand, (track_cand >= 0).sum(axis=-1) >= 2, track_pts)
+
+
+def frames_in_volume(points: NDArray[np.float64], cameras: CameraGroup, *, min_views: int | None = None
+                     ) -> NDArray[np.bool_]:
+    """Frames where each track's centre lies where the views overlap.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n_frames, n_tracks, 17, 3)
+    min_views : int, optional
+        Cameras whose image must hold the centre (in front of them); default
+        two thirds of the cameras, at least 2.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_frames, n_tracks)
+    """
+    n_cams = len(cameras)
+    need = max(2, -(-2 * n_cams // 3)) if min_views is None else min_views
+    centre = _centre(points)                                               # (F, T, 3)
+    ok = np.asarray(np.isfinite(centre).all(axis=-1))
+    ext = cameras.extrinsics
+    safe = np.where(ok[..., None], centre, 0.0)
+    depth = np.einsum("ck,ftk->ftc", ext[:, 2, :3], safe) + ext[:, 2, 3]
+    px = cameras.project(safe)                                             # (F, T, C, 2)
+    size = np.array([c.size for c in cameras], dtype=float)
+    inside = (depth > 0) & (px >= 0).all(axis=-1) & (px <= size).all(axis=-1)
+    return ok & (inside.sum(axis=-1) >= need)
+
+
+@dataclass(frozen=True, eq=False)
+class People:
+    """The people of a trial that count, and the one chosen.
+
+    Attributes
+    ----------
+    keypoints : list of ndarray, each shape (n_frames, n_cams, 17, 3)
+        Each person's detections, in the order they first appear.
+    frames_tracked : list of ndarray of int, each shape (n_frames,)
+        1 where that person is matched in at least two views.
+    in_volume : list of int
+        Frames each person is tracked inside the capture volume.
+    chosen : int
+        Index of the person ``poses3d.npz`` holds.
+    """
+
+    keypoints: list[NDArray[np.float64]]
+    frames_tracked: list[NDArray[np.int64]]
+    in_volume: list[int]
+    chosen: int
+
+
+def select_people(people: NDArray[np.float64], cameras: CameraGroup, *, fps: float, person: str, min_track: int,
+                  max_px: float, max_gap: int, trial: str) -> People:
+    """Associate a trial's people and pick the one of ``person`` ("auto", "all" or an index K).
+
+    Tracks shorter than ``min_track`` frames are left out (false detections);
+    "auto" and "all" choose the person tracked longest inside the capture
+    volume (:func:`frames_in_volume`; ties: the first to appear).
+
+    Raises
+    ------
+    InputError
+        Nobody is seen by two cameras in any frame (naming ``trial``), or K is
+        beyond the people tracked (saying how many).
+    """
+    assoc = associate_people(people, cameras, fps=fps, max_px=max_px, max_gap=max_gap)
+    counts = assoc.tracked.sum(axis=0)
+    kept = [t for t in range(assoc.n_tracks) if counts[t] >= min_track]
+    if not kept:
+        longest = int(counts.max()) if counts.size else 0
+        if longest == 0:
+            raise InputError(f"trial {trial}: nobody is seen by two cameras in any frame "
+                             f"({people.shape[0]} frames, up to {people.shape[2]} people per view)")
+        raise InputError(f"trial {trial}: no person is tracked for --min-track {min_track} frames "
+                         f"(the longest: {longest} frames)")
+    volume = (frames_in_volume(assoc.points, cameras) & assoc.tracked).sum(axis=0)
+    in_volume = [int(volume[t]) for t in kept]
+    if person in ("auto", "all"):
+        chosen = int(np.argmax(in_volume))
+    else:
+        chosen = int(person)
+        if chosen >= len(kept):
+            raise InputError(f"trial {trial}: --person {chosen} but {len(kept)} people were tracked for at least "
+                             f"--min-track {min_track} frames (K is 0 to {len(kept) - 1})")
+    return People([assoc.keypoints(people, t) for t in kept],
+                  [assoc.tracked[:, t].astype(np.int64) for t in kept], in_volume, chosen)
