@@ -205,3 +205,11 @@ def test_reconstruct_person_all_writes_each_person(tmp_path, capsys):
     reconstruct_session(root, out, progress=False)                        # auto: as always
     with pytest.raises(InputError, match="keypoints2d.npz: --person 1 needs every person of each view"):
         reconstruct_session(root, out, progress=False, params=ReconstructionParams(person="1"))
+
+
+def test_a_crowd_beyond_the_working_set_is_refused_before_work(rig):
+    people = np.full((2, 7, 40, 17, 3), np.nan)
+    people[..., 2] = 0.0
+    with pytest.raises(InputError, match=r"people: 40 candidates per view in 7 cameras make 33600 hypotheses "
+                                         r"per frame, .* MiB of work per frame against at most 1024 MiB"):
+        associate_people(people, rig, fps=FPS)

@@ -26,6 +26,8 @@ from sportspose.protocols.errors import InputError
 MIN_JOINTS = 5
 # Working set of one block of frames (the reprojection errors of every hypothesis).
 BLOCK_BYTES = 256 * 2**20
+# One frame's working set beyond this (about 20 candidates per view in 7 cameras) is refused.
+MAX_FRAME_BYTES = 4 * BLOCK_BYTES
 # mm/s no person moves at, and a margin for the detector's noise (mm): the gate of the tracker.
 MAX_SPEED_MM_S = 12_000.0
 GATE_MARGIN_MM = 300.0
@@ -66,6 +68,11 @@ class Association:
         return out
 
 
+def _frame_bytes(n_cams: int, n_cand: int, n_joints: int) -> int:
+    """Bytes of the reprojection errors of one frame's hypotheses (a few float arrays of them)."""
+    return max(1, n_cams * (n_cams - 1) // 2 * n_cand ** 3 * n_cams * n_joints * 8 * 6)
+
+
 def _lower_median(values: NDArray[np.float64], axis: int, min_count: int) -> NDArray[np.float64]:
     """Lower median of the finite values along ``axis``; inf where fewer than ``min_count`` (no warnings)."""
     finite = np.isfinite(values)
@@ -76,21 +83,24 @@ def _lower_median(values: NDArray[np.float64], axis: int, min_count: int) -> NDA
 
 
 def _views(people: NDArray[np.float64], cameras: CameraGroup) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Pixels (F, C, P, J, 2), NaN where unseen, and the per-camera DLT terms (F, C, P, J, 10)."""
+    """Undistorted normalised coordinates (F, C, P, J, 2), NaN where unseen, and the DLT terms (F, C, P, J, 10)."""
     pix = people[..., :2]
     conf = np.nan_to_num(people[..., 2], nan=0.0)
     seen = np.isfinite(pix).all(axis=-1) & (conf > 0)
     pix = np.where(seen[..., None], pix, np.nan)
-    per_cam_last = np.moveaxis(pix, 1, 3)                                 # (F, P, J, C, 2)
-    xy = cameras.undistort(per_cam_last)
+    xy = cameras.undistort(np.moveaxis(pix, 1, 3))                        # (F, P, J, C, 2)
     terms = normal_terms(xy, np.moveaxis(np.where(seen, conf, 0.0), 1, 3), cameras.extrinsics)
-    return pix, np.moveaxis(terms, 3, 1)                                  # (F, C, P, J, 10)
+    return np.moveaxis(xy, 3, 1), np.moveaxis(terms, 3, 1)
 
 
-def _frame_people(pix: NDArray[np.float64], terms: NDArray[np.float64], cameras: CameraGroup,
+def _frame_people(xy: NDArray[np.float64], terms: NDArray[np.float64], cameras: CameraGroup,
                   max_px: float) -> NDArray[np.int64]:
-    """Greedy association of one block of frames: candidate (F, M, C) per person found, -1 where none."""
-    n_frames, n_cams, n_cand = pix.shape[:3]
+    """Greedy association of one block of frames: candidate (F, M, C) per person found, -1 where none.
+
+    Distances are in ideal-image px (normalised coordinates times the focal length), as the
+    reconstruction's residuals: no lens model to evaluate for every hypothesis.
+    """
+    n_frames, n_cams, n_cand = xy.shape[:3]
     a, b = np.triu_indices(n_cams, k=1)                                   # camera pairs (Q,)
     # Two-view terms of every (pair, candidate in a, candidate in b): (F, Q, P, P, J, 10).
     pair_terms = terms[:, a][:, :, :, None] + terms[:, b][:, :, None, :]
@@ -98,12 +108,20 @@ def _frame_people(pix: NDArray[np.float64], terms: NDArray[np.float64], cameras:
     n_hyp = a.size * n_cand * n_cand
     X = X.reshape(n_frames, n_hyp, -1, 3)
     ext = cameras.extrinsics
-    depth = np.einsum("ck,fhjk->fhjc", ext[:, 2, :3], X) + ext[:, 2, 3]  # (F, H, J, C)
-    solved = np.asarray(np.isfinite(X).all(axis=-1))                     # (F, H, J)
-    proj = cameras.project(np.where(solved[..., None], X, 0.0))           # (F, H, J, C, 2)
-    proj = np.where((solved[..., None] & (depth > 0))[..., None], proj, np.nan)
-    diff = np.moveaxis(proj, 3, 2)[:, :, :, None] - pix[:, None]          # (F, H, C, P, J, 2)
-    err = _lower_median(np.sqrt((diff * diff).sum(axis=-1)), axis=-1, min_count=MIN_JOINTS)   # (F, H, C, P)
+    # world -> each camera's frame, component by component (F, H, C, J): broadcasting beats
+    # batched 3x3 matmuls and einsum here
+    Xc = X[:, :, None]                                                    # (F, H, 1, J, 3)
+    x, y, z = (Xc[..., 0] * ext[:, k, 0, None] + Xc[..., 1] * ext[:, k, 1, None] + Xc[..., 2] * ext[:, k, 2, None]
+               + ext[:, k, 3, None] for k in range(3))
+    focal = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        front = z > 0                                                     # NaN X: False, and stays NaN
+        u = np.where(front, x / z, np.nan) * focal
+        v = np.where(front, y / z, np.nan) * focal
+    obs = xy * focal[None, :, None, None]                                 # (F, C, P, J, 2), ideal px
+    du = u[:, :, :, None] - obs[:, None, ..., 0]                          # (F, H, C, P, J)
+    dv = v[:, :, :, None] - obs[:, None, ..., 1]
+    err = _lower_median(np.sqrt(du * du + dv * dv), axis=-1, min_count=MIN_JOINTS)   # (F, H, C, P)
     qa, ia, ib = (g.ravel() for g in np.meshgrid(np.arange(a.size), np.arange(n_cand), np.arange(n_cand),
                                                   indexing="ij"))
     cam_a, cam_b = a[qa], b[qa]                                          # (H,) generating cameras
@@ -229,10 +247,15 @@ def associate_people(people: NDArray[np.float64], cameras: CameraGroup, *, fps: 
     n_frames, n_cams, n_cand = people.shape[:3]
     if n_cams != len(cameras):
         raise InputError(f"people has {n_cams} cameras but the calibration given has {len(cameras)}")
-    pix, terms = _views(people, cameras)
-    per_frame = n_cams * (n_cams - 1) // 2 * n_cand * n_cand * n_cams * n_cand * people.shape[3] * 8 * 6
-    block = max(1, min(n_frames, BLOCK_BYTES // max(per_frame, 1)))
-    parts = [_frame_people(pix[s:s + block], terms[s:s + block], cameras, max_px) for s in range(0, n_frames, block)]
+    xy, terms = _views(people, cameras)
+    per_frame = _frame_bytes(n_cams, n_cand, people.shape[3])
+    if per_frame > MAX_FRAME_BYTES:
+        raise InputError(f"people: {n_cand} candidates per view in {n_cams} cameras make "
+                         f"{n_cams * (n_cams - 1) // 2 * n_cand ** 2} hypotheses per frame, "
+                         f"{per_frame / 2**20:.0f} MiB of work per frame against at most "
+                         f"{MAX_FRAME_BYTES // 2**20} MiB; keep fewer people per view")
+    block = max(1, min(n_frames, BLOCK_BYTES // per_frame))
+    parts = [_frame_people(xy[s:s + block], terms[s:s + block], cameras, max_px) for s in range(0, n_frames, block)]
     width = max(p.shape[1] for p in parts)
     candidate = np.full((n_frames, width, n_cams), -1, dtype=np.int64)
     s = 0
