@@ -10,7 +10,7 @@ from types import EllipsisType
 from typing import Any, overload
 
 from sportspose.protocols.activities import TRIAL_KINDS
-from sportspose.protocols.errors import InputError, check_plain_name, check_text
+from sportspose.protocols.errors import InputError, check_plain_name, check_text, check_unique_names
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.frame_offsets import frame_offset_table
 from sportspose.protocols.tomlfile import get_key, get_number, read_toml
@@ -82,6 +82,11 @@ class Session:
         for t in self.trials:
             paths += [t.keypoints2d, t.poses3d, t.markers, t.videos]
         return tuple(dict.fromkeys(p for p in paths if p is not None))
+
+    @property
+    def protected(self) -> tuple[Path, ...]:
+        """The session folder, then :attr:`inputs`: no output folder may be, hold or lie inside any of them."""
+        return tuple(dict.fromkeys((self.root, *self.inputs)))
 
     def with_trial_files(self, **files: Mapping[str, "str | Path"]) -> "Session":
         """A copy whose trials read other files, e.g. ``with_trial_files(poses3d={"tennis_01": path})``.
@@ -156,8 +161,7 @@ def load_session(path: StrPath) -> Session:
             raise InputError(f"{source}: '{where}' is not a table")
         name = check_plain_name(f"{where}.name", get_key(t, "name", str, source=source, where=where), source=source)
         where = f"trial[{i}] ({name})"
-        if name in seen:
-            raise InputError(f"{source}: trial name {name!r} appears twice")
+        check_unique_names("trial name", [*seen, name], source=source)     # ignoring case: one folder on macOS
         seen.add(name)
         kind = get_key(t, "kind", str, source=source, where=where)
         if kind not in TRIAL_KINDS:

@@ -20,7 +20,13 @@ from typing import Any, Literal, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sportspose.pipeline.io.arrays import MAX_ABS_PIXEL, MAX_PEOPLE, check_camera_names, validate_keypoints
+from sportspose.pipeline.io.arrays import (
+    MAX_ABS_PIXEL,
+    MAX_PEOPLE,
+    check_camera_names,
+    check_every_camera_detected,
+    validate_keypoints,
+)
 from sportspose.protocols.errors import InputError, check_finite, check_number
 from sportspose.protocols.files import StrPath, read_utf8
 from sportspose.protocols.skeleton import N_JOINTS
@@ -220,7 +226,17 @@ def load_openpose(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout:
     """
     per_cam, cameras = _openpose_people(folders, layout, person)
     keypoints = np.stack([np.stack([_best_person(p) for p in frames]) for frames in per_cam], axis=1)
-    return validate_keypoints(keypoints, source="OpenPose JSON"), cameras
+    keypoints = validate_keypoints(keypoints, source="OpenPose JSON")
+    why = (f"person {person} is beyond every file's 'people' or has no keypoints in any" if person is not None
+           else "no file lists a person with keypoints")
+    _check_detected(keypoints, folders, why)
+    return keypoints, cameras
+
+
+def _check_detected(keypoints: NDArray[np.float64], folders: Mapping[str, StrPath] | Iterable[StrPath],
+                    why: str) -> None:
+    by_camera = folders if isinstance(folders, dict) else {Path(f).name: f for f in folders}
+    check_every_camera_detected(keypoints, list(by_camera), sources=[Path(f) for f in by_camera.values()], why=why)
 
 
 def load_openpose_people(folders: Mapping[str, StrPath] | Iterable[StrPath], *, layout: Layout | None = None
@@ -237,8 +253,9 @@ def load_openpose_people(folders: Mapping[str, StrPath] | Iterable[StrPath], *, 
     """
     per_cam, cameras = _openpose_people(folders, layout, None)
     keypoints = np.stack([np.stack([_best_person(p) for p in frames]) for frames in per_cam], axis=1)
-    people = _pad_people(per_cam, "OpenPose JSON")
-    return validate_keypoints(keypoints, source="OpenPose JSON"), people, cameras
+    keypoints = validate_keypoints(keypoints, source="OpenPose JSON")
+    _check_detected(keypoints, folders, "no file lists a person with keypoints")
+    return keypoints, _pad_people(per_cam, "OpenPose JSON"), cameras
 
 
 def _coco_results(path: StrPath, layout: Layout,
@@ -341,4 +358,6 @@ def load_coco_results_people(files: Mapping[str, StrPath], *, layout: Layout = "
                 keypoints[frame, c] = max(poses, key=lambda sp: sp[0])[1]   # the first of equal scores
                 people[frame, c, :len(poses)] = np.stack([pose for _, pose in poses])
     keypoints = validate_keypoints(keypoints, source="COCO results")
+    check_every_camera_detected(keypoints, list(files), sources=list(files.values()),
+                                why="its results file lists no result for these frames (an empty list?)")
     return keypoints, people, tuple(files)

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sportspose.pipeline.io.npz import NUMERIC, TEXT, NpzReader, save_npz
-from sportspose.protocols.errors import InputError, check_finite, check_number, check_plain_name, check_shape
+from sportspose.protocols.errors import InputError, check_finite, check_number, check_plain_name, check_shape, check_unique_names
 from sportspose.protocols.files import StrPath
 from sportspose.protocols.session import MAX_FPS
 from sportspose.protocols.skeleton import JOINT_NAMES, N_JOINTS
@@ -92,10 +92,7 @@ def check_camera_names(names: Sequence[str], *, source: StrPath | None = None) -
     """Camera names: plain (they name video files, ``videos/<camera>.mp4``) and unique."""
     for n in names:
         check_plain_name("camera name", n, source=source)
-    dup = sorted({n for n in names if names.count(n) > 1})
-    if dup:
-        where = f"{source}: " if source is not None else ""
-        raise InputError(f"{where}camera names must be unique; {', '.join(dup)} appear more than once")
+    check_unique_names("camera name", names, source=source)
     return tuple(names)
 
 
@@ -172,6 +169,25 @@ def check_pixels_in_images(keypoints: NDArray[np.float64], cameras: "Sequence[Ca
         raise InputError(f"{where}{int(out.sum())} detections lie more than one image size outside their image; "
                          f"first: frame {f}, camera {cameras[c].name} ({size[c, 0]:g} x {size[c, 1]:g} px), "
                          f"{JOINT_NAMES[j]} at ({xy[f, c, j, 0]:.6g}, {xy[f, c, j, 1]:.6g}) px")
+
+
+def check_every_camera_detected(keypoints: NDArray[np.float64], cameras: Sequence[str], *,
+                                sources: Sequence[object], why: str) -> None:
+    """InputError naming the first camera without one finite detection in any frame (silently all-missing otherwise).
+
+    Parameters
+    ----------
+    keypoints : ndarray, shape (n_frames, n_cams, 17, 3)
+    cameras : sequence of str
+    sources : sequence
+        Per camera, the file or folder its detections came from.
+    why : str
+        What such a camera most likely means, for the message.
+    """
+    seen = np.asarray(np.isfinite(keypoints[..., :2]).all(axis=-1)).any(axis=(0, 2))      # (C,)
+    for c in np.flatnonzero(~seen).tolist():
+        raise InputError(f"{sources[c]}: camera {cameras[c]} has no detection in any of its {keypoints.shape[0]} "
+                         f"frames ({why}); it would be an all-missing camera")
 
 
 def load_keypoints2d(path: StrPath) -> Keypoints2D:

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.io.arrays import check_pixels_in_images, load_keypoints2d, save_poses3d, validate_keypoints
 from sportspose.pipeline.io.npz import NpzReader
-from sportspose.pipeline.reconstruction.filtering import butterworth_filter, fill_short_gaps, min_filter_length
+from sportspose.pipeline.reconstruction.filtering import butterworth_filter, fill_short_gaps, lowest_cutoff, min_filter_length
 from sportspose.pipeline.reconstruction.params import METHODS, PATH_COSTS, ReconstructionParams
 from sportspose.pipeline.reconstruction.path_cost import (
     NoiseEstimate,
@@ -60,7 +60,9 @@ from sportspose.pipeline.reconstruction.path_cost import (
 )
 from sportspose.pipeline.reconstruction.refine import refine_points, reprojection_error
 from sportspose.pipeline.reconstruction.temporal_path import PathStream
+from sportspose.pipeline.reconstruction.rig_check import check_rig
 from sportspose.pipeline.reconstruction.triangulation import (
+    MAX_CAMERAS,
     CandidateGenerator,
     Candidates,
     candidate_generator,
@@ -151,9 +153,13 @@ def _check_inputs(keypoints: ArrayLike, cameras: CameraGroup, fps: float, params
                          f"but the calibration gives {len(cameras)} cameras ({', '.join(cameras.names)})")
     if keypoints.shape[0] == 0:
         raise InputError(f"{where}keypoints has shape {keypoints.shape}: no frames to reconstruct")
+    if not 2 <= len(cameras) <= MAX_CAMERAS:
+        raise InputError(f"{where}keypoints has {len(cameras)} camera(s) ({', '.join(cameras.names)}) but a "
+                         f"reconstruction needs 2 to {MAX_CAMERAS} cameras")
     if not (fps and np.isfinite(fps) and fps > 0):
         raise InputError(f"fps is {fps} but expected a finite positive rate in Hz")
     check_pixels_in_images(keypoints, cameras.cameras, source=source)
+    _check_cutoff(keypoints.shape[0], fps, params, str(source) if source else "keypoints")
     if params.min_cameras > len(cameras):
         raise InputError(f"{where}min_cameras is {params.min_cameras} but the calibration gives only "
                          f"{len(cameras)} cameras ({', '.join(cameras.names)})")
@@ -248,6 +254,9 @@ def available_memory() -> int | None:
 
 def _check_memory(n_frames: int, n_cams: int, params: ReconstructionParams, source: StrPath | None,
                   threads: int = 1) -> None:
+    if not 2 <= n_cams <= MAX_CAMERAS:   # said here with the file: the estimate would refuse it without one
+        raise InputError(f"{f'{source}: ' if source else ''}keypoints has {n_cams} camera(s) but a reconstruction "
+                         f"needs 2 to {MAX_CAMERAS} cameras")
     need, n_cand = memory_estimate(n_frames, n_cams, params, threads=threads)
     have = available_memory()
     if have is not None and need > have:
@@ -580,7 +589,7 @@ def _log_long_gaps(long_gap: NDArray[np.bool_], present: NDArray[np.bool_], max_
 def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
                       params: ReconstructionParams | None = None, progress: bool = False,
                       source: StrPath | None = None, desc: str | None = None,
-                      threads: int | None = None) -> Reconstruction:
+                      threads: int | None = None, rig_check: bool = True) -> Reconstruction:
     """Reconstruct the 3D joints of one trial from its 2D keypoints.
 
     The trial streams through the candidates and the temporal path a block of
@@ -607,6 +616,10 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
         Threads to work on (default :func:`~sportspose.pipeline.threads.thread_budget`): with two,
         the next block's candidates are computed while the path sweeps the current one, and the
         refinement runs on blocks side by side. The result does not depend on it.
+    rig_check : bool, keyword-only
+        Name an impossible rig first (:func:`~.rig_check.check_rig`: an error, or
+        findings in the log); False where the caller checked the full rig already
+        and reconstructs subsets of it (the camera check's held-out rigs).
 
     Returns
     -------
@@ -614,13 +627,15 @@ def reconstruct_trial(keypoints: ArrayLike, cameras: CameraGroup, *, fps: float,
     """
     params = params or ReconstructionParams()
     keypoints = _check_inputs(keypoints, cameras, fps, params, source)
+    # An impossible rig is an error, a camera that cannot contribute a named finding, before any work.
+    rig = check_rig(keypoints, cameras, source=source) if rig_check else None
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
     n_frames = keypoints.shape[0]
     passes = 1 if params.method == "all" else 2
     bar = tqdm(total=passes * n_frames, desc=desc or "reconstruct", unit="frame", unit_scale=True,
                disable=not progress or None, leave=False)
-    log: list[str] = []
+    log: list[str] = rig.lines() if rig is not None else []
     # The products here are many small ones; BLAS threads only contend (3x slower on 2 cores).
     try:
         with threadpool_limits(limits=1, user_api="blas"):
@@ -734,6 +749,17 @@ def _reconstruct(keypoints: NDArray[np.float64], cameras: CameraGroup, fps: floa
                           params=params, log=log, noise=noise)
 
 
+def _check_cutoff(n_frames: int, fps: float, params: ReconstructionParams, where: str) -> None:
+    """The smoothing cutoff against what ``n_frames`` at ``fps`` can realise (at least one cycle per trial)."""
+    if not params.smooth or n_frames < min_filter_length(order=params.filter_order):
+        return                     # not smoothed (said in the trial's log)
+    lowest = lowest_cutoff(n_frames, fs=fps, order=params.filter_order)
+    if params.cutoff_hz < lowest:
+        raise InputError(f"{where}: --cutoff-hz {params.cutoff_hz:g} is below {lowest:.4g} Hz, the lowest frequency "
+                         f"its {n_frames} frames at {fps:g} Hz hold (one cycle over them and the filter's padding); "
+                         f"give at least {lowest:.4g} Hz")
+
+
 def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trials: Sequence[str] | None = None,
                         params: ReconstructionParams | None = None, progress: bool = True,
                         log: Callable[[str], object] | None = None, sync: str = "session") -> dict[str, Path]:
@@ -771,7 +797,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
         session = load_session(session)
     check_choice("sync", sync, SYNC_MODES)
     params = params or ReconstructionParams()
-    out_dir = check_output_dir(out_dir, session.inputs)
+    out_dir = check_output_dir(out_dir, session.protected)
     if trials:
         chosen = [session.trial(name) for name in trials]
         lacking = [t.name for t in chosen if t.keypoints2d is None]
@@ -793,6 +819,7 @@ def reconstruct_session(session: "Session | StrPath", out_dir: StrPath, *, trial
             shape, _ = npz.header("keypoints")
         if len(shape) == 4:             # other shapes are refused, with their message, when read
             _check_memory(int(shape[0]), int(shape[1]), params, trial.keypoints2d, thread_budget())
+            _check_cutoff(int(shape[0]), session.fps, params, f"trial {trial.name} ({trial.keypoints2d})")
     written = {}
     for trial in chosen:
         assert trial.keypoints2d is not None

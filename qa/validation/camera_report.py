@@ -264,11 +264,14 @@ def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
     if not chosen:
         raise InputError(f"{session.source}: no trial has keypoints2d to check the cameras on")
     calibration = CameraGroup.from_toml(session.require_calibration("the rig check"))
+    from sportspose.pipeline.reconstruction.rig_check import check_rig
+
     out = []
     for t in chosen:
         assert t.keypoints2d is not None                    # lacking ones refused above
         kp = load_keypoints2d(t.keypoints2d)
         cams = calibration.subset(kp.cameras, source=t.keypoints2d)
+        check_rig(kp.keypoints, cams, source=t.keypoints2d)      # an impossible rig: named before the work
         if t.videos is not None and Path(t.videos).is_dir():
             # The footage the keypoints came from, where the session has it: at the calibrated size?
             videos: dict[str, Path] = {}

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from sportspose.pipeline.io.arrays import load_poses3d
 from sportspose.protocols.errors import InputError
-from sportspose.protocols.files import StrPath, check_output_dir
+from sportspose.protocols.files import StrPath, check_output_dir, check_writable_dir, output_path
 from sportspose.protocols.markerset import load_markerset
 from sportspose.protocols.session import Session, Trial, load_session
 from sportspose.qa.validation import coverage, tables
@@ -220,9 +220,10 @@ def run_qa(session: Session | StrPath, out_dir: StrPath, *, thresholds: Threshol
         INCOMPLETE or FAIL.
     """
     session = session if isinstance(session, Session) else load_session(session)
-    out = check_output_dir(out_dir, session.inputs)
-    poses_dir = Path(poses3d_dir) if poses3d_dir is not None else out / "poses3d"
-    check_output_dir(poses_dir, session.inputs, what="--poses3d-dir")
+    out = check_writable_dir(check_output_dir(out_dir, session.protected))
+    # OUT/poses3d is resolved: a link there to another folder is refused, not followed.
+    poses_dir = Path(poses3d_dir) if poses3d_dir is not None else output_path(out, "poses3d")
+    check_output_dir(poses_dir, session.protected, what="--poses3d-dir")
     calib, evaluation = select_trials(session, trials)
     reconstructed = reconstruct_missing(session, calib + evaluation, poses_dir, progress=progress,
                                         params=reconstruction_params)
@@ -254,6 +255,9 @@ def score_session(session: Session, *, thresholds: Thresholds | None = None, pro
     Returns
     -------
     QAScores
+        Evaluation trials without markers (when ``trials`` is not given) are
+        not scored and say so in ``verdict.not_scored``, with an activity row
+        of no trials where none of an activity's trials could be scored.
 
     Raises
     ------
@@ -263,6 +267,8 @@ def score_session(session: Session, *, thresholds: Thresholds | None = None, pro
     thresholds = thresholds or Thresholds()
     markerset = load_markerset(session.markerset) if session.markerset is not None else None
     calib, evaluation = select_trials(session, trials)
+    # Never dropped without a word: each is a "not scored" finding (coverage.unmarked_gaps).
+    unmarked = [] if trials else [t for t in session.trials_of_kind("evaluation") if t.markers is None]
     needed = calib + evaluation
     predictions = _markerless(session, needed, poses3d or {})
 
@@ -285,6 +291,13 @@ def score_session(session: Session, *, thresholds: Thresholds | None = None, pro
             raise InputError(f"{trial.markers}: marker {jf.missing_marker!r} of the {jf.joint} triplet "
                              f"({', '.join(m or '?' for m in jf.triplet or ())}{where}) is not in the file")
     not_scored = coverage.fit_gaps(fit)
+    for t in unmarked:
+        not_scored += coverage.unmarked_gaps(t.name, t.activity, _frames_of(t), session.source)
+    for t in needed:
+        info = loaded[t.name]
+        not_scored += coverage.overlap_gaps(t.name, t.kind, len(predictions[t.name]), source=t.markers,
+                                            n_marker_frames=len(info.positions), offset=info.offset,
+                                            synced=info.synced)
     for t in calib:
         info = loaded[t.name]
         not_scored += coverage.calibration_gaps(t.name, info.synced, predictions[t.name],
@@ -313,7 +326,7 @@ def score_session(session: Session, *, thresholds: Thresholds | None = None, pro
     eval_qa = tuple(eval_list)
 
     errs = [tables.TrialErrors(t.name, t.activity, dict(t.errors)) for t in eval_qa]
-    per_activity = tables.per_activity_table(errs)
+    per_activity = tables.per_activity_table(errs, unscored=[t.activity for t in unmarked])
     per_joint = tables.per_joint_table(errs)
     protocol_table = tables.protocol_fit_table(fit)
     not_scored += coverage.total_gaps(per_activity, tables.TOTAL)
@@ -415,6 +428,20 @@ def _markerless(session: Session, trials: Sequence[Trial], reconstructed: Mappin
                              f"(run_qa does, or 'sportspose reconstruct')")
         out[t.name] = _load_poses(path, session.fps)
     return out
+
+
+def _frames_of(trial: Trial) -> int | None:
+    """Markerless frames of a trial that is not scored, read from its poses3d or keypoints2d (None if neither reads)."""
+    from sportspose.pipeline.io.arrays import load_keypoints2d
+
+    try:
+        if trial.poses3d is not None:
+            return len(load_poses3d(trial.poses3d).joints)
+        if trial.keypoints2d is not None:
+            return len(load_keypoints2d(trial.keypoints2d).keypoints)
+    except InputError:
+        return None
+    return None
 
 
 def _load_poses(path: StrPath, fps: float) -> _F:
