@@ -75,9 +75,8 @@ def _frame_bytes(n_cams: int, n_cand: int, n_joints: int) -> int:
 
 def _lower_median(values: NDArray[np.float64], axis: int, min_count: int) -> NDArray[np.float64]:
     """Lower median of the finite values along ``axis``; inf where fewer than ``min_count`` (no warnings)."""
-    finite = np.isfinite(values)
-    n = finite.sum(axis=axis)
-    ordered = np.sort(np.where(finite, values, np.inf), axis=axis)
+    n = np.isfinite(values).sum(axis=axis)
+    ordered = np.sort(values, axis=axis)                 # NaN sorts last (and inf before it)
     med = np.take_along_axis(ordered, np.expand_dims(np.maximum(n - 1, 0) // 2, axis), axis=axis).squeeze(axis)
     return np.where(n >= min_count, med, np.inf)
 
@@ -118,10 +117,15 @@ def _frame_people(xy: NDArray[np.float64], terms: NDArray[np.float64], cameras: 
         front = z > 0                                                     # NaN X: False, and stays NaN
         u = np.where(front, x / z, np.nan) * focal
         v = np.where(front, y / z, np.nan) * focal
-    obs = xy * focal[None, :, None, None]                                 # (F, C, P, J, 2), ideal px
-    du = u[:, :, :, None] - obs[:, None, ..., 0]                          # (F, H, C, P, J)
-    dv = v[:, :, :, None] - obs[:, None, ..., 1]
-    err = _lower_median(np.sqrt(du * du + dv * dv), axis=-1, min_count=MIN_JOINTS)   # (F, H, C, P)
+    # float32 for the largest arrays: px distances need no more, and memory bandwidth is the cost
+    obs = (xy * focal[None, :, None, None]).astype(np.float32)           # (F, C, P, J, 2), ideal px
+    du = u.astype(np.float32)[:, :, :, None] - obs[:, None, ..., 0]       # (F, H, C, P, J)
+    dv = v.astype(np.float32)[:, :, :, None] - obs[:, None, ..., 1]
+    du *= du
+    dv *= dv
+    du += dv
+    np.sqrt(du, out=du)
+    err = _lower_median(du, axis=-1, min_count=MIN_JOINTS).astype(np.float64)   # (F, H, C, P)
     qa, ia, ib = (g.ravel() for g in np.meshgrid(np.arange(a.size), np.arange(n_cand), np.arange(n_cand),
                                                   indexing="ij"))
     cam_a, cam_b = a[qa], b[qa]                                          # (H,) generating cameras
