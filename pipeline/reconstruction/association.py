@@ -14,6 +14,7 @@ prediction, gated by a speed no person reaches: at a crossing, where the views
 cannot tell two people apart, their motion does.
 """
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,7 +74,7 @@ def _frame_bytes(n_cams: int, n_cand: int, n_joints: int) -> int:
     return max(1, n_cams * (n_cams - 1) // 2 * n_cand ** 3 * n_cams * n_joints * 8 * 6)
 
 
-def _lower_median(values: NDArray[np.float64], axis: int, min_count: int) -> NDArray[np.float64]:
+def _lower_median(values: NDArray[np.floating[Any]], axis: int, min_count: int) -> NDArray[np.floating[Any]]:
     """Lower median of the finite values along ``axis``; inf where fewer than ``min_count`` (no warnings)."""
     n = np.isfinite(values).sum(axis=axis)
     ordered = np.sort(values, axis=axis)                 # NaN sorts last (and inf before it)
@@ -107,20 +108,21 @@ def _frame_people(xy: NDArray[np.float64], terms: NDArray[np.float64], cameras: 
     n_hyp = a.size * n_cand * n_cand
     X = X.reshape(n_frames, n_hyp, -1, 3)
     ext = cameras.extrinsics
-    # world -> each camera's frame, component by component (F, H, C, J): broadcasting beats
-    # batched 3x3 matmuls and einsum here
-    Xc = X[:, :, None]                                                    # (F, H, 1, J, 3)
-    x, y, z = (Xc[..., 0] * ext[:, k, 0, None] + Xc[..., 1] * ext[:, k, 1, None] + Xc[..., 2] * ext[:, k, 2, None]
-               + ext[:, k, 3, None] for k in range(3))
-    focal = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras])[:, None]
+    # world -> each camera's frame, component by component (F, H, C, J): broadcasting beats batched
+    # 3x3 matmuls, einsum and one BLAS product here. float32 from here on: its 1e-7 relative
+    # precision is far below a px, and memory bandwidth is the cost.
+    Xc = X[:, :, None].astype(np.float32)                                 # (F, H, 1, J, 3)
+    e32 = ext.astype(np.float32)
+    x, y, z = (Xc[..., 0] * e32[:, k, 0, None] + Xc[..., 1] * e32[:, k, 1, None] + Xc[..., 2] * e32[:, k, 2, None]
+               + e32[:, k, 3, None] for k in range(3))
+    focal = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras], dtype=np.float32)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         front = z > 0                                                     # NaN X: False, and stays NaN
         u = np.where(front, x / z, np.nan) * focal
         v = np.where(front, y / z, np.nan) * focal
-    # float32 for the largest arrays: px distances need no more, and memory bandwidth is the cost
     obs = (xy * focal[None, :, None, None]).astype(np.float32)           # (F, C, P, J, 2), ideal px
-    du = u.astype(np.float32)[:, :, :, None] - obs[:, None, ..., 0]       # (F, H, C, P, J)
-    dv = v.astype(np.float32)[:, :, :, None] - obs[:, None, ..., 1]
+    du = u[:, :, :, None] - obs[:, None, ..., 0]                          # (F, H, C, P, J)
+    dv = v[:, :, :, None] - obs[:, None, ..., 1]
     du *= du
     dv *= dv
     du += dv
