@@ -213,3 +213,23 @@ def test_a_crowd_beyond_the_working_set_is_refused_before_work(rig):
     with pytest.raises(InputError, match=r"people: 40 candidates per view in 7 cameras make 33600 hypotheses "
                                          r"per frame, .* MiB of work per frame against at most 1024 MiB"):
         associate_people(people, rig, fps=FPS)
+
+
+def test_check_cameras_reads_the_chosen_person(tmp_path):
+    from sportspose.protocols.session import load_session
+    from sportspose.qa.validation.camera_report import session_trials
+    cams, names, raw = _t02_raw(seed=2)
+    root = tmp_path / "session"
+    root.mkdir()
+    cams.to_toml(root / "calibration.toml")
+    # 'keypoints' as a careless import would leave it: whoever is first in each shuffled file
+    save_keypoints2d(root / "t02" / "keypoints2d.npz", raw[:, :, 0], names, people=raw)
+    (root / "session.toml").write_text(
+        'subject = "S01"\nfps = 60.0\ncalibration = "calibration.toml"\n\n'
+        '[[trial]]\nname = "t02"\nkind = "capture"\nactivity = "walk"\nkeypoints2d = "t02/keypoints2d.npz"\n')
+    lines = []
+    [(name, keypoints, _)] = session_trials(load_session(root), log=lines.append)
+    found = select_people(raw, cams, fps=60.0, person="auto", min_track=10, max_px=30.0, max_gap=10, trial="t02")
+    np.testing.assert_array_equal(keypoints, found.keypoints[found.chosen])
+    assert not np.array_equal(np.nan_to_num(keypoints), np.nan_to_num(raw[:, :, 0]))
+    assert any("checked on the person reconstruct --person auto keeps" in line for line in lines)

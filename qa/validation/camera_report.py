@@ -21,6 +21,7 @@ from sportspose.qa.validation.tables import write_csv
 if TYPE_CHECKING:  # matplotlib and the reconstruction are imported where they are used
     from matplotlib.figure import Figure
 
+    from sportspose.pipeline.camera.group import CameraGroup
     from sportspose.pipeline.reconstruction.params import ReconstructionParams
     from sportspose.protocols.session import Session
     from sportspose.qa.validation.camera_ablation import Ablation
@@ -238,6 +239,17 @@ def write_report(check: "CameraCheck", ablation: "Ablation | None", path: StrPat
     return Path(path)
 
 
+def chosen_person(people: NDArray[np.float64], cameras: "CameraGroup", *, fps: float,
+                  trial: str) -> NDArray[np.float64]:
+    """The keypoints (n_frames, n_cams, 17, 3) of the person ``reconstruct --person auto`` keeps (default settings)."""
+    from sportspose.pipeline.reconstruction.association import select_people
+    from sportspose.pipeline.reconstruction.params import ReconstructionParams
+    p = ReconstructionParams()
+    found = select_people(people, cameras, fps=fps, person="auto", min_track=p.min_track,
+                          max_px=p.association_px, max_gap=p.max_gap_frames, trial=trial)
+    return found.keypoints[found.chosen]
+
+
 def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
                    applied: dict[str, NDArray[np.float64]] | None = None,
                    log: Callable[[str], object] | None = None) -> "list[CheckedTrial]":
@@ -272,6 +284,11 @@ def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
         kp = load_keypoints2d(t.keypoints2d)
         cams = calibration.subset(kp.cameras, source=t.keypoints2d)
         check_rig(kp.keypoints, cams, source=t.keypoints2d)      # an impossible rig: named before the work
+        single = kp.keypoints
+        if kp.people is not None:       # several people per view: the one reconstruct --person auto keeps
+            single = chosen_person(kp.people, cams, fps=session.fps, trial=t.name)
+            if log is not None:
+                log(f"{t.name}: the cameras are checked on the person reconstruct --person auto keeps")
         if t.videos is not None and Path(t.videos).is_dir():
             # The footage the keypoints came from, where the session has it: at the calibrated size?
             videos: dict[str, Path] = {}
@@ -284,7 +301,7 @@ def session_trials(session: "Session", *, trials: Sequence[str] | None = None,
                 if log is not None:
                     log(f"{t.name}: {line}")
         offsets, origin = session_offsets(t, calibration, cams.names)
-        keypoints, record = apply_offsets(kp.keypoints, cams.names, offsets, origin, source=f"trial {t.name}")
+        keypoints, record = apply_offsets(single, cams.names, offsets, origin, source=f"trial {t.name}")
         if applied is not None:
             applied[t.name] = record.offsets
         if log is not None and record.describe():
