@@ -31,6 +31,7 @@ nav:
   - QA results and reports: qa-results.md
   - Overlays and galleries: overlay.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
+  - Several people in view: people.md
   - Architecture: architecture.md
   - Hostile and broken input: hostile-input.md
   - Shared steps: shared-steps.md
