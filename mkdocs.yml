@@ -27,9 +27,11 @@ nav:
   - Datasets and clusters: batch.md
   - Calibration boards: boards.md
   - Comparing calibrations: calibration_compare.md
+  - Refining a calibration: calibration_refine.md
   - Scene points: scene_points.md
   - QA results and reports: qa-results.md
   - Overlays and galleries: overlay.md
+  - Detection speed and devices: detection.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
   - Several people in view: people.md
   - Architecture: architecture.md
