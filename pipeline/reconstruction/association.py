@@ -121,19 +121,29 @@ def _frame_people(xy: NDArray[np.float64], terms: NDArray[np.float64], cameras: 
         u = np.where(front, x / z, np.nan) * focal
         v = np.where(front, y / z, np.nan) * focal
     obs = (xy * focal[None, :, None, None]).astype(np.float32)           # (F, C, P, J, 2), ideal px
-    du = u[:, :, :, None] - obs[:, None, ..., 0]                          # (F, H, C, P, J)
-    dv = v[:, :, :, None] - obs[:, None, ..., 1]
-    du *= du
-    dv *= dv
-    du += dv
-    np.sqrt(du, out=du)
-    err = _lower_median(du, axis=-1, min_count=MIN_JOINTS).astype(np.float64)   # (F, H, C, P)
     qa, ia, ib = (g.ravel() for g in np.meshgrid(np.arange(a.size), np.arange(n_cand), np.arange(n_cand),
                                                   indexing="ij"))
     cam_a, cam_b = a[qa], b[qa]                                          # (H,) generating cameras
+    h_all = np.arange(n_hyp)
+
+    def own_error(cams: NDArray[np.intp], cands: NDArray[np.intp]) -> NDArray[np.floating[Any]]:
+        """Median joint distance, px, of each hypothesis in one of its own views: (F, H)."""
+        du = u[:, h_all, cams] - obs[..., 0][:, cams, cands]               # (F, H, J)
+        dv = v[:, h_all, cams] - obs[..., 1][:, cams, cands]
+        return _lower_median(np.sqrt(du * du + dv * dv), axis=-1, min_count=MIN_JOINTS)
+
+    # A hypothesis whose own two views do not reproject within max_px is never a person: the
+    # error in every view is computed only for the others (most mismatched pairs end here).
+    fk, hk = np.nonzero((own_error(cam_a, ia) < max_px) & (own_error(cam_b, ib) < max_px))
+    du = u[fk, hk][:, :, None] - obs[fk][..., 0]                         # (N, C, P, J)
+    dv = v[fk, hk][:, :, None] - obs[fk][..., 1]
+    du *= du
+    dv *= dv
+    du += dv
+    err = np.full((n_frames, n_hyp, n_cams, n_cand), np.inf)
+    err[fk, hk] = _lower_median(np.sqrt(du, out=du), axis=-1, min_count=MIN_JOINTS)
     used = np.zeros((n_frames, n_cams, n_cand), dtype=bool)
     found = []
-    h_all = np.arange(n_hyp)
     for _ in range(n_cams * n_cand // 2):
         e = np.where(used[:, None], np.inf, err)                          # (F, H, C, P)
         best = e.argmin(axis=-1)                                          # (F, H, C)
