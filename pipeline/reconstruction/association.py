@@ -107,36 +107,41 @@ def _frame_people(xy: NDArray[np.float64], terms: NDArray[np.float64], cameras: 
     X = solve_normal(np.moveaxis(pair_terms, -1, 0))                      # (F, Q, P, P, J, 3)
     n_hyp = a.size * n_cand * n_cand
     X = X.reshape(n_frames, n_hyp, -1, 3)
-    ext = cameras.extrinsics
-    # world -> each camera's frame, component by component (F, H, C, J): broadcasting beats batched
-    # 3x3 matmuls, einsum and one BLAS product here. float32 from here on: its 1e-7 relative
-    # precision is far below a px, and memory bandwidth is the cost.
-    Xc = X[:, :, None].astype(np.float32)                                 # (F, H, 1, J, 3)
-    e32 = ext.astype(np.float32)
-    x, y, z = (Xc[..., 0] * e32[:, k, 0, None] + Xc[..., 1] * e32[:, k, 1, None] + Xc[..., 2] * e32[:, k, 2, None]
-               + e32[:, k, 3, None] for k in range(3))
-    focal = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras], dtype=np.float32)[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        front = z > 0                                                     # NaN X: False, and stays NaN
-        u = np.where(front, x / z, np.nan) * focal
-        v = np.where(front, y / z, np.nan) * focal
-    obs = (xy * focal[None, :, None, None]).astype(np.float32)           # (F, C, P, J, 2), ideal px
+    # float32 from here on: its 1e-7 relative precision is far below a px, and memory bandwidth is the cost
+    X32 = X.astype(np.float32)
+    ext = cameras.extrinsics.astype(np.float32)
+    focal = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras], dtype=np.float32)
+    obs = (xy * focal[None, :, None, None, None]).astype(np.float32)     # (F, C, P, J, 2), ideal px
     qa, ia, ib = (g.ravel() for g in np.meshgrid(np.arange(a.size), np.arange(n_cand), np.arange(n_cand),
                                                   indexing="ij"))
     cam_a, cam_b = a[qa], b[qa]                                          # (H,) generating cameras
     h_all = np.arange(n_hyp)
 
+    def project(points: NDArray[np.float32], P: NDArray[np.float32],
+                f: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Ideal px (u, v) of points (..., J, 3) by [R | t] P (..., 3, 4) and focal f (...), broadcast.
+
+        Component by component: broadcasting beats batched 3x3 matmuls and einsum here.
+        """
+        x, y, z = (points[..., 0] * P[..., k, 0, None] + points[..., 1] * P[..., k, 1, None]
+                   + points[..., 2] * P[..., k, 2, None] + P[..., k, 3, None] for k in range(3))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            front = z > 0                                                 # NaN X: False, and stays NaN
+            return np.where(front, x / z, np.nan) * f[..., None], np.where(front, y / z, np.nan) * f[..., None]
+
     def own_error(cams: NDArray[np.intp], cands: NDArray[np.intp]) -> NDArray[np.floating[Any]]:
         """Median joint distance, px, of each hypothesis in one of its own views: (F, H)."""
-        du = u[:, h_all, cams] - obs[..., 0][:, cams, cands]               # (F, H, J)
-        dv = v[:, h_all, cams] - obs[..., 1][:, cams, cands]
+        u, v = project(X32, ext[cams], focal[cams])                       # (F, H, J)
+        du = u - obs[..., 0][:, cams, cands]
+        dv = v - obs[..., 1][:, cams, cands]
         return _lower_median(np.sqrt(du * du + dv * dv), axis=-1, min_count=MIN_JOINTS)
 
-    # A hypothesis whose own two views do not reproject within max_px is never a person: the
-    # error in every view is computed only for the others (most mismatched pairs end here).
+    # A hypothesis whose own two views do not reproject within max_px is never a person: it is
+    # projected into every view only otherwise (most mismatched pairs end here).
     fk, hk = np.nonzero((own_error(cam_a, ia) < max_px) & (own_error(cam_b, ib) < max_px))
-    du = u[fk, hk][:, :, None] - obs[fk][..., 0]                         # (N, C, P, J)
-    dv = v[fk, hk][:, :, None] - obs[fk][..., 1]
+    u, v = project(X32[fk, hk][:, None], ext, focal)                      # (N, C, J)
+    du = u[:, :, None] - obs[fk][..., 0]                                  # (N, C, P, J)
+    dv = v[:, :, None] - obs[fk][..., 1]
     du *= du
     dv *= dv
     du += dv
