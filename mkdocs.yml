@@ -33,6 +33,7 @@ nav:
   - Overlays and galleries: overlay.md
   - Detection speed and devices: detection.md
   - Cameras out of time and the rig check: time-offsets-and-rig-check.md
+  - Several people in view: people.md
   - Architecture: architecture.md
   - Hostile and broken input: hostile-input.md
   - Shared steps: shared-steps.md
