@@ -578,3 +578,10 @@ def test_priorities_put_what_others_wait_for_first_then_the_largest_trials(datas
     sizes = {t.key: (dataset / t.session / "trials" / t.trial / "keypoints2d.npz").stat().st_size for t in trials}
     assert len(set(sizes.values())) > 1
     assert sorted(sizes, key=lambda k: (-sizes[k], k)) == sorted(sizes, key=lambda k: (-prio[k], k))
+
+
+def test_dataset_report_says_why_nothing_is_ranked_when_no_subject_was_scored():
+    from sportspose.qa.batch.dataset_report import build_dataset_html, dataset_table
+    html = build_dataset_html({"sessions": [], "title": "empty"}, dataset_table({}), {}, {})
+    section = html.split("<h2>Worst subjects and joints</h2>", 1)[1].split("<h2>", 1)[0]
+    assert "Nothing to rank: no subject was scored by qa" in section      # not an empty section
