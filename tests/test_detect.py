@@ -308,3 +308,18 @@ def test_detect_checks_the_trials_time_offsets_and_leaves_them_to_the_readers(tm
     (root / "session.toml").write_text(with_offsets.replace("cam_01 = 1.5", "cam_09 = 1"))
     assert main(["detect", str(root), "--model", model, "--out", str(tmp_path / "out2")]) == 2
     assert "camera_frame_offsets names cameras cam_09, which the calibration lacks" in capsys.readouterr().err
+
+
+def test_the_real_pose2sim_videos_padded_against_their_qtm_calibration_are_named_with_both_sizes():
+    """cam03 and cam04 of Pose2Sim's demo are 1080 x 1920 px against a QTM calibration of 1088 x 1920:
+    an encoder's padding, warned about (each camera and both sizes named); cam01 and cam02 fit and say nothing."""
+    import pose2sim_demo
+    from sportspose.pipeline.detection.video_size import check_video_sizes
+    cams = pose2sim_demo.calibration()
+    videos = {f"cam_0{i}": pose2sim_demo.ROOT / "S00_P00_T00_StaticTrial" / "videos" / f"cam0{i}.mp4" for i in range(1, 5)}
+    warned = check_video_sizes(videos, {c.name: c.size for c in cams})
+    assert [line.split(":")[0] for line in warned] == ["camera cam_03", "camera cam_04"]
+    assert all("1080 x 1920 px" in line and "1088 x 1920 px" in line and "padding" in line for line in warned)
+    wrong = {name: (size[0] / 2, size[1] / 2) for name, size in ((c.name, c.size) for c in cams)}
+    with pytest.raises(InputError, match=r"camera cam_01: .*cam01\.mp4 is 1088 x 1920 px but the calibration's image is 544 x 960"):
+        check_video_sizes(videos, wrong)
