@@ -53,8 +53,8 @@ def _digest(folder):
 def test_everything_is_written_under_tutorial(tutorial):
     work, _ = tutorial
     assert sorted(p.name for p in work.parent.iterdir()) == ["tests", "tutorial"]
-    assert sorted(p.name for p in work.iterdir()) == ["check.txt", "poses3d", "reconstruct.txt", "rig_check",
-                                                      "session", "stats"]
+    assert sorted(p.name for p in work.iterdir()) == ["check.txt", "poses3d", "reconstruct.txt", "refine.txt",
+                                                      "refined", "rig_check", "session", "stats"]
 
 
 def test_calibration_and_keypoints(tutorial):
@@ -116,3 +116,17 @@ def test_rig_check_and_stats(tutorial):
     assert all(0 < float(r["median_speed_m_s"]) < 5 for r in kin)          # people walking
     for png in ("speed_cdf.png", "acceleration_cdf.png", "local_movement.png"):
         assert (work / "stats" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_refined_calibration_fits_the_trial_it_never_saw(tutorial):
+    work, _ = tutorial
+    with open(work / "refined" / "calibration_refine.csv", newline="") as fh:
+        rows = {r["camera"]: r for r in csv.DictReader(fh)}
+    assert set(rows) == {"cam_01", "cam_02", "cam_03", "cam_04"}
+    before = {c: float(r["heldout_before_px"]) for c, r in rows.items()}
+    after = {c: float(r["heldout_after_px"]) for c, r in rows.items()}
+    for cam in ("cam_01", "cam_03", "cam_04"):          # the cameras the rig check failed
+        assert after[cam] < 0.9 * before[cam], (cam, before[cam], after[cam])
+    assert after["cam_02"] < 1.1 * before["cam_02"]      # the one that fitted is not made worse
+    assert all(float(r["rotation_change_deg"]) < 5 and float(r["centre_change_mm"]) < 300 for r in rows.values())
+    assert "(on walk_p2)" in (work / "refine.txt").read_text()
