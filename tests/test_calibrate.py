@@ -14,7 +14,7 @@ from sportspose.pipeline.calibration.board_print import board_image
 from sportspose.pipeline.calibration.bundle_adjust import (
     LOSSES,
     _residuals_and_jacobian,
-    _rho,
+    robust_loss,
     bundle_adjust,
     reprojection_residuals,
 )
@@ -302,7 +302,7 @@ def test_robust_loss_is_scipys(loss):
     # The Schur solver applies rho itself (cost and IRLS weight rho'): both must be scipy's loss,
     # so that solver="schur" and solver="scipy" minimise the same thing.
     s = np.r_[0.0, 0.01, 0.3, 0.999, 1.001, 1.7, 4.0, 25.0, 400.0]
-    rho, weight = _rho(s, loss)
+    rho, weight = robust_loss(s, loss)
     np.testing.assert_allclose(rho, _scipy_rho(s, loss), rtol=1e-12, atol=1e-15)
     h = 1e-6 * np.maximum(s, 1e-3)
     numeric = (_scipy_rho(s + h, loss) - _scipy_rho(np.maximum(s - h, 0.0), loss)) / (s + h - np.maximum(s - h, 0.0))

@@ -257,8 +257,9 @@ def bundle_adjust(cam_params: NDArray[np.float64], board_params: NDArray[np.floa
                          max_iterations=max_iterations, ftol=ftol, scale=scale)
 
 
-def _rho(s: _F, loss: Loss) -> tuple[_F, _F]:
-    """Robust loss rho(s) of squared scaled residuals s, and its derivative (the IRLS weight)."""
+def robust_loss(s: _F, loss: Loss) -> tuple[_F, _F]:
+    """Robust loss rho(s) of squared scaled residuals s, and its derivative (the IRLS weight), as scipy's
+    ``least_squares`` defines them (checked against it in the tests)."""
     if loss == "linear":
         return s, np.ones_like(s)
     if loss == "huber":
@@ -291,7 +292,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
 
     def cost_of(res: _F) -> float:
         s = np.sum(res * res, axis=1) / f_scale ** 2
-        return 0.5 * f_scale ** 2 * _rho(s, loss)[0].sum()
+        return 0.5 * f_scale ** 2 * robust_loss(s, loss)[0].sum()
 
     cams, boards = cams0.copy(), boards0.copy()
     res, J = _fit_residuals_and_jacobian(cams, boards, args, scale)
@@ -299,7 +300,7 @@ def _adjust_schur(cams0: _F, boards0: _F, free: NDArray[np.bool_], args: _Observ
     history = [cost]
     lam, message, success, it = 1e-3, "maximum number of iterations reached", False, 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (read after the loop)
-        w = _rho(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]
+        w = robust_loss(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]
         Jc = np.where(fixed_obs[:, None, :], 0.0, J[:, :, :k]) * np.sqrt(w)[:, None, None]
         Jv = J[:, :, N_CAM_PARAMS:] * np.sqrt(w)[:, None, None]
         rw = res * np.sqrt(w)[:, None]

@@ -48,6 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import csr_matrix
 
+from sportspose.pipeline.calibration.bundle_adjust import robust_loss
 from sportspose.pipeline.camera import projection
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import Camera
@@ -195,20 +196,6 @@ def _angle_deg(R: _F) -> float:
     return float(np.degrees(np.linalg.norm(matrix_to_rodrigues(R))))
 
 
-def _rho(s: _F, loss: RobustLoss) -> tuple[_F, _F]:
-    """Robust loss of squared scaled residual lengths s and its derivative (the IRLS weight)."""
-    if loss == "linear":
-        return s, np.ones_like(s)
-    if loss == "huber":
-        big = s > 1
-        root = np.sqrt(np.where(big, s, 1.0))
-        return np.where(big, 2 * root - 1, s), np.where(big, 1 / root, 1.0)
-    if loss == "soft_l1":
-        t = np.sqrt(1 + s)
-        return 2 * (t - 1), 1 / t
-    return np.log1p(s), 1 / (1 + s)  # cauchy
-
-
 @dataclass(frozen=True, eq=False)
 class _Problem:
     """The observations, sorted by camera: camera c's are rows ``starts[c]:starts[c + 1]``."""
@@ -275,7 +262,7 @@ def _cost(res: _F, depth: _F, loss: RobustLoss, f_scale: float) -> float:
     if not (np.all(depth > 0) and np.all(np.isfinite(res))):
         return np.inf
     s = np.sum(res * res, axis=1) / f_scale ** 2
-    return float(0.5 * f_scale ** 2 * _rho(s, loss)[0].sum())
+    return float(0.5 * f_scale ** 2 * robust_loss(s, loss)[0].sum())
 
 
 def _prior(vec: _F, vec0: _F, prior: tuple[float, float] | None, jacobian: bool) -> tuple[float, _F | None, _F | None]:
@@ -361,7 +348,7 @@ def adjust(cameras: Sequence[Camera], points: ArrayLike, prob: _Problem, *, free
             _, _, jc, jp = _project(vec[c], cam, X[prob.obs_point[rows]], True)
             assert jc is not None and jp is not None
             Jc[rows], Jp[rows] = jc[:, :, cols] * ~held[c], jp
-        root_w = np.sqrt(_rho(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]) * prob.whiten
+        root_w = np.sqrt(robust_loss(np.sum(res * res, axis=1) / f_scale ** 2, loss)[1]) * prob.whiten
         Jc *= root_w[:, None, None]
         Jp *= root_w[:, None, None]
         rw = res * (root_w / prob.whiten)[:, None]                         # whitened and re-weighted
