@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import Camera
-from sportspose.pipeline.camera.rotation import matrix_to_rodrigues
+from sportspose.pipeline.camera.rotation import rotation_angle_deg
 from sportspose.protocols.board import Board
 from sportspose.protocols.errors import InputError
 
@@ -130,12 +130,6 @@ def distortion_field(a: Camera, b: Camera, *, step_px: float = GRID_STEP_PX,
     return xs, ys, d
 
 
-def _angle_deg(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation angle of each (..., 3, 3) rotation, deg."""
-    # From the rotation vector, not arccos of the trace: exact near 0 as well.
-    return np.degrees(np.linalg.norm(matrix_to_rodrigues(R), axis=-1))
-
-
 def align_similarity(a: CameraGroup | Sequence[Camera], b: CameraGroup | Sequence[Camera],
                      ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
     """The similarity ``x_A = s Q x_B + T`` that best maps B's world onto A's.
@@ -172,7 +166,7 @@ def compare_calibrations(a: CameraGroup, b: CameraGroup, *, step_px: float = GRI
     for x, y in pairs:
         xs, ys, d = distortion_field(x, y, step_px=step_px)
         fields[x.name], grids[x.name] = d, (xs, ys)
-        rot = float(_angle_deg(x.R.T @ (y.R @ Q.T)))                      # A's rotation against B's, aligned
+        rot = float(rotation_angle_deg(x.R.T @ (y.R @ Q.T)))                      # A's rotation against B's, aligned
         centre = float(np.linalg.norm(x.center - (s * Q @ y.center + T)))
         fa, fb = float(np.mean(x.focal)), float(np.mean(y.focal))
         ok = np.isfinite(d)
@@ -187,7 +181,7 @@ def compare_calibrations(a: CameraGroup, b: CameraGroup, *, step_px: float = GRI
         for j in range(i + 1, len(pairs)):
             ra = ca[j].R @ ca[i].R.T
             rb = cb[j].R @ cb[i].R.T
-            rel.append((ca[i].name, ca[j].name, float(_angle_deg(ra.T @ rb))))
+            rel.append((ca[i].name, ca[j].name, float(rotation_angle_deg(ra.T @ rb))))
     return Comparison(cameras=tuple(out), pairs=tuple(rel), scale=s, matched_by=how, fields=fields, grids=grids)
 
 

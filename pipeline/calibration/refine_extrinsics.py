@@ -52,7 +52,8 @@ from sportspose.pipeline.calibration.bundle_adjust import robust_loss
 from sportspose.pipeline.camera import projection
 from sportspose.pipeline.camera.group import CameraGroup
 from sportspose.pipeline.camera.model import Camera
-from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix, rodrigues_with_jacobian
+from sportspose.pipeline.camera.rotation import (matrix_to_rodrigues, rodrigues_to_matrix, rodrigues_with_jacobian,
+                                                  rotation_angle_deg)
 from sportspose.protocols.errors import InputError, check_choice
 
 if TYPE_CHECKING:
@@ -95,7 +96,7 @@ class Similarity:
 
     @property
     def angle_deg(self) -> float:
-        return _angle_deg(self.rotation)
+        return float(rotation_angle_deg(self.rotation))
 
     def apply(self, points: ArrayLike) -> _F:
         """Points (..., 3) mapped, mm."""
@@ -189,11 +190,6 @@ class Refinement:
     info: AdjustInfo
     warnings: tuple[str, ...] = field(default_factory=tuple)
     points: _F = field(default_factory=lambda: np.zeros((0, 3)))
-
-
-def _angle_deg(R: _F) -> float:
-    """Angle of a rotation matrix, degrees (robust near 0 and 180)."""
-    return float(np.degrees(np.linalg.norm(matrix_to_rodrigues(R))))
 
 
 @dataclass(frozen=True, eq=False)
@@ -624,7 +620,7 @@ def refine_extrinsics(group: CameraGroup, trials: Sequence[RefineTrial], *, fps:
     refined = list(group.cameras)
     for c, cam in zip(active, aligned):
         refined[c] = cam
-    rot = np.array([_angle_deg(a.R @ b.R.T) for a, b in zip(refined, group.cameras)])
+    rot = np.array([float(rotation_angle_deg(a.R @ b.R.T)) for a, b in zip(refined, group.cameras)])
     move = np.array([float(np.linalg.norm(a.center - b.center)) for a, b in zip(refined, group.cameras)])
     return Refinement(cameras=group.replace_cameras(refined), original=group, alignment=sim,
                       rotation_change_deg=rot, centre_change_mm=move,

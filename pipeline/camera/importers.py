@@ -75,7 +75,7 @@ from sportspose.pipeline.camera.filestorage_guard import check_filestorage
 from sportspose.pipeline.camera.model import Camera
 from sportspose.pipeline.camera.pickle_guard import check_pickle
 from sportspose.pipeline.camera.qualisys import VIEW_ROTATIONS, ViewRotation, from_qca, qca_text
-from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix
+from sportspose.pipeline.camera.rotation import matrix_to_rodrigues, rodrigues_to_matrix, rotation_angle_deg
 from sportspose.pipeline.camera.view_rotation import quarter_turns, rotate_view
 from sportspose.protocols.errors import InputError, check_unique_names
 from sportspose.protocols.files import StrPath, check_input_file, read_input_bytes
@@ -333,7 +333,7 @@ def _release_group(data: Mapping[str, Any], path: Path, *, units: Units, image_s
             rvec = _arr(tpr, (3,), where, "tpr")
             if cam.get("R") is not None:
                 R = _rotation_matrix(cam["R"], where)
-                off = np.degrees(np.linalg.norm(matrix_to_rodrigues(R.T @ rodrigues_to_matrix(rvec))))
+                off = float(rotation_angle_deg(R.T @ rodrigues_to_matrix(rvec)))
                 if off > 0.01:
                     raise InputError(f"{where}: R and tpr disagree by {off:.3f} deg; the release's loader "
                                      "uses tpr, so a file whose R says otherwise is ambiguous")

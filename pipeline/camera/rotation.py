@@ -76,3 +76,11 @@ def matrix_to_rodrigues(R: ArrayLike) -> NDArray[np.float64]:
     R = np.asarray(R, dtype=float)
     flat = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec()
     return flat.reshape(R.shape[:-2] + (3,))
+
+
+def rotation_angle_deg(R: ArrayLike) -> NDArray[np.float64]:
+    """Rotation angle of each rotation matrix, degrees, shape (..., 3, 3) -> (...).
+
+    From the rotation vector, not the arccos of the trace: exact near 0 as well.
+    """
+    return np.degrees(np.linalg.norm(matrix_to_rodrigues(R), axis=-1))
